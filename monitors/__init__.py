@@ -1,0 +1,1 @@
+"""The safety monitor: envelope rules, context estimator, error detectors, fusion, metrics."""

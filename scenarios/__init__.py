@@ -1,0 +1,1 @@
+"""Task simulator (demonstrations), fault scenarios, consequence model and campaigns."""

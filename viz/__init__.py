@@ -1,0 +1,1 @@
+"""Views: the meshcat scene with the alarm dashboard, and report plots."""
