@@ -1,0 +1,223 @@
+"""Fusion of the envelope and the learned detector into debounced alarms and alarm events.
+
+Per sample: the envelope source is raised when any envelope rule is violated, the learned
+source when p_unsafe >= the current gesture's threshold. Each source is debounced on its own
+clock — k of the last n input samples for the envelope, k of the last n model ticks for the
+learned detector — and the fused alarm is their OR. An `Alarm` event opens on a debounced
+rising edge and closes on the falling edge. Thresholds are chosen on validation data
+(`choose_thresholds`: maximise F1 or reach a target TPR).
+
+Setups select which sources count: `envelope`, `learned`, `hybrid` (both), `non-context`
+(learned, one detector for all gestures) and `perfect-boundaries` (learned + envelope with the
+true gestures instead of the estimated ones); the last two differ upstream, not here.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+SETUPS = ("envelope", "learned", "hybrid", "non-context", "perfect-boundaries")
+USES_ENVELOPE = {"envelope", "hybrid", "perfect-boundaries"}
+USES_LEARNED = {"learned", "hybrid", "non-context", "perfect-boundaries"}
+
+
+@dataclass
+class Alarm:
+    """One alarm event: [start, end) in seconds (end None while active)."""
+
+    start: float
+    gesture: str
+    source: str  # "envelope" | "learned"
+    reason: str
+    score: float
+    arm: str = ""
+    end: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Debounce:
+    """k-of-n debouncer: on while at least k of the last n raw flags are on."""
+
+    k: int = 1
+    n: int = 1
+    _window: deque = field(default_factory=deque, repr=False)
+    _count: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.k <= self.n:
+            raise ValueError(f"debounce needs 1 <= k <= n, got k={self.k}, n={self.n}")
+        self._window = deque(maxlen=self.n)
+
+    def reset(self) -> None:
+        self._window.clear()
+        self._count = 0
+
+    def step(self, raw: bool) -> bool:
+        if len(self._window) == self.n:
+            self._count -= self._window[0]
+        self._window.append(bool(raw))
+        self._count += bool(raw)
+        return self._count >= self.k
+
+
+def debounce_batch(raw: np.ndarray, k: int, n: int) -> np.ndarray:
+    """Vectorised Debounce over a whole flag sequence (same result as stepping)."""
+    c = np.concatenate([[0], np.cumsum(raw.astype(np.int64))])
+    idx = np.arange(1, len(raw) + 1)
+    return (c[idx] - c[np.maximum(idx - n, 0)]) >= k
+
+
+def choose_thresholds(
+    p: np.ndarray,
+    y: np.ndarray,
+    gestures: np.ndarray,
+    mode: str = "f1",
+    target_tpr: float = 0.9,
+    default: float = 0.5,
+) -> dict[str, float]:
+    """Per-gesture thresholds on p_unsafe from validation scores p and truth y.
+
+    mode "f1" maximises the F1 of the erroneous class; mode "tpr" takes the highest
+    threshold that reaches `target_tpr`. Gestures without erroneous validation samples
+    keep `default`.
+    """
+    out: dict[str, float] = {}
+    for g in np.unique(gestures):
+        m = gestures == g
+        if not y[m].any() or not g:
+            continue
+        out[str(g)] = _best_threshold(p[m], y[m].astype(bool), mode, target_tpr, default)
+    return out
+
+
+def _best_threshold(p, y, mode, target_tpr, default) -> float:
+    cands = np.unique(p)
+    if len(cands) > 200:
+        cands = np.unique(np.quantile(p, np.linspace(0, 1, 201)))
+    best, best_val = default, -1.0
+    for thr in cands[::-1]:  # high to low: first to reach the target TPR is the highest
+        pred = p >= thr
+        tp = np.sum(pred & y)
+        tpr = tp / y.sum()
+        if mode == "tpr":
+            if tpr >= target_tpr:
+                return float(thr)
+            continue
+        f1 = 2 * tp / (pred.sum() + y.sum())
+        if f1 > best_val:
+            best, best_val = float(thr), f1
+    return best
+
+
+class Fusion:
+    """Streaming fusion; `run` is the batch twin of `step` (the tests check they agree)."""
+
+    def __init__(
+        self,
+        setup: str = "hybrid",
+        thresholds: dict[str, float] | None = None,
+        default_threshold: float = 0.5,
+        envelope_debounce: tuple[int, int] = (3, 5),
+        learned_debounce: tuple[int, int] = (2, 3),
+    ) -> None:
+        if setup not in SETUPS:
+            raise ValueError(f"unknown setup {setup!r} (one of {', '.join(SETUPS)})")
+        self.setup = setup
+        self.thresholds = dict(thresholds or {})
+        self.default_threshold = default_threshold
+        self.envelope_debounce = tuple(envelope_debounce)
+        self.learned_debounce = tuple(learned_debounce)
+        self.reset()
+
+    def reset(self) -> None:
+        self._env = Debounce(*self.envelope_debounce)
+        self._learned = Debounce(*self.learned_debounce)
+        self._env_on = self._learned_on = False
+        self._open: dict[str, Alarm] = {}
+        self.events: list[Alarm] = []
+
+    def threshold(self, gesture: str) -> float:
+        return self.thresholds.get(gesture, self.default_threshold)
+
+    def step(
+        self,
+        t: float,
+        gesture: str,
+        p_unsafe: float,
+        violation: str | None,
+        tick: bool,
+        arm: str = "",
+    ) -> bool:
+        """One input sample. `violation` is the first violated rule's explanation (or None);
+        `tick` says whether the learned model produced a new output at this sample."""
+        if self.setup in USES_ENVELOPE:
+            self._env_on = self._env.step(violation is not None)
+            self._edge("envelope", self._env_on, t, gesture, violation or "", 1.0, arm)
+        if self.setup in USES_LEARNED and tick:
+            thr = self.threshold(gesture)
+            self._learned_on = self._learned.step(p_unsafe >= thr)
+            reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
+            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
+        return self._env_on or self._learned_on
+
+    def _edge(self, source, on, t, gesture, reason, score, arm) -> None:
+        if on and source not in self._open:
+            alarm = Alarm(float(t), gesture, source, reason, float(score), arm)
+            self._open[source] = alarm
+            self.events.append(alarm)
+        elif not on and source in self._open:
+            self._open.pop(source).end = float(t)
+
+    def run(
+        self,
+        t: np.ndarray,
+        gesture: np.ndarray,
+        p_unsafe: np.ndarray,
+        violation: list[str | None],
+        tick: np.ndarray,
+        arm: str = "",
+    ) -> np.ndarray:
+        """The whole stream at once (vectorised); returns the fused alarm flag per sample.
+
+        Leaves `events` as `step` would have left them after the last sample.
+        """
+        self.reset()
+        n = len(t)
+        env_on = np.zeros(n, dtype=bool)
+        learned_on = np.zeros(n, dtype=bool)
+        if self.setup in USES_ENVELOPE:
+            raw = np.array([v is not None for v in violation], dtype=bool)
+            env_on = debounce_batch(raw, *self.envelope_debounce)
+        ti = np.flatnonzero(tick)
+        if self.setup in USES_LEARNED and ti.size:
+            thr = np.array([self.threshold(g) for g in gesture[ti]])
+            on_ticks = debounce_batch(p_unsafe[ti] >= thr, *self.learned_debounce)
+            last = np.searchsorted(ti, np.arange(n), side="right") - 1
+            learned_on = np.where(last >= 0, on_ticks[np.maximum(last, 0)], False)
+        opened = []
+        for order, (source, on) in enumerate((("envelope", env_on), ("learned", learned_on))):
+            for start, end in _runs(on):
+                if source == "envelope":
+                    reason, score = violation[start] or "", 1.0
+                else:
+                    thr_s = self.threshold(gesture[start])
+                    score = float(p_unsafe[start])
+                    reason = f"p_unsafe {score:.2f} >= threshold {thr_s:.2f} in {gesture[start]}"
+                alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, arm)
+                alarm.end = float(t[end]) if end < n else None
+                opened.append((start, order, alarm))
+        self.events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
+        self._env_on, self._learned_on = bool(env_on[-1:].any()), bool(learned_on[-1:].any())
+        return env_on | learned_on
+
+
+def _runs(on: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs of the True runs of a flag array (end exclusive)."""
+    d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))

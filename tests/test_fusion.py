@@ -1,0 +1,72 @@
+"""Fusion: debouncing, per-gesture thresholds, alarm events, streaming equals batch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monitors.fusion import Debounce, Fusion, choose_thresholds, debounce_batch
+
+
+def test_debounce_k_of_n():
+    d = Debounce(2, 3)
+    raw = [1, 0, 0, 1, 1, 0, 1, 0, 0, 0]
+    # windows of 3: [1] [1,0] [1,0,0] [0,0,1] [0,1,1] [1,1,0] [1,0,1] [0,1,0] [1,0,0] [0,0,0]
+    expect = [0, 0, 0, 0, 1, 1, 1, 0, 0, 0]
+    assert [int(d.step(bool(r))) for r in raw] == expect
+    assert debounce_batch(np.array(raw, bool), 2, 3).astype(int).tolist() == expect
+    with pytest.raises(ValueError, match="1 <= k <= n"):
+        Debounce(4, 3)
+
+
+def test_single_sample_spike_is_debounced_but_a_fault_is_not():
+    f = Fusion("envelope", envelope_debounce=(3, 5))
+    t = np.arange(20) * 1e-3
+    viol = [None] * 20
+    viol[4] = "jump"  # one-sample glitch
+    for i in range(10, 16):
+        viol[i] = "grasper above bound"
+    flags = f.run(t, np.array(["G5"] * 20), np.zeros(20), viol, np.ones(20, bool))
+    assert not flags[:10].any()
+    assert flags[12:16].all()
+    assert len(f.events) == 1 and f.events[0].source == "envelope"
+    assert f.events[0].start == pytest.approx(t[12]) and f.events[0].reason.startswith("grasper")
+
+
+def test_learned_alarm_uses_the_current_gestures_threshold():
+    f = Fusion("learned", thresholds={"G5": 0.8, "G2": 0.3}, learned_debounce=(1, 1))
+    g = np.array(["G2"] * 5 + ["G5"] * 5)
+    p = np.full(10, 0.5)
+    flags = f.run(np.arange(10.0), g, p, [None] * 10, np.ones(10, bool))
+    assert flags.tolist() == [True] * 5 + [False] * 5
+    assert f.events[0].gesture == "G2" and f.events[0].end == 5.0
+    assert "threshold 0.30 in G2" in f.events[0].reason
+
+
+def test_streaming_equals_batch_on_random_streams():
+    rng = np.random.default_rng(0)
+    n = 3000
+    t = np.arange(n) * 1e-3
+    g = np.array(["G12", "G2", "G6", "G5", "G11"])[np.minimum(np.arange(n) // 600, 4)]
+    tick = np.arange(n) % 20 == 0
+    p = np.repeat(rng.random(n // 20), 20)  # held between ticks
+    viol = [("rule" if rng.random() < 0.3 else None) if 1000 < i < 1300 else None for i in range(n)]
+    for setup in ("envelope", "learned", "hybrid"):
+        a, b = Fusion(setup, {"G5": 0.7}), Fusion(setup, {"G5": 0.7})
+        batch = a.run(t, g, p, viol, tick)
+        stream = [b.step(t[i], g[i], p[i], viol[i], tick[i]) for i in range(n)]
+        assert batch.tolist() == stream
+        assert [e.to_dict() for e in a.events] == [e.to_dict() for e in b.events]
+        assert len(a.events) > 0
+
+
+def test_choose_thresholds_maximises_f1_or_reaches_tpr():
+    p = np.array([0.1, 0.2, 0.3, 0.6, 0.7, 0.9, 0.4, 0.8])
+    y = np.array([0, 0, 0, 1, 1, 1, 0, 0], bool)
+    g = np.array(["G5"] * 6 + ["G2"] * 2)
+    thr = choose_thresholds(p, y, g)
+    assert thr == {"G5": pytest.approx(0.6)}  # G2 has no errors: default kept
+    thr = choose_thresholds(p, y, g, mode="tpr", target_tpr=0.6)
+    assert thr["G5"] == pytest.approx(0.7)  # 2 of 3 erroneous samples reach 0.7
+    with pytest.raises(ValueError, match="unknown setup"):
+        Fusion("magic")
