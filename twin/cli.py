@@ -225,8 +225,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for flag, v in (("--rate", args.rate), ("--ik-rate", args.ik_rate)):
         if not 1.0 <= v <= 10000.0:
             raise UserError(f"{flag} must be in 1..10000 Hz, got {v}")
-    if args.duration is not None and not 5.0 <= args.duration <= 600.0:
-        raise UserError(f"--duration must be in 5..600 s, got {args.duration}")
+    if args.duration is not None and not 10.0 <= args.duration <= 600.0:
+        raise UserError(f"--duration must be in 10..600 s, got {args.duration}")
     t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -315,8 +315,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(result["totals"] | {"seconds": seconds}) + "\n")
     print(summary_markdown(result), end="")
-    print(f"wrote {len(result['runs'])} logs, campaign.json and summary.md to {args.out} "
-          f"in {seconds:.1f} s ({args.workers} workers)")
+    print(
+        f"wrote {len(result['runs'])} logs, campaign.json and summary.md to {args.out} "
+        f"in {seconds:.1f} s ({args.workers} workers)"
+    )
     return 0
 
 

@@ -1,0 +1,373 @@
+"""Fault-injection campaigns: a grid of scenarios run over a set of fault-free demonstrations.
+
+A campaign file (YAML, format in docs/scenarios.md) names the demonstrations (a folder of MCAP
+logs, or a simulate spec) and a grid: blocks whose scenarios are the product of fault slots,
+each slot a list of alternative faults. Every run injects one scenario into one demonstration,
+labels the consequences and writes one MCAP log; `campaign.json` lists per run the scenario,
+the demonstration, what was drawn, the errors and their times, and the summary tables have
+the shape of the published one. Runs are independent (each has its own generator seeded by
+the campaign seed and the run index), so the results do not depend on the worker count.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import multiprocessing as mp
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.consequence import ERROR_TYPES, label
+from scenarios.faults import inject
+from scenarios.schema import (
+    Scenario,
+    ScenarioError,
+    _Checker,
+    load_scenario,
+    parse_fault,
+    read_yaml,
+)
+from twin.types import Trajectory
+
+
+@dataclass(frozen=True)
+class DemoSource:
+    """Where the fault-free demonstrations come from: "simulate" or "folder" of MCAP logs."""
+
+    kind: str
+    robot: str = "raven2"
+    subjects: int = 2
+    demos: int = 20
+    seed: int = 0
+    rate_hz: float = 1000.0
+    duration_s: float | None = None
+    folder: str = ""
+
+
+@dataclass(frozen=True)
+class Block:
+    name: str
+    scenarios: tuple[Scenario, ...]
+    columns: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    id: str
+    description: str
+    seed: int
+    demos: DemoSource
+    blocks: tuple[Block, ...]
+    runs: int | None = None
+    source: str = "<campaign>"
+
+
+@dataclass(frozen=True)
+class Run:
+    index: int
+    block: int
+    scenario: Scenario
+    demo: int
+
+
+# ---------------------------------------------------------------- loading
+
+
+def _demo_source(c: _Checker, v: Any, base: Path) -> DemoSource:
+    if not isinstance(v, dict) or len(v) != 1 or next(iter(v)) not in ("simulate", "folder"):
+        c.fail("demos", "a mapping with one key: simulate or folder", v)
+    if "folder" in v:
+        folder = c.string(v["folder"], "demos.folder")
+        return DemoSource("folder", folder=str((base / folder).resolve()))
+    spec = c.mapping(
+        v["simulate"],
+        "demos.simulate",
+        (),
+        ("robot", "subjects", "demos", "seed", "rate_hz", "duration_s"),
+    )
+    robot = c.string(spec.get("robot", "raven2"), "demos.simulate.robot", ("raven2", "dvrk"))
+    ints = {}
+    for key, default, lo in (("subjects", 2, 1), ("demos", 20, 1), ("seed", 0, 0)):
+        x = spec.get(key, default)
+        if isinstance(x, bool) or not isinstance(x, int) or x < lo:
+            c.fail(f"demos.simulate.{key}", f"an integer >= {lo}", x)
+        ints[key] = x
+    rate = c.positive(spec.get("rate_hz", 1000.0), "demos.simulate.rate_hz")
+    dur = spec.get("duration_s")
+    duration = None if dur is None else c.positive(dur, "demos.simulate.duration_s")
+    return DemoSource("simulate", robot, rate_hz=rate, duration_s=duration, **ints)
+
+
+def _block(c: _Checker, v: Any, path: str, base: Path) -> Block:
+    c.mapping(v, path, ("name",), ("columns", "product", "scenarios"))
+    name = c.string(v["name"], f"{path}.name")
+    columns = v.get("columns", {})
+    if not isinstance(columns, dict) or not all(isinstance(x, str) for x in columns.values()):
+        c.fail(f"{path}.columns", "a mapping of column name to text", columns)
+    if ("product" in v) == ("scenarios" in v):
+        c.fail(path, "exactly one of product (fault slots) or scenarios (files)", show_got=False)
+    if "scenarios" in v:
+        files = v["scenarios"]
+        if not isinstance(files, list) or not files:
+            c.fail(f"{path}.scenarios", "a non-empty list of scenario files", files)
+        return Block(name, tuple(load_scenario(base / f) for f in files), dict(columns))
+    slots = v["product"]
+    if not isinstance(slots, list) or not slots:
+        c.fail(f"{path}.product", "a non-empty list of fault slots", slots)
+    parsed = []
+    for i, slot in enumerate(slots):
+        if not isinstance(slot, list) or not slot:
+            c.fail(f"{path}.product[{i}]", "a non-empty list of alternative faults", slot)
+        alts = []
+        for k, alt in enumerate(slot):
+            where = f"{path}.product[{i}][{k}]"
+            if not isinstance(alt, dict) or "id" not in alt:
+                c.fail(
+                    f"{where}.id",
+                    "an id on every alternative (it names the scenario)",
+                    show_got=False,
+                )
+            alts.append(parse_fault(alt, c.source, where, i))
+        parsed.append(alts)
+    scenarios = tuple(
+        Scenario("+".join(f.id for f in combo), name, tuple(combo), c.source)
+        for combo in itertools.product(*parsed)
+    )
+    return Block(name, scenarios, dict(columns))
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file (errors name the file and the key path)."""
+    path = Path(path)
+    data = read_yaml(path)
+    c = _Checker(str(path))
+    c.mapping(data, "", ("id", "demos", "grid"), ("description", "seed", "runs", "anchors"))
+    cid = c.string(data["id"], "id")
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        c.fail("seed", "an integer >= 0", seed)
+    demos = _demo_source(c, data["demos"], path.parent)
+    grid = data["grid"]
+    if not isinstance(grid, list) or not grid:
+        c.fail("grid", "a non-empty list of blocks", grid)
+    blocks = tuple(_block(c, b, f"grid[{i}]", path.parent) for i, b in enumerate(grid))
+    runs = data.get("runs")
+    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 1):
+        c.fail("runs", "a positive integer", runs)
+    return Campaign(cid, str(data.get("description", "")), seed, demos, blocks, runs, str(path))
+
+
+# ---------------------------------------------------------------- planning
+
+
+def plan_runs(campaign: Campaign, n_demos: int) -> list[Run]:
+    """Every scenario on every demonstration, or (with `runs`) a balanced subset: run k takes
+    scenario k mod S on demonstration (scenario + k // S) mod D, so each scenario meets
+    distinct demonstrations and every demonstration is used about equally often."""
+    cells = [(b, s) for b, blk in enumerate(campaign.blocks) for s in blk.scenarios]
+    total = len(cells) * n_demos
+    count = total if campaign.runs is None else campaign.runs
+    if count > total:
+        raise ScenarioError(
+            f"{campaign.source}: runs: expected at most {total} "
+            f"({len(cells)} scenarios x {n_demos} demonstrations), got {count}"
+        )
+    if campaign.runs is None:
+        return [
+            Run(k, b, s, d)
+            for k, ((b, s), d) in enumerate(itertools.product(cells, range(n_demos)))
+        ]
+    n = len(cells)
+    return [
+        Run(k, cells[k % n][0], cells[k % n][1], (k % n + k // n) % n_demos) for k in range(count)
+    ]
+
+
+# ---------------------------------------------------------------- demonstrations
+
+
+def _demo_specs(src: DemoSource) -> list[tuple]:
+    if src.kind == "folder":
+        files = sorted(Path(src.folder).glob("*.mcap"))
+        if not files:
+            raise ScenarioError(f"demos.folder: no *.mcap logs in {src.folder}")
+        return [("folder", str(f)) for f in files]
+    from scenarios.block_transfer import demo_plan
+
+    return [("simulate", src, s, t) for s, t in demo_plan(src.subjects, src.demos)]
+
+
+def _make_demo(spec: tuple) -> Trajectory:
+    if spec[0] == "folder":
+        from twin.mcap_io import read_log
+
+        return read_log(spec[1]).require_trajectory()
+    from scenarios.block_transfer import demo_rng, simulate_demo
+
+    _, src, subject, trial = spec
+    rng = demo_rng(src.seed, subject, trial)
+    extra = {} if src.duration_s is None else {"duration_s": src.duration_s}
+    return simulate_demo(src.robot, subject, trial, rng, src.rate_hz, seed=src.seed, **extra)
+
+
+def demo_name(traj: Trajectory, index: int) -> str:
+    m = traj.meta
+    if "subject" in m and "trial" in m:
+        return f"{m['subject']}_T{int(m['trial']):02d}"
+    return f"demo{index:02d}"
+
+
+# ---------------------------------------------------------------- running
+
+_STATE: dict[str, Any] = {}  # set before the worker pool forks: demos, runs, output folder
+
+
+def _run_one(k: int) -> dict[str, Any]:
+    campaign: Campaign = _STATE["campaign"]
+    run: Run = _STATE["runs"][k]
+    demo: Trajectory = _STATE["demos"][run.demo]
+    rng = np.random.default_rng([campaign.seed, run.index])
+    faulty = label(inject(demo, run.scenario, rng))
+    record = {
+        "run": run.index,
+        "block": campaign.blocks[run.block].name,
+        "scenario": run.scenario.id,
+        "demo": demo_name(demo, run.demo),
+        "faults": faulty.meta["scenario"]["faults"],
+        "errors": faulty.meta["errors"],
+        "error_types": sorted({e["type"] for e in faulty.meta["errors"]}),
+        "error_times": [e["time"] for e in faulty.meta["errors"]],
+        "thresholds": faulty.meta["consequence"],
+        "fault_notes": faulty.meta["fault_notes"],
+    }
+    if _STATE["out"] is not None:
+        from twin.mcap_io import write_trajectory
+
+        name = f"runs/{run.index:04d}.mcap"
+        write_trajectory(Path(_STATE["out"]) / name, faulty)
+        record["log"] = name
+    return record
+
+
+def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> list:
+    from tqdm import tqdm
+
+    bar = dict(
+        total=len(items),
+        desc=desc,
+        unit="run" if desc == "campaign" else "demo",
+        disable=not progress,
+    )
+    if workers <= 1:
+        return [func(x) for x in tqdm(items, **bar)]
+    with mp.get_context("fork").Pool(workers) as pool:
+        return list(tqdm(pool.imap(func, items, chunksize=1), **bar))
+
+
+def run_campaign(
+    campaign: Campaign, out: str | Path | None, workers: int = 1, progress: bool = True
+) -> dict[str, Any]:
+    """Run every planned run; write runs/NNNN.mcap and campaign.json under `out` (None: no
+    files). Returns the campaign.json content."""
+    specs = _demo_specs(campaign.demos)
+    demos = _pool_map(_make_demo, specs, workers, "demonstrations", progress)
+    runs = plan_runs(campaign, len(demos))
+    if out is not None:
+        (Path(out) / "runs").mkdir(parents=True, exist_ok=True)
+    _STATE.update(campaign=campaign, runs=runs, demos=demos, out=None if out is None else str(out))
+    try:
+        records = _pool_map(_run_one, list(range(len(runs))), workers, "campaign", progress)
+    finally:
+        _STATE.clear()
+    result = {
+        "campaign": campaign.id,
+        "description": campaign.description,
+        "source": campaign.source,
+        "seed": campaign.seed,
+        "demos": [demo_name(d, i) for i, d in enumerate(demos)],
+        "demo_source": campaign.demos.__dict__,
+        "blocks": [
+            {"name": b.name, "columns": b.columns, "scenarios": len(b.scenarios)}
+            for b in campaign.blocks
+        ],
+        "totals": totals(records),
+        "runs": records,
+    }
+    if out is not None:
+        Path(out, "campaign.json").write_text(json.dumps(result, indent=1) + "\n")
+        Path(out, "summary.md").write_text(summary_markdown(result))
+    return result
+
+
+# ---------------------------------------------------------------- summary
+
+
+def totals(records: list[dict[str, Any]]) -> dict[str, int]:
+    """Runs, runs with errors, and runs per error type."""
+    c = Counter(t for r in records for t in r["error_types"])
+    return {
+        "runs": len(records),
+        "errors": sum(bool(r["error_types"]) for r in records),
+        **{t: c.get(t, 0) for t in ERROR_TYPES},
+    }
+
+
+def _pct(n: int, d: int) -> str:
+    return f"{n} ({100.0 * n / d:.0f}%)" if d else "0"
+
+
+def _rows(records: list[dict[str, Any]], key) -> dict[Any, list[dict[str, Any]]]:
+    groups: dict[Any, list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault(key(r), []).append(r)
+    return groups
+
+
+def summary_markdown(result: dict[str, Any]) -> str:
+    """Markdown tables: per block (the published table's shape), per block and first fault
+    alternative, and totals."""
+    blocks = result["blocks"]
+    cols = list(dict.fromkeys(k for b in blocks for k in b["columns"]))
+    kinds = [t for t in ERROR_TYPES if result["totals"][t]] or ["block-drop", "dropoff failure"]
+    head = ["block", *cols, "runs", "errors", *kinds]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    by_block = _rows(result["runs"], lambda r: r["block"])
+    for b in blocks:
+        rs = by_block.get(b["name"], [])
+        tot = totals(rs)
+        cells = [
+            b["name"],
+            *(b["columns"].get(k, "") for k in cols),
+            str(len(rs)),
+            _pct(tot["errors"], len(rs)),
+            *(_pct(tot[k], len(rs)) for k in kinds),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "| block | first fault | runs | errors | " + " | ".join(kinds) + " |",
+        "|" + "---|" * (4 + len(kinds)),
+    ]
+    for (blk, first), rs in _rows(
+        result["runs"], lambda r: (r["block"], r["scenario"].split("+")[0])
+    ).items():
+        tot = totals(rs)
+        cells = [
+            blk,
+            first,
+            str(len(rs)),
+            _pct(tot["errors"], len(rs)),
+            *(_pct(tot[k], len(rs)) for k in kinds),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    t = result["totals"]
+    lines += [
+        "",
+        f"Total: {t['runs']} runs over {len(result['demos'])} demonstrations, "
+        f"{t['errors']} with errors: " + ", ".join(f"{t[k]} {k}" for k in ERROR_TYPES),
+    ]
+    return "\n".join(lines) + "\n"
