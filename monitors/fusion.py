@@ -84,8 +84,8 @@ def choose_thresholds(
     """Per-gesture thresholds on p_unsafe from validation scores p and truth y.
 
     mode "f1" maximises the F1 of the erroneous class; mode "tpr" takes the highest
-    threshold that reaches `target_tpr`. Gestures without erroneous validation samples
-    keep `default`.
+    threshold that reaches `target_tpr`. Gestures without erroneous validation samples, or
+    whose scores are all 0 (no detector), keep `default`.
     """
     out: dict[str, float] = {}
     for g in np.unique(gestures):
@@ -97,7 +97,9 @@ def choose_thresholds(
 
 
 def _best_threshold(p, y, mode, target_tpr, default) -> float:
-    cands = np.unique(p)
+    cands = np.unique(p[p > 0])  # a threshold of 0 would alarm on every sample
+    if not len(cands):
+        return default
     if len(cands) > 200:
         cands = np.unique(np.quantile(p, np.linspace(0, 1, 201)))
     best, best_val = default, -1.0
@@ -143,7 +145,8 @@ class Fusion:
         self.events: list[Alarm] = []
 
     def threshold(self, gesture: str) -> float:
-        return self.thresholds.get(gesture, self.default_threshold)
+        """The gesture's threshold, else the all-gestures one ("*"), else the default."""
+        return self.thresholds.get(gesture, self.thresholds.get("*", self.default_threshold))
 
     def step(
         self,

@@ -253,6 +253,16 @@ def _run_one(k: int) -> dict[str, Any]:
     return record
 
 
+def _write_demos(demos: list[Trajectory], folder: Path) -> None:
+    """The fault-free source demonstrations, labelled (no errors), beside the runs: a
+    monitor trains on both."""
+    from twin.mcap_io import write_trajectory
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, demo in enumerate(demos):
+        write_trajectory(folder / f"{demo_name(demo, i)}.mcap", label(demo))
+
+
 def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> list:
     from tqdm import tqdm
 
@@ -271,13 +281,14 @@ def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> lis
 def run_campaign(
     campaign: Campaign, out: str | Path | None, workers: int = 1, progress: bool = True
 ) -> dict[str, Any]:
-    """Run every planned run; write runs/NNNN.mcap and campaign.json under `out` (None: no
-    files). Returns the campaign.json content."""
+    """Run every planned run; write demos/<demo>.mcap (fault-free sources), runs/NNNN.mcap
+    and campaign.json under `out` (None: no files). Returns the campaign.json content."""
     specs = _demo_specs(campaign.demos)
     demos = _pool_map(_make_demo, specs, workers, "demonstrations", progress)
     runs = plan_runs(campaign, len(demos))
     if out is not None:
         (Path(out) / "runs").mkdir(parents=True, exist_ok=True)
+        _write_demos(demos, Path(out) / "demos")
     _STATE.update(campaign=campaign, runs=runs, demos=demos, out=None if out is None else str(out))
     try:
         records = _pool_map(_run_one, list(range(len(runs))), workers, "campaign", progress)

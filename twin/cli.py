@@ -29,6 +29,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         ("twin.jigsaws", "JigsawsError"),
         ("scenarios.schema", "ScenarioError"),
         ("monitors.model_io", "ModelError"),
+        ("monitors.data", "DataError"),
+        ("monitors.train", "TrainError"),
+        ("monitors.envelope", "EnvelopeError"),
+        ("monitors.detectors", "DetectorError"),
+        ("monitors.context", "ContextError"),
+        ("monitors.features", "FeatureError"),
     ):
         try:
             known.append(getattr(__import__(module, fromlist=[name]), name))
@@ -322,6 +328,100 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- train
+
+
+def _train_config(args: argparse.Namespace):
+    from monitors.train import TrainConfig
+
+    return TrainConfig(
+        classifier=args.classifier,
+        size=args.size,
+        model_rate_hz=args.model_rate,
+        window=args.window,
+        detector_groups=args.groups,
+        context_epochs=args.context_epochs,
+        detector_epochs=args.detector_epochs,
+        use_prior=not args.no_prior,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+
+
+def _load_data(args: argparse.Namespace):
+    from monitors.data import load_folder
+
+    labels = args.labels[0] if args.labels else None
+    labels_path = args.labels[1] if args.labels and len(args.labels) > 1 else None
+    recs = load_folder(args.data, labels, labels_path, progress=not args.quiet)
+    if not recs:
+        raise UserError(f"{args.data}: no recordings")
+    return recs
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train a monitor (every part) on a data folder and write a model folder."""
+    import json
+    import time
+
+    from monitors.model_io import fingerprint, save_bundle
+    from monitors.splits import validation_split
+    from monitors.train import train
+
+    t0 = time.perf_counter()
+    recs = _load_data(args)
+    fit, val = validation_split(recs, args.split)
+    print(f"training on {len(fit)} recordings, {len(val)} held out for thresholds ({args.split})")
+    bundle = train(fit, val, _train_config(args), setup=args.setup)
+    bundle.info["data"] = fingerprint(recs)
+    bundle.info["split"] = args.split
+    path = save_bundle(bundle, args.out, onnx=args.onnx)
+    elapsed = time.perf_counter() - t0
+    c = bundle.config
+    print(f"monitor: {bundle.monitor().describe()}")
+    rates = f"input {c.input_rate_hz:g} Hz, model {c.model_rate_hz:g} Hz"
+    print(f"  {rates}, gestures {', '.join(c.gestures)}")
+    for part, secs in bundle.info["timings"].items():
+        print(f"  {part.removesuffix('_s'):<11s} {secs:7.1f} s")
+    for setup, thr in bundle.thresholds.items():
+        shown = ", ".join(f"{g} {v:.2f}" for g, v in thr.items()) or "defaults"
+        print(f"  thresholds {setup}: {shown}")
+    print(f"wrote {path} in {elapsed:.0f} s")
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).write_text(json.dumps({"model": str(path), **bundle.info}, indent=1))
+    return 0
+
+
+def _add_data_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "data", metavar="DATA", help="a folder of MCAP logs, a campaign or a JIGSAWS task folder"
+    )
+    p.add_argument("--split", choices=("loso", "louo", "kfold"), default="kfold")
+    p.add_argument(
+        "--labels",
+        nargs="+",
+        metavar=("KIND", "PATH"),
+        help="JIGSAWS error labels: consensus [PATH] or dsn2020 PATH",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _add_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--classifier", choices=("tcn", "lstm"), default="tcn")
+    p.add_argument("--size", choices=("tiny", "small", "full"), default="full")
+    p.add_argument(
+        "--model-rate", type=float, help="model rate in Hz (default: 30 Hz data as is, else 20)"
+    )
+    p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
+    p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
+    p.add_argument("--context-epochs", type=int, default=60)
+    p.add_argument("--detector-epochs", type=int, default=15)
+    p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
+    p.add_argument("--seed", type=int, default=0)
+
+
 # ---------------------------------------------------------------- parser
 
 Command = Callable[[argparse.Namespace], int]
@@ -379,6 +479,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--json", metavar="PATH", help="write the totals as JSON")
+    p = add("train", cmd_train, "train a monitor on logs or a JIGSAWS folder")
+    _add_data_args(p)
+    _add_train_args(p)
+    p.add_argument("--out", required=True, metavar="MODELS", help="model folder to write")
+    p.add_argument("--setup", default="hybrid", help="default setup of the model")
+    p.add_argument("--onnx", action="store_true", help="also export ONNX models")
+    p.add_argument("--json", metavar="PATH", help="write the training summary as JSON")
     return parser
 
 

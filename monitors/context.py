@@ -1,0 +1,582 @@
+"""Causal gesture classifiers (the context estimator's learned part), in torch.
+
+Two strictly causal models behind one scikit-learn style estimator contract (configuration
+in the constructor, `fit(X_list, y_list)` on per-trial [N_i, F] arrays and per-trial gesture
+labels, "" frames ignored; `predict_proba(X) -> [N, C]`; learned state in `classes_`,
+`mean_`, `scale_`, `model_`, `history_`):
+
+- `LSTMGestureClassifier`: the baseline of Yasar & Alemzadeh (DSN 2020) — stacked LSTM
+  (512 -> 96), batch normalisation, dense 64 ReLU, softmax, one sample per step; Adam with
+  step decay, dropout, early stopping on held-out validation trials.
+- `TCNGestureClassifier`: a single-stage MS-TCN style network whose dilated convolutions are
+  padded on the left only, so output t sees inputs <= t; receptive field 1 + (k-1)(2^L - 1)
+  samples (2047 = 68 s at 30 Hz with the defaults).
+
+`model.stream()` gives a `.step(x_t) -> probs` object (recurrent state, or one ring buffer
+per TCN layer) that matches `predict_proba` to float precision; `export_onnx()` writes the
+same step as an ONNX graph with explicit state inputs/outputs, run by `OnnxStream`.
+`save(prefix)` writes `prefix.json` (configuration, classes) + `prefix.pt` (tensors only);
+`load_classifier(prefix)` reads them back with `torch.load(weights_only=True)`.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import json
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from monitors.markov import gesture_key
+
+
+class ContextError(ValueError):
+    """Bad input to a gesture classifier (feature count, non-finite values, labels) or a bad
+    model file; the message names the trial / sample / file."""
+
+
+# ---------------------------------------------------------------------------- networks
+class _LSTMNet(nn.Module):
+    """Stacked LSTM -> BatchNorm -> dense ReLU -> logits."""
+
+    def __init__(
+        self, n_in: int, hidden: Sequence[int], dense: int, n_out: int, dropout: float
+    ) -> None:
+        super().__init__()
+        sizes = [n_in, *hidden]
+        self.lstms = nn.ModuleList(
+            nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(hidden))
+        )
+        self.drop = nn.Dropout(dropout)
+        self.bn = nn.BatchNorm1d(hidden[-1])
+        self.dense = nn.Linear(hidden[-1], dense)
+        self.out = nn.Linear(dense, n_out)
+
+    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+        new = []
+        for i, lstm in enumerate(self.lstms):
+            x, s = lstm(x, None if state is None else state[i])
+            x = self.drop(x)
+            new.append(s)
+        return x, new
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        """Logits [M, C] from encodings [M, H]."""
+        return self.out(self.drop(F.relu(self.dense(self.bn(h)))))
+
+
+class _TCNNet(nn.Module):
+    """Input 1x1 conv, L residual layers (causal dilated conv, ReLU, 1x1, dropout), output."""
+
+    def __init__(
+        self, n_in: int, channels: int, layers: int, kernel: int, n_out: int, dropout: float
+    ) -> None:
+        super().__init__()
+        self.kernel = kernel
+        self.dilations = [2**i for i in range(layers)]
+        self.inp = nn.Conv1d(n_in, channels, 1)
+        self.dil = nn.ModuleList(
+            nn.Conv1d(channels, channels, kernel, dilation=d) for d in self.dilations
+        )
+        self.pw = nn.ModuleList(nn.Conv1d(channels, channels, 1) for _ in self.dilations)
+        self.drop = nn.Dropout(dropout)
+        self.out = nn.Linear(channels, n_out)
+
+    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+        z = self.inp(x.transpose(1, 2))
+        for d, conv, pw in zip(self.dilations, self.dil, self.pw, strict=True):
+            y = F.relu(conv(F.pad(z, ((self.kernel - 1) * d, 0))))  # left pad only: causal
+            z = z + self.drop(pw(y))
+        return z.transpose(1, 2), []
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        return self.out(h)
+
+
+# ---------------------------------------------------------------------------- one step
+class _LSTMStep(nn.Module):
+    """One tick: (x [1, F], h0, c0, h1, c1, ...) -> (probs [1, C], new states...)."""
+
+    def __init__(self, net: _LSTMNet, mean: np.ndarray, scale: np.ndarray) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("mean", torch.as_tensor(mean))
+        self.register_buffer("scale", torch.as_tensor(scale))
+
+    def initial_state(self) -> list[torch.Tensor]:
+        return [torch.zeros(1, 1, lstm.hidden_size) for lstm in self.net.lstms for _ in range(2)]
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        h = ((x - self.mean) / self.scale)[:, None, :]
+        new: list[torch.Tensor] = []
+        for i, lstm in enumerate(self.net.lstms):
+            h, (hn, cn) = lstm(h, (state[2 * i], state[2 * i + 1]))
+            new += [hn, cn]
+        return (torch.softmax(self.net.head(h[:, 0]), dim=-1), *new)
+
+
+class _TCNStep(nn.Module):
+    """One tick with one buffer per layer holding its last (k-1)*d inputs [1, C, (k-1)d]."""
+
+    def __init__(self, net: _TCNNet, mean: np.ndarray, scale: np.ndarray) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("mean", torch.as_tensor(mean))
+        self.register_buffer("scale", torch.as_tensor(scale))
+
+    def initial_state(self) -> list[torch.Tensor]:
+        c = self.net.inp.out_channels
+        return [torch.zeros(1, c, (self.net.kernel - 1) * d) for d in self.net.dilations]
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        net = self.net
+        z = net.inp(((x - self.mean) / self.scale)[:, :, None])  # [1, C, 1]
+        new: list[torch.Tensor] = []
+        for buf, d, conv, pw in zip(state, net.dilations, net.dil, net.pw, strict=True):
+            taps = torch.cat([buf[:, :, ::d], z], dim=2)  # inputs at t-(k-1)d, ..., t-d, t
+            y = F.relu(F.conv1d(taps, conv.weight, conv.bias))
+            new.append(torch.cat([buf[:, :, 1:], z], dim=2))
+            z = z + pw(y)
+        return (torch.softmax(net.head(z[:, :, 0]), dim=-1), *new)
+
+
+class TorchStream:
+    """Streaming inference in eager torch: `step(x_t [F]) -> probs [C]`; `reset()`."""
+
+    def __init__(self, step: nn.Module, n_features: int) -> None:
+        self._step = step.eval()
+        self.n_features = n_features
+        self.reset()
+
+    def reset(self) -> None:
+        self._state = self._step.initial_state()
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        x = _check_sample(x, self.n_features)
+        with torch.inference_mode():
+            out = self._step(torch.from_numpy(x)[None], *self._state)
+        self._state = list(out[1:])
+        return out[0][0].numpy().astype(np.float64)
+
+
+class OnnxStream:
+    """Streaming inference of an exported step graph with onnxruntime (1 thread default)."""
+
+    def __init__(self, path: str | Path, n_threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = n_threads
+        opts.inter_op_num_threads = 1
+        self._sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        ins = self._sess.get_inputs()
+        self._names = [i.name for i in ins]
+        self._shapes = [tuple(i.shape) for i in ins[1:]]
+        self.n_features = int(ins[0].shape[1])
+        self.reset()
+
+    def reset(self) -> None:
+        self._state = [np.zeros(s, dtype=np.float32) for s in self._shapes]
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        x = _check_sample(x, self.n_features)[None]
+        out = self._sess.run(None, dict(zip(self._names, [x, *self._state], strict=True)))
+        self._state = out[1:]
+        return out[0][0].astype(np.float64)
+
+
+def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32).reshape(-1)
+    if x.shape[0] != n_features:
+        raise ContextError(f"sample has {x.shape[0]} features, model expects {n_features}")
+    if not np.isfinite(x).all():
+        raise ContextError(f"non-finite feature(s) at index {np.flatnonzero(~np.isfinite(x))}")
+    return x
+
+
+# ---------------------------------------------------------------------------- estimator
+class _CausalGestureClassifier:
+    """Shared training loop, inference, streaming and persistence (subclasses build nets)."""
+
+    kind = ""
+
+    def __init__(
+        self,
+        *,
+        epochs: int = 60,
+        lr: float = 1e-3,
+        lr_step: int = 20,
+        lr_gamma: float = 0.5,
+        batch_size: int = 4,
+        dropout: float = 0.2,
+        weight_decay: float = 0.0,
+        patience: int = 15,
+        val_fraction: float = 0.15,
+        label_smoothing: float = 0.1,
+        smooth_weight: float = 0.0,
+        noise_std: float = 0.0,
+        time_warp: float = 0.0,
+        chunk: int = 0,
+        seed: int = 0,
+        verbose: bool = False,
+    ) -> None:
+        self.epochs = epochs
+        self.lr = lr
+        self.lr_step = lr_step
+        self.lr_gamma = lr_gamma
+        self.batch_size = batch_size
+        self.dropout = dropout
+        self.weight_decay = weight_decay
+        self.patience = patience
+        self.val_fraction = val_fraction
+        self.label_smoothing = label_smoothing
+        self.smooth_weight = smooth_weight
+        self.noise_std = noise_std
+        self.time_warp = time_warp
+        self.chunk = chunk
+        self.seed = seed
+        self.verbose = verbose
+
+    # -- configuration ------------------------------------------------------------
+    def get_params(self) -> dict[str, Any]:
+        names = [
+            p
+            for c in type(self).__mro__
+            if "__init__" in c.__dict__ and c is not object
+            for p in inspect.signature(c.__init__).parameters
+            if p not in ("self", "kwargs")
+        ]
+        return {n: getattr(self, n) for n in dict.fromkeys(names)}
+
+    def _build(self, n_in: int, n_out: int) -> nn.Module:
+        raise NotImplementedError
+
+    def _step_module(self) -> nn.Module:
+        raise NotImplementedError
+
+    # -- validation ---------------------------------------------------------------
+    def _check_X(self, X: np.ndarray, where: str) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float32)
+        if X.ndim != 2:
+            raise ContextError(f"{where}: features must be [N, F], got shape {X.shape}")
+        n = getattr(self, "n_features_in_", X.shape[1])
+        if X.shape[1] != n:
+            raise ContextError(f"{where}: {X.shape[1]} features, model expects {n}")
+        if not np.isfinite(X).all():
+            i, j = np.argwhere(~np.isfinite(X))[0]
+            raise ContextError(f"{where}: non-finite feature {j} at sample {i}")
+        return X
+
+    def _encode_labels(self, y: Sequence[str], n: int, where: str) -> np.ndarray:
+        y = np.asarray(y).astype(str)
+        if y.shape != (n,):
+            raise ContextError(f"{where}: {y.shape} labels for {n} samples")
+        idx = {g: i for i, g in enumerate(self.classes_)}
+        return np.array([idx.get(g, -1) for g in y], dtype=np.int64)
+
+    # -- training -----------------------------------------------------------------
+    def fit(
+        self,
+        X_list: Sequence[np.ndarray],
+        y_list: Sequence[Sequence[str]],
+        feature_names: Sequence[str] | None = None,
+        groups: Sequence[Any] | None = None,
+    ) -> _CausalGestureClassifier:
+        """Train on per-trial features and labels ("" = unlabelled, ignored in the loss).
+
+        `groups` (one id per array) keeps arrays of one recording together when the
+        validation trials are drawn (e.g. the phases of a subsampled trial).
+        """
+        if len(X_list) != len(y_list) or not len(X_list):
+            raise ContextError(f"{len(X_list)} feature arrays for {len(y_list)} label arrays")
+        for attr in ("n_features_in_",):
+            self.__dict__.pop(attr, None)
+        Xs = [self._check_X(X, f"trial {i}") for i, X in enumerate(X_list)]
+        self.n_features_in_ = Xs[0].shape[1]
+        Xs = [self._check_X(X, f"trial {i}") for i, X in enumerate(Xs)]
+        labels = {str(g) for y in y_list for g in np.asarray(y).astype(str)} - {""}
+        if len(labels) < 2:
+            raise ContextError(f"need at least 2 gesture classes, got {sorted(labels)}")
+        self.classes_ = np.array(sorted(labels, key=gesture_key))
+        ys = [
+            self._encode_labels(y, len(X), f"trial {i}")
+            for i, (X, y) in enumerate(zip(Xs, y_list, strict=True))
+        ]
+        self.feature_names_in_ = None if feature_names is None else list(feature_names)
+        allx = np.concatenate(Xs)
+        self.mean_ = allx.mean(axis=0).astype(np.float32)
+        self.scale_ = np.maximum(allx.std(axis=0), 1e-6).astype(np.float32)
+        Xs = [(X - self.mean_) / self.scale_ for X in Xs]
+        rng = np.random.default_rng(self.seed)
+        torch.manual_seed(self.seed)
+        val, train = self._split(len(Xs), groups, rng)
+        self.model_ = self._build(self.n_features_in_, len(self.classes_))
+        self._train(Xs, ys, train, val, rng)
+        return self
+
+    def _split(self, n: int, groups, rng: np.random.Generator):
+        """Validation / training array indices; whole groups (recordings) go to one side."""
+        g = np.arange(n) if groups is None else np.asarray(groups)
+        if len(g) != n:
+            raise ContextError(f"{len(g)} groups for {n} trials")
+        uniq = rng.permutation(np.unique(g))
+        n_val = int(round(self.val_fraction * len(uniq))) if len(uniq) >= 3 else 0
+        n_val = max(n_val, 1) if self.val_fraction > 0 and len(uniq) >= 3 else n_val
+        is_val = np.isin(g, uniq[:n_val])
+        return np.flatnonzero(is_val), np.flatnonzero(~is_val)
+
+    def _augment(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator):
+        if self.time_warp > 0 and len(x) > 2:
+            r = rng.uniform(1 - self.time_warp, 1 + self.time_warp)
+            m = max(2, int(round(len(x) * r)))
+            src = np.linspace(0, len(x) - 1, m)
+            lo = np.floor(src).astype(int)
+            hi = np.minimum(lo + 1, len(x) - 1)
+            w = (src - lo)[:, None].astype(np.float32)
+            x, y = x[lo] * (1 - w) + x[hi] * w, y[np.rint(src).astype(int)]
+        if self.noise_std > 0:
+            x = x + rng.normal(0, self.noise_std, x.shape).astype(np.float32)
+        return x, y
+
+    def _epoch_pieces(self, Xs, ys, train, rng: np.random.Generator) -> list:
+        """Augmented training trials in random order, cut into `chunk`-long pieces at a
+        random offset when `chunk` > 0 (more, smaller gradient steps for recurrent nets)."""
+        pieces = []
+        for i in rng.permutation(train):
+            x, y = self._augment(Xs[i], ys[i], rng)
+            if self.chunk <= 0 or len(x) <= self.chunk:
+                pieces.append((x, y))
+                continue
+            starts = range(int(rng.integers(0, self.chunk)) - self.chunk, len(x), self.chunk)
+            pieces += [
+                (x[max(a, 0) : a + self.chunk], y[max(a, 0) : a + self.chunk])
+                for a in starts
+                if a + self.chunk > 0
+            ]
+        order = rng.permutation(len(pieces))
+        return [pieces[k] for k in order]
+
+    def _batch_loss(self, xs: list[np.ndarray], ys: list[np.ndarray]) -> torch.Tensor:
+        n = max(len(x) for x in xs)
+        xb = torch.zeros(len(xs), n, self.n_features_in_)
+        yb = torch.full((len(xs), n), -1, dtype=torch.long)
+        valid = torch.zeros(len(xs), n, dtype=torch.bool)
+        for i, (x, y) in enumerate(zip(xs, ys, strict=True)):
+            xb[i, : len(x)] = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            yb[i, : len(y)] = torch.from_numpy(y)
+            valid[i, : len(x)] = True
+        h, _ = self.model_.encode(xb)
+        logits = torch.zeros(len(xs), n, len(self.classes_))
+        logits[valid] = self.model_.head(h[valid])  # padding never enters BatchNorm
+        lab = yb >= 0
+        if lab.any():
+            loss = F.cross_entropy(logits[lab], yb[lab], label_smoothing=self.label_smoothing)
+        else:  # a piece without labelled frames: only the smoothing term
+            loss = logits[valid].sum() * 0.0
+        if self.smooth_weight > 0:
+            # MS-TCN smoothing loss: truncated squared change of log-probabilities.
+            lp = F.log_softmax(logits, dim=-1)
+            d = (lp[:, 1:] - lp[:, :-1].detach()).pow(2).clamp(max=16.0)
+            both = valid[:, 1:] & valid[:, :-1]
+            loss = loss + self.smooth_weight * d[both].mean()
+        return loss
+
+    def _train(self, Xs, ys, train, val, rng: np.random.Generator) -> None:
+        opt = torch.optim.Adam(self.model_.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        sched = torch.optim.lr_scheduler.StepLR(opt, self.lr_step, self.lr_gamma)
+        self.history_: list[dict[str, float]] = []
+        best, best_state, since = -1.0, None, 0
+        t0 = time.perf_counter()
+        for epoch in range(self.epochs):
+            self.model_.train()
+            losses = []
+            pairs = self._epoch_pieces(Xs, ys, train, rng)
+            for b in range(0, len(pairs), self.batch_size):
+                batch = pairs[b : b + self.batch_size]
+                loss = self._batch_loss([p[0] for p in batch], [p[1] for p in batch])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                losses.append(loss.item())
+            sched.step()
+            rec = {"epoch": epoch, "loss": float(np.mean(losses)), "lr": opt.param_groups[0]["lr"]}
+            if len(val):
+                rec["val_acc"] = self._accuracy([Xs[i] for i in val], [ys[i] for i in val])
+                if rec["val_acc"] > best:
+                    best, best_state, since = (
+                        rec["val_acc"],
+                        copy.deepcopy(self.model_.state_dict()),
+                        0,
+                    )
+                else:
+                    since += 1
+            rec["time_s"] = time.perf_counter() - t0
+            self.history_.append(rec)
+            if self.verbose:
+                print(rec, flush=True)
+            if len(val) and since > self.patience:
+                break
+        if best_state is not None:
+            self.model_.load_state_dict(best_state)
+        self.model_.eval()
+
+    def _accuracy(self, Xs, ys) -> float:
+        hit = tot = 0
+        for x, y in zip(Xs, ys, strict=True):
+            p = self._proba_normalised(x).argmax(axis=1)
+            hit += int((p[y >= 0] == y[y >= 0]).sum())
+            tot += int((y >= 0).sum())
+        return hit / max(tot, 1)
+
+    # -- inference ----------------------------------------------------------------
+    def _proba_normalised(self, x: np.ndarray) -> np.ndarray:
+        self.model_.eval()
+        with torch.inference_mode():
+            h, _ = self.model_.encode(torch.from_numpy(np.ascontiguousarray(x))[None])
+            return torch.softmax(self.model_.head(h[0]), dim=-1).numpy().astype(np.float64)
+
+    def _fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise ContextError(f"{type(self).__name__} is not fitted")
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Causal per-frame class probabilities [N, C] (columns follow `classes_`)."""
+        self._fitted()
+        X = self._check_X(X, "predict_proba")
+        return self._proba_normalised((X - self.mean_) / self.scale_)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Most probable gesture per frame [N] (str)."""
+        return self.classes_[self.predict_proba(X).argmax(axis=1)]
+
+    def stream(self) -> TorchStream:
+        """Streaming form of `predict_proba` (same numbers, one sample per `step`)."""
+        self._fitted()
+        return TorchStream(self._step_module(), self.n_features_in_)
+
+    def export_onnx(self, path: str | Path) -> Path:
+        """Write the streaming step as ONNX (inputs x, state...; outputs probs, state...)."""
+        self._fitted()
+        step = self._step_module().eval()
+        state = step.initial_state()
+        names = [f"s{i}" for i in range(len(state))]
+        path = Path(path)
+        with warnings.catch_warnings():  # the legacy exporter's deprecation/tracer notes
+            warnings.simplefilter("ignore")
+            self._export(step, state, names, path)
+        return path
+
+    def _export(self, step: nn.Module, state: list, names: list[str], path: Path) -> None:
+        torch.onnx.export(
+            step,
+            (torch.zeros(1, self.n_features_in_), *state),
+            str(path),
+            input_names=["x", *names],
+            output_names=["probs", *[n + "_out" for n in names]],
+            opset_version=17,
+            dynamo=False,  # the torch.export-based exporter needs onnxscript (not installed)
+        )
+
+    # -- persistence --------------------------------------------------------------
+    def save(self, prefix: str | Path) -> tuple[Path, Path]:
+        """Write `prefix.json` (kind, parameters, classes, features) and `prefix.pt`."""
+        self._fitted()
+        prefix = Path(prefix)
+        cfg = {
+            "kind": self.kind,
+            "params": self.get_params(),
+            "classes": [str(c) for c in self.classes_],
+            "n_features": int(self.n_features_in_),
+            "feature_names": self.feature_names_in_,
+            "history": self.history_,
+        }
+        state = dict(self.model_.state_dict())
+        state["mean_"] = torch.from_numpy(self.mean_)
+        state["scale_"] = torch.from_numpy(self.scale_)
+        jp, pp = prefix.with_suffix(".json"), prefix.with_suffix(".pt")
+        jp.write_text(json.dumps(cfg, indent=1))
+        torch.save(state, pp)
+        return jp, pp
+
+
+class LSTMGestureClassifier(_CausalGestureClassifier):
+    """The DSN 2020 baseline: stacked LSTM `hidden` -> BatchNorm -> dense `dense` ReLU."""
+
+    kind = "lstm"
+
+    def __init__(self, hidden: Sequence[int] = (512, 96), dense: int = 64, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.dense = dense
+
+    def _build(self, n_in: int, n_out: int) -> nn.Module:
+        return _LSTMNet(n_in, self.hidden, self.dense, n_out, self.dropout)
+
+    def _step_module(self) -> nn.Module:
+        return _LSTMStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
+
+
+class TCNGestureClassifier(_CausalGestureClassifier):
+    """Single-stage causal dilated TCN: `layers` layers of `channels`, kernel `kernel`."""
+
+    kind = "tcn"
+
+    def __init__(
+        self, channels: int = 64, layers: int = 10, kernel: int = 3, **kwargs: Any
+    ) -> None:
+        super().__init__(**kwargs)
+        self.channels = channels
+        self.layers = layers
+        self.kernel = kernel
+
+    @property
+    def receptive_field(self) -> int:
+        """Samples that output t depends on (t itself included)."""
+        return 1 + (self.kernel - 1) * (2**self.layers - 1)
+
+    def _build(self, n_in: int, n_out: int) -> nn.Module:
+        return _TCNNet(n_in, self.channels, self.layers, self.kernel, n_out, self.dropout)
+
+    def _step_module(self) -> nn.Module:
+        return _TCNStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
+
+
+KINDS: dict[str, type[_CausalGestureClassifier]] = {
+    "lstm": LSTMGestureClassifier,
+    "tcn": TCNGestureClassifier,
+}
+
+
+def load_classifier(prefix: str | Path) -> _CausalGestureClassifier:
+    """Read a classifier written by `save(prefix)` (no unpickling: weights_only=True)."""
+    prefix = Path(prefix)
+    jp, pp = prefix.with_suffix(".json"), prefix.with_suffix(".pt")
+    try:
+        cfg = json.loads(jp.read_text())
+        cls = KINDS[cfg["kind"]]
+        model = cls(**cfg["params"])
+        model.classes_ = np.array(cfg["classes"])
+        model.n_features_in_ = int(cfg["n_features"])
+        model.feature_names_in_ = cfg.get("feature_names")
+        model.history_ = cfg.get("history", [])
+        state = torch.load(pp, weights_only=True)
+        model.mean_ = state.pop("mean_").numpy()
+        model.scale_ = state.pop("scale_").numpy()
+        model.model_ = model._build(model.n_features_in_, len(model.classes_))
+        model.model_.load_state_dict(state)
+    except FileNotFoundError as exc:
+        raise ContextError(f"gesture model file missing: {exc.filename}") from None
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ContextError(
+            f"gesture model {prefix}: unreadable ({type(exc).__name__}: {exc})"
+        ) from None
+    model.model_.eval()
+    return model

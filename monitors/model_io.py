@@ -1,0 +1,134 @@
+"""Model folders: `monitor.json` plus weight files, written and read without unpickling.
+
+Layout of a model folder:
+- `monitor.json`: format and version, the MonitorConfig (robots, arms, rates, features,
+  detector groups, gesture set), the Markov prior, the envelope's bounds, the thresholds per
+  setup, training information and a fingerprint of the training data;
+- `classifier.json` + `classifier.pt`: the gesture classifier;
+- `detectors.json/.pt` and `non_context.json/.pt`: the error detectors (when the training
+  data had errors); optional `*.onnx` files for onnxruntime inference.
+Every `.pt` is read with `torch.load(weights_only=True)`. A folder that is missing, damaged,
+or made for other robots, features or gestures gives a `ModelError` with one clear message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from monitors.context import ContextError, load_classifier
+from monitors.data import Recording
+from monitors.detectors import DetectorError, ErrorDetectors
+from monitors.envelope import Envelope, EnvelopeError
+from monitors.markov import MarkovError, MarkovPrior
+from monitors.monitor import MonitorConfig
+from monitors.train import MonitorBundle
+
+FORMAT = "surgical-twin monitor"
+VERSION = 1
+
+
+class ModelError(ValueError):
+    """A model folder that cannot be used (missing, damaged, or mismatched with the data)."""
+
+
+def fingerprint(recs: Sequence[Recording]) -> dict:
+    """What the model was trained on: counts and a hash of the recording names."""
+    names = sorted(r.name for r in recs)
+    digest = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]
+    return {
+        "n_recordings": len(recs),
+        "names_sha256": digest,
+        "n_samples": int(sum(len(r.t) for r in recs)),
+    }
+
+
+def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -> Path:
+    """Write a model folder; returns the path of monitor.json."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    bundle.classifier.save(folder / "classifier")
+    parts = {}
+    for name, det in (("detectors", bundle.detectors), ("non_context", bundle.non_context)):
+        if det is not None:
+            det.save(folder, name)
+            if onnx:
+                det.export_onnx(folder, name)
+            parts[name] = name
+    if onnx:
+        bundle.classifier.export_onnx(folder / "classifier.onnx")
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": bundle.config.to_dict(),
+        "prior": bundle.prior.to_dict() if bundle.prior is not None else None,
+        "envelope": bundle.envelope.to_dict() if bundle.envelope is not None else None,
+        "thresholds": bundle.thresholds,
+        "parts": parts,
+        "info": bundle.info,
+    }
+    path = folder / "monitor.json"
+    path.write_text(json.dumps(doc, indent=1))
+    return path
+
+
+def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
+    """Read a model folder written by `save_bundle`."""
+    folder = Path(folder)
+    path = folder / "monitor.json"
+    if not path.is_file():
+        raise ModelError(f"{folder}: not a model folder (no monitor.json)")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"{path}: not valid JSON ({exc})") from None
+    if doc.get("format") != FORMAT or doc.get("version") != VERSION:
+        raise ModelError(
+            f"{path}: format {doc.get('format')!r} version {doc.get('version')!r}, "
+            f"expected {FORMAT!r} version {VERSION}"
+        )
+    try:
+        config = MonitorConfig(**doc["config"])
+        prior = MarkovPrior.from_dict(doc["prior"]) if doc.get("prior") else None
+        envelope = Envelope.from_dict(doc["envelope"]) if doc.get("envelope") else None
+        classifier = load_classifier(folder / "classifier")
+        parts = doc.get("parts", {})
+        det = ErrorDetectors.load(folder, "detectors", backend) if "detectors" in parts else None
+        nc = ErrorDetectors.load(folder, "non_context", backend) if "non_context" in parts else None
+    except (KeyError, TypeError) as exc:
+        raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
+    except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:
+        raise ModelError(f"{folder}: {exc}") from None
+    return MonitorBundle(
+        config, envelope, classifier, prior, det, nc, doc.get("thresholds", {}), doc.get("info", {})
+    )
+
+
+def check_compatible(config: MonitorConfig, rec: Recording, model: str = "model") -> None:
+    """ModelError when a recording does not fit the model: robots, arms, features, gestures."""
+    if config.robots and rec.traj is not None and rec.robots != config.robots:
+        raise ModelError(
+            f"{model} was trained for robots {config.robots}, log {rec.name!r} has {rec.robots}"
+        )
+    missing = set(config.arms) - set(rec.kin.arms)
+    if missing:
+        raise ModelError(f"{model} needs arm(s) {sorted(missing)}; log {rec.name!r} lacks them")
+    needs_joints = "J" in config.detector_groups or config.features.get("joints", 0)
+    if needs_joints and rec.traj is None:
+        raise ModelError(f"{model} uses joint features; log {rec.name!r} has no joint stream")
+    rate = rec.rate_hz
+    if not 0.5 <= rate / config.input_rate_hz <= 2.0:
+        raise ModelError(
+            f"{model} was trained at {config.input_rate_hz:g} Hz input; "
+            f"log {rec.name!r} is at {rate:g} Hz"
+        )
+    unknown = sorted(set(np.unique(rec.gesture)) - set(config.gestures) - {""})
+    if unknown and config.gestures:
+        raise ModelError(
+            f"log {rec.name!r} has gestures {unknown} that {model} does not know "
+            f"(it knows {', '.join(config.gestures)})"
+        )

@@ -1,0 +1,251 @@
+"""Training a monitor: every learned part from a list of Recordings, in one readable pass.
+
+1. the twin's kinematics of each recording, sampled at the model rate (ticks);
+2. the gesture classifier (context) on the context features and the true gestures;
+3. the Markov prior on the training transcriptions;
+4. the gesture-specific detectors and the non-context detector on the detector features,
+   the erroneous flags and the true gestures;
+5. the envelope's learned bounds on the fault-free, error-free samples;
+6. per-setup, per-gesture alarm thresholds on held-out validation recordings.
+
+The result is a `MonitorBundle`: all parts, from which a Monitor of any setup is made
+(`bundle.monitor(setup)`), so one training serves every setup of an evaluation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from monitors.context import LSTMGestureClassifier, TCNGestureClassifier
+from monitors.data import Recording, iter_progress
+from monitors.detectors import ErrorDetectors, select_features
+from monitors.envelope import Envelope
+from monitors.features import FeatureConfig, features
+from monitors.fusion import SETUPS, Fusion, choose_thresholds
+from monitors.markov import MarkovPrior, gesture_key
+from monitors.monitor import Monitor, MonitorConfig, tick_mask
+
+SIZES = {  # classifier and detector sizes by name: tests use "tiny", evaluations "full"
+    "tiny": {"lstm": (16, 8), "dense": 8, "tcn": (8, 4), "conv": (8, 4), "det_dense": (8, 4)},
+    "small": {
+        "lstm": (64, 32),
+        "dense": 32,
+        "tcn": (32, 8),
+        "conv": (64, 32),
+        "det_dense": (16, 8),
+    },
+    "full": {
+        "lstm": (512, 96),
+        "dense": 64,
+        "tcn": (64, 10),
+        "conv": (256, 128),
+        "det_dense": (32, 16),
+    },
+}
+
+
+class TrainError(ValueError):
+    """Training data the monitor cannot learn from."""
+
+
+@dataclass
+class TrainConfig:
+    """How to train. Defaults follow the method (DSN 2020) where it says, else documented."""
+
+    classifier: str = "tcn"  # "tcn" (ours) or "lstm" (the method's baseline)
+    size: str = "full"
+    model_rate_hz: float | None = None  # None: the input rate up to 30 Hz, else 20 Hz
+    window: int | None = None  # detector window; None: 5 at <= 30 Hz (JIGSAWS), else 10
+    detector_groups: str = "CRGV"
+    context_epochs: int = 60
+    detector_epochs: int = 15
+    use_prior: bool = True
+    threshold_mode: str = "f1"
+    seed: int = 0
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class MonitorBundle:
+    """Every trained part of a monitor, and the thresholds per setup."""
+
+    config: MonitorConfig
+    envelope: Envelope | None
+    classifier: Any
+    prior: MarkovPrior | None
+    detectors: ErrorDetectors | None
+    non_context: ErrorDetectors | None
+    thresholds: dict[str, dict[str, float]] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def monitor(self, setup: str | None = None) -> Monitor:
+        """A Monitor of one setup sharing these parts (each Monitor has its own stream state)."""
+        setup = setup or self.config.setup
+        if setup not in SETUPS:
+            raise ValueError(f"unknown setup {setup!r} (one of {', '.join(SETUPS)})")
+        cfg = MonitorConfig(**{**self.config.to_dict(), "setup": setup})
+        det = self.non_context if setup == "non-context" else self.detectors
+        fusion = Fusion(setup, self.thresholds.get(setup, {}))
+        return Monitor(cfg, self.envelope, self.classifier, self.prior, det, fusion)
+
+
+def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, int]:
+    rate = float(np.median([r.rate_hz for r in recs]))
+    model = cfg.model_rate_hz or (rate if rate <= 30.5 else 20.0)
+    window = cfg.window or (5 if rate <= 30.5 else 10)
+    return rate, float(model), int(window)
+
+
+def _classifier(cfg: TrainConfig, model_rate: float):
+    s = SIZES[cfg.size]
+    common = {"epochs": cfg.context_epochs, "seed": cfg.seed, "verbose": False}
+    if cfg.classifier == "lstm":
+        return LSTMGestureClassifier(hidden=s["lstm"], dense=s["dense"], **common)
+    if cfg.classifier == "tcn":
+        channels, layers = s["tcn"]
+        return TCNGestureClassifier(channels=channels, layers=layers, **common)
+    raise TrainError(f"unknown classifier {cfg.classifier!r} (tcn or lstm)")
+
+
+def _detectors(cfg: TrainConfig, window: int, context: bool) -> ErrorDetectors:
+    s = SIZES[cfg.size]
+    return ErrorDetectors(
+        window=window,
+        conv=s["conv"],
+        dense=s["det_dense"],
+        context=context,
+        epochs=cfg.detector_epochs,
+        seed=cfg.seed,
+    )
+
+
+@dataclass
+class _Ticked:
+    """One recording at the model rate: features and labels at its ticks."""
+
+    x_context: np.ndarray
+    x_detect: np.ndarray
+    gesture: np.ndarray
+    erroneous: np.ndarray
+
+
+def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked:
+    tick = tick_mask(rec.t, mcfg.model_rate_hz)
+    joints = {a: rec.traj.arms[a].q for a in rec.traj.arms} if rec.traj and fcfg.joints else None
+    xc = features(rec.kin, fcfg, joints)[tick]
+    xd = select_features(rec.kin, mcfg.detector_groups, mcfg.arms, rec.traj)[tick]
+    return _Ticked(xc, xd, rec.gesture[tick], rec.erroneous[tick])
+
+
+def train(
+    recs: Sequence[Recording],
+    val: Sequence[Recording],
+    cfg: TrainConfig | None = None,
+    setup: str = "hybrid",
+) -> MonitorBundle:
+    """Train every part on `recs`; choose thresholds on `val` (held-out recordings)."""
+    cfg = cfg or TrainConfig()
+    if not recs:
+        raise TrainError("no training recordings")
+    if not any(r.gesture.any() for r in recs):
+        raise TrainError("the training recordings have no gesture labels")
+    timings: dict[str, float] = {}
+    rate, model_rate, window = _rates(recs, cfg)
+    robots = recs[0].robots
+    gestures = sorted({g for r in recs for g in np.unique(r.gesture) if g}, key=gesture_key)
+    fcfg = FeatureConfig(arms=tuple(sorted(recs[0].kin.arms)))
+    mcfg = MonitorConfig(
+        setup=setup,
+        robots=robots,
+        arms=fcfg.arms,
+        input_rate_hz=rate,
+        model_rate_hz=model_rate,
+        features=fcfg.to_dict(),
+        detector_groups=cfg.detector_groups,
+        gestures=tuple(gestures),
+        use_prior=cfg.use_prior,
+    )
+    t0 = time.perf_counter()
+    ticked = [_ticked(r, mcfg, fcfg) for r in iter_progress(recs, "features", cfg.progress)]
+    timings["features_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    classifier = _classifier(cfg, model_rate)
+    classifier.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
+    prior = MarkovPrior().fit([k.gesture for k in ticked], model_rate, classifier.classes_)
+    timings["context_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    detectors, non_context = _fit_detectors(ticked, cfg, window)
+    timings["detectors_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    envelope = _fit_envelope(recs, mcfg, rate)
+    timings["envelope_s"] = time.perf_counter() - t0
+
+    bundle = MonitorBundle(mcfg, envelope, classifier, prior, detectors, non_context)
+    t0 = time.perf_counter()
+    bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
+    timings["thresholds_s"] = time.perf_counter() - t0
+    bundle.info = {
+        "n_train": len(recs),
+        "n_val": len(val),
+        "train_names": [r.name for r in recs],
+        "timings": timings,
+        "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
+    }
+    return bundle
+
+
+def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int):
+    if not any(k.erroneous.any() for k in ticked):
+        return None, None  # no erroneous examples: learned detectors would always say safe
+    X = [k.x_detect for k in ticked]
+    y = [k.erroneous for k in ticked]
+    g = [k.gesture for k in ticked]
+    det = _detectors(cfg, window, context=True).fit(X, y, g)
+    nc = _detectors(cfg, window, context=False).fit(X, y, g)
+    return det, nc
+
+
+def _fit_envelope(recs: Sequence[Recording], mcfg: MonitorConfig, rate: float) -> Envelope:
+    robots = mcfg.robots or {a: "dvrk_psm" for a in mcfg.arms}  # JIGSAWS: PSM arms
+    env = Envelope(robots, rate)
+    clean = [r for r in recs if not r.faulty] or list(recs)
+    env.fit(
+        [r.kin for r in clean],
+        gestures=[r.gesture for r in clean],
+        exclude=[r.erroneous for r in clean],
+    )
+    return env
+
+
+def choose_setup_thresholds(
+    bundle: MonitorBundle, val: Sequence[Recording], mode: str = "f1"
+) -> dict[str, dict[str, float]]:
+    """Per-setup, per-gesture thresholds on p_unsafe that maximise F1 on `val` (at ticks).
+
+    The non-context baseline gets one threshold for all gestures (key "*"), as it has one
+    detector for all gestures."""
+    out: dict[str, dict[str, float]] = {}
+    if bundle.detectors is None:
+        return out
+    for setup in ("learned", "non-context", "perfect-boundaries"):
+        m = bundle.monitor(setup)
+        ps, ys, gs = [], [], []
+        for rec in val:
+            run = m.run(rec)
+            ps.append(run.p_unsafe[run.tick])
+            ys.append(rec.erroneous[run.tick])
+            g = run.gesture[run.tick]
+            gs.append(np.full(len(g), "*") if setup == "non-context" else g)
+        thr = choose_thresholds(np.concatenate(ps), np.concatenate(ys), np.concatenate(gs), mode)
+        out[setup] = thr
+    out["hybrid"] = out["learned"]
+    return out

@@ -1,0 +1,77 @@
+"""A meshcat server that listens on the loopback interface only.
+
+meshcat 0.3.2's `ZMQWebSocketBridge` binds its ZeroMQ socket to 127.0.0.1 but starts its
+tornado web server with `app.listen(port)`, i.e. on every interface. Here the bridge's app is
+made to listen on 127.0.0.1 before the bridge starts, in a child process of its own (so the
+view never shares an event loop or a core's time slice with the monitor).
+
+`start_server()` runs `python -m viz.meshcat_server` and returns the process with its zmq and
+web URLs; the child prints them as meshcat's own server does.
+"""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+from dataclasses import dataclass
+
+LOOPBACK = "127.0.0.1"
+
+
+@dataclass
+class MeshcatServer:
+    """A running loopback meshcat server (child process)."""
+
+    process: subprocess.Popen
+    zmq_url: str
+    web_url: str
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+
+
+def start_server(timeout: float = 20.0) -> MeshcatServer:
+    """Start the loopback meshcat server and wait for its URLs."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "viz.meshcat_server"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    urls: dict[str, str] = {}
+    while len(urls) < 2:
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError("meshcat server exited before printing its URLs")
+        key, _, value = line.strip().partition("=")
+        if key in ("zmq_url", "web_url"):
+            urls[key] = value
+    return MeshcatServer(proc, urls["zmq_url"], urls["web_url"])
+
+
+def _serve() -> None:
+    from meshcat.servers.zmqserver import ZMQWebSocketBridge
+
+    class LoopbackBridge(ZMQWebSocketBridge):
+        def make_app(self):
+            app = super().make_app()
+            app.listen = functools.partial(app.listen, address=LOOPBACK)  # the fix
+            return app
+
+    bridge = LoopbackBridge(host=LOOPBACK)
+    print(f"zmq_url={bridge.zmq_url}", flush=True)
+    print(f"web_url={bridge.web_url}", flush=True)
+    try:
+        bridge.run()
+    except KeyboardInterrupt:
+        pass
+
+
+if __name__ == "__main__":
+    _serve()
