@@ -97,9 +97,12 @@ def choose_thresholds(
 
 
 def _best_threshold(p, y, mode, target_tpr, default) -> float:
-    cands = np.unique(p[p > 0])  # a threshold of 0 would alarm on every sample
-    if not len(cands):
+    scores = np.unique(p[p > 0])  # a threshold of 0 would alarm on every sample
+    if not len(scores):
         return default
+    # midpoints between neighbouring scores: a threshold equal to a validation score would
+    # make that sample's alarm hang on the last bits of its floating-point value
+    cands = np.concatenate([[scores[0] / 2], (scores[1:] + scores[:-1]) / 2])
     if len(cands) > 200:
         cands = np.unique(np.quantile(p, np.linspace(0, 1, 201)))
     best, best_val = default, -1.0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -103,6 +104,10 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
     except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:
         raise ModelError(f"{folder}: {exc}") from None
+    except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as exc:
+        # torch.load(weights_only=True) on a damaged or foreign .pt file
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
     return MonitorBundle(
         config, envelope, classifier, prior, det, nc, doc.get("thresholds", {}), doc.get("info", {})
     )

@@ -65,8 +65,9 @@ def test_choose_thresholds_maximises_f1_or_reaches_tpr():
     y = np.array([0, 0, 0, 1, 1, 1, 0, 0], bool)
     g = np.array(["G5"] * 6 + ["G2"] * 2)
     thr = choose_thresholds(p, y, g)
-    assert thr == {"G5": pytest.approx(0.6)}  # G2 has no errors: default kept
+    # candidates are midpoints of neighbouring scores: 0.05 0.15 0.25 0.45 0.65 0.8
+    assert thr == {"G5": pytest.approx(0.45)}  # G2 has no errors: default kept
     thr = choose_thresholds(p, y, g, mode="tpr", target_tpr=0.6)
-    assert thr["G5"] == pytest.approx(0.7)  # 2 of 3 erroneous samples reach 0.7
+    assert thr["G5"] == pytest.approx(0.65)  # 2 of 3 erroneous samples reach 0.65
     with pytest.raises(ValueError, match="unknown setup"):
         Fusion("magic")

@@ -1,0 +1,155 @@
+"""The whole monitor: streaming equals batch, a grasper fault trips the right rule in the
+right gesture, model folders round-trip and bad ones fail clearly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from monitors.data import from_trajectory
+from monitors.model_io import ModelError, check_compatible, load_bundle, save_bundle
+from monitors.monitor import Monitor, Sample, tick_mask
+from monitors.train import TrainConfig, train
+from scenarios.block_transfer import demo_rng, simulate_demo
+from scenarios.consequence import label
+from scenarios.faults import inject
+from scenarios.schema import parse_scenario
+
+RATE = 100.0
+GRASPER_FAULT = {
+    "id": "grasper_g5",
+    "faults": [
+        {
+            "id": "grasper",
+            "target": "grasper_angle",
+            "arm": "transfer",
+            "window": {"at": "G5", "offset_ms": 200, "duration_ms": 2000},
+            "value": {"ramp": [1.2, 1.3], "theta": 0.001},
+        }
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def recordings():
+    scn = parse_scenario(GRASPER_FAULT, "test")
+    recs = []
+    for s, k in ((1, 1), (2, 1), (1, 2), (2, 2)):
+        demo = simulate_demo("raven2", s, k, demo_rng(0, s, k), rate_hz=RATE, duration_s=12, seed=0)
+        recs.append(from_trajectory(label(demo), f"S{s}_T{k}"))
+        faulty = label(inject(demo, scn, np.random.default_rng(k)))
+        recs.append(from_trajectory(faulty, f"S{s}_T{k}_fault"))
+    return recs
+
+
+@pytest.fixture(scope="module")
+def bundle(recordings):
+    cfg = TrainConfig(size="tiny", context_epochs=3, detector_epochs=2, progress=False)
+    return train(recordings[:6], recordings[6:], cfg)
+
+
+def stream(monitor: Monitor, rec) -> list:
+    monitor.reset()
+    tr = rec.traj
+    return [
+        monitor.step(
+            Sample(
+                rec.t[i],
+                {a: tr.arms[a].q[i] for a in tr.arms},
+                {a: tr.arms[a].jaw[i] for a in tr.arms},
+                gesture_truth=str(rec.gesture[i]),
+            )
+        )
+        for i in range(len(rec.t))
+    ]
+
+
+def test_tick_mask_follows_the_model_clock():
+    t = np.arange(0, 0.1, 0.001)
+    assert np.flatnonzero(tick_mask(t, 50.0)).tolist() == [0, 20, 40, 60, 80]
+    jittered = np.array([0.0, 0.009, 0.0201, 0.031, 0.039, 0.041])
+    assert tick_mask(jittered, 50.0).tolist() == [True, False, True, False, False, True]
+
+
+@pytest.mark.parametrize(
+    "setup", ["hybrid", "envelope", "learned", "non-context", "perfect-boundaries"]
+)
+def test_streaming_equals_batch(bundle, recordings, setup):
+    monitor = bundle.monitor(setup)
+    rec = recordings[7]
+    run = monitor.run(rec)
+    outs = stream(monitor, rec)
+    assert [o.tick for o in outs] == run.tick.tolist()
+    assert [o.gesture for o in outs] == run.gesture.tolist()
+    np.testing.assert_allclose([o.p_unsafe for o in outs], run.p_unsafe, atol=1e-5)
+    assert [o.alarm for o in outs] == run.alarm.tolist()
+    streamed = [a.to_dict() for o in outs for a in o.new_alarms]
+    assert [(a["start"], a["source"], a["gesture"]) for a in streamed] == [
+        (a.start, a.source, a.gesture) for a in run.alarms
+    ]
+
+
+def test_grasper_fault_trips_the_grasper_rule_in_the_carrying_gesture(bundle, recordings):
+    monitor = bundle.monitor("perfect-boundaries")
+    faulty, clean = recordings[7], recordings[6]
+    arm = faulty.meta["transfer_arm"]
+    outs = stream(monitor, faulty)
+    hits = [
+        (o.t, o.gesture)
+        for o in outs
+        for v in o.violations
+        if v.rule == "gesture_grasper" and v.arm == arm
+    ]
+    assert hits, "the grasper fault did not trip gesture_grasper"
+    fault_start = faulty.t[np.flatnonzero(faulty.traj.fault != "")[0]]
+    assert hits[0][1] == "G5" and hits[0][0] >= fault_start
+    onset = np.nanmin(faulty.error_onset)
+    assert hits[0][0] < onset, "the rule should fire before the block drops"
+    clean_hits = [v for o in stream(monitor, clean) for v in o.violations]
+    assert not [v for v in clean_hits if v.rule == "gesture_grasper"]
+
+
+def test_model_folder_round_trip(bundle, recordings, tmp_path):
+    save_bundle(bundle, tmp_path / "m")
+    loaded = load_bundle(tmp_path / "m")
+    a, b = bundle.monitor("hybrid").run(recordings[7]), loaded.monitor("hybrid").run(recordings[7])
+    np.testing.assert_array_equal(a.gesture, b.gesture)
+    np.testing.assert_allclose(a.p_unsafe, b.p_unsafe, atol=1e-6)
+    np.testing.assert_array_equal(a.alarm, b.alarm)
+    assert Monitor.load(tmp_path / "m", "envelope").config.setup == "envelope"
+
+
+def test_bad_model_folders_fail_clearly(bundle, recordings, tmp_path):
+    with pytest.raises(ModelError, match="not a model folder"):
+        load_bundle(tmp_path)
+    folder = tmp_path / "m"
+    save_bundle(bundle, folder)
+    doc = json.loads((folder / "monitor.json").read_text())
+    (folder / "monitor.json").write_text(json.dumps({**doc, "version": 99}))
+    with pytest.raises(ModelError, match="version 99"):
+        load_bundle(folder)
+    (folder / "monitor.json").write_text("{broken")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        load_bundle(folder)
+    (folder / "monitor.json").write_text(json.dumps(doc))
+    (folder / "classifier.pt").write_bytes(b"not a tensor file")
+    with pytest.raises(ModelError, match="damaged"):
+        load_bundle(folder)
+
+
+def test_mismatched_data_is_refused(bundle, recordings):
+    rec = recordings[0]
+    check_compatible(bundle.config, rec)
+    psm = type(bundle.config)(
+        **{**bundle.config.to_dict(), "robots": {"left": "dvrk_psm", "right": "dvrk_psm"}}
+    )
+    with pytest.raises(ModelError, match="trained for robots"):
+        check_compatible(psm, rec)
+    fast = type(bundle.config)(**{**bundle.config.to_dict(), "input_rate_hz": 1000.0})
+    with pytest.raises(ModelError, match="1000 Hz input"):
+        check_compatible(fast, rec)
+    few = type(bundle.config)(**{**bundle.config.to_dict(), "gestures": ("G2",)})
+    with pytest.raises(ModelError, match="does not know"):
+        check_compatible(few, rec)
