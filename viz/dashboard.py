@@ -61,8 +61,22 @@ class DashboardState:
 
     def __init__(self, meta: dict | None = None) -> None:
         self._lock = threading.Lock()
-        self._snapshot: dict = {"t": 0.0, "alarms": [], "rules": []}
+        self._snapshot: dict = {
+            "t": 0.0,
+            "gesture": "",
+            "gesture_truth": "",
+            "p_unsafe": 0.0,
+            "alarm": False,
+            "alarm_arms": [],
+            "rules": [],
+            "alarms": [],
+            "n_alarms": 0,
+            "fault": "",
+            "erroneous": False,
+            "finished": False,
+        }
         self._history: deque = deque(maxlen=HISTORY)
+        self._error = ""
         self.meta = dict(meta or {})
 
     def publish(self, snapshot: dict) -> None:
@@ -70,13 +84,31 @@ class DashboardState:
         with self._lock:
             self._snapshot = snapshot
             self._history.append(
-                (snapshot.get("t", 0.0), snapshot.get("p_unsafe", 0.0), bool(snapshot.get("alarm")))
+                (
+                    round(snapshot.get("t", 0.0), 4),
+                    round(snapshot.get("p_unsafe", 0.0), 4),
+                    bool(snapshot.get("alarm")),
+                    bool(snapshot.get("erroneous")),
+                )
             )
+
+    def clear_history(self, after: float = -1.0) -> None:
+        """After a seek back to `after`: forget the timeline from there on."""
+        with self._lock:
+            while self._history and self._history[-1][0] > after:
+                self._history.pop()
+
+    def set_error(self, text: str) -> None:
+        """A problem of the view itself, shown on the page (the replay goes on)."""
+        with self._lock:
+            self._error = text
 
     def to_json(self, playback: Playback) -> bytes:
         with self._lock:
             snap, hist = dict(self._snapshot), list(self._history)
+            error = self._error
         snap["history"] = hist
+        snap["view_error"] = error
         snap["playback"] = playback.to_dict()
         snap["meta"] = self.meta
         return json.dumps(snap).encode()

@@ -1,10 +1,10 @@
 """The browser view: meshcat scene + alarm dashboard, updated from its own thread.
 
-The replay loop calls `View.publish(frame)` for every sample; that only swaps a reference,
-so the monitor never waits for the view. A daemon thread picks up the newest frame at most
-60 times a second, moves the arms in meshcat and publishes the dashboard snapshot.
-Everything listens on 127.0.0.1 only: the meshcat server (viz.meshcat_server) and the
-dashboard (viz.dashboard).
+The replay loop calls `View.publish(frame)`; that only swaps a reference, so the monitor
+never waits for the view. A daemon thread picks up the newest frame at most 60 times a
+second, moves the arms in meshcat and publishes the dashboard snapshot. Everything listens on
+127.0.0.1 only: the meshcat server (viz.meshcat_server, a child process) and the dashboard
+(viz.dashboard, a thread of this process).
 """
 
 from __future__ import annotations
@@ -21,14 +21,15 @@ from viz.meshcat_server import start_server
 from viz.scene import TwinScene
 
 MAX_RATE_HZ = 60.0
+ALARMS_SHOWN = 30
 
 
 @dataclass
 class ViewFrame:
     """What the view shows at one instant (built by the replay loop, read by the view)."""
 
-    t: float
-    q: Mapping[str, np.ndarray]
+    t: float  # s since the start of the log
+    q: Mapping[str, np.ndarray] | None  # None: kinematics-level log (tool tips only)
     jaw: Mapping[str, float]
     gesture: str = ""
     gesture_truth: str = ""
@@ -36,28 +37,45 @@ class ViewFrame:
     alarm: bool = False
     alarm_arms: frozenset = frozenset()
     rules: Sequence[dict] = ()
-    alarms: Sequence = field(default_factory=list)  # Alarm events (shared list, read-only here)
-    fault: str = ""
+    alarms: Sequence[dict] = field(default_factory=list)  # Alarm.to_dict() + gesture_truth
+    fault: str = ""  # e.g. "grasper_angle (left)"
     fault_targets: Mapping[str, str] = field(default_factory=dict)  # arm -> fault target
+    erroneous: bool = False  # the log's label at this time
+    finished: bool = False  # the end of the log
+    kin: Mapping[str, np.ndarray] | None = None  # {arm: 19 variables}, base frames
 
 
 class View:
     """Starts the servers and the update thread; `url` is the dashboard's address."""
 
     def __init__(
-        self, robots_by_arm: Mapping[str, str], meta: Mapping | None = None, port: int = 0
+        self,
+        robots_by_arm: Mapping[str, str],
+        meta: Mapping | None = None,
+        port: int = 0,
+        arms: Sequence[str] = (),
+        info: Mapping | None = None,
     ):
         meta = dict(meta or {})
         self.meshcat = start_server()
-        bases = {a: np.asarray(T) for a, T in meta["bases"].items()} if "bases" in meta else None
-        objects = {k: meta[k] for k in ("block", "receptacle") if k in meta}
-        self.scene = TwinScene(self.meshcat.zmq_url, robots_by_arm, bases, objects)
-        self.state = DashboardState({k: meta.get(k) for k in ("robot", "task", "subject", "trial")})
-        self.playback = Playback(duration=float(meta.get("duration", 0.0)))
-        self.dashboard = DashboardServer(
-            self.state, self.playback, self.meshcat.web_url, port
-        ).start()
+        try:
+            bases = (
+                {a: np.asarray(T) for a, T in meta["bases"].items()} if "bases" in meta else None
+            )
+            self.scene = TwinScene(
+                self.meshcat.zmq_url, robots_by_arm, bases, meta, arms=arms or tuple(robots_by_arm)
+            )
+            header = {k: meta.get(k) for k in ("robot", "task", "subject", "trial")}
+            self.state = DashboardState(header | dict(info or {}))
+            self.playback = Playback(duration=float(meta.get("duration", 0.0)))
+            self.dashboard = DashboardServer(
+                self.state, self.playback, self.meshcat.web_url, port
+            ).start()
+        except BaseException:
+            self.meshcat.stop()
+            raise
         self._latest: ViewFrame | None = None
+        self._clear: float | None = None
         self._stop = threading.Event()
         self.updates = 0
         self._thread = threading.Thread(target=self._loop, name="view", daemon=True)
@@ -71,6 +89,10 @@ class View:
         """Hand the newest frame to the view thread (a reference swap; never blocks)."""
         self._latest = frame
 
+    def clear_history(self, after: float = -1.0) -> None:
+        """Forget the timeline after time `after` (a seek back); done by the view thread."""
+        self._clear = after
+
     def _loop(self) -> None:
         period = 1.0 / MAX_RATE_HZ
         shown = None
@@ -78,14 +100,20 @@ class View:
             start = time.perf_counter()
             frame = self._latest
             if frame is not None and frame is not shown:
-                self._show(frame)
+                try:
+                    self._show(frame)
+                except Exception as exc:  # a view problem must never stop the replay
+                    self.state.set_error(f"view: {type(exc).__name__}: {exc}")
                 shown = frame
                 self.updates += 1
             self._stop.wait(max(0.0, period - (time.perf_counter() - start)))
 
     def _show(self, f: ViewFrame) -> None:
-        self.scene.update(f.q, f.jaw, set(f.alarm_arms), f.fault_targets)
-        alarms = [a.to_dict() if hasattr(a, "to_dict") else dict(a) for a in list(f.alarms)[-30:]]
+        if self._clear is not None:
+            self.state.clear_history(self._clear)
+            self._clear = None
+            self.scene.clear_trails()
+        self.scene.update(f.t, f.q, f.jaw, set(f.alarm_arms), f.fault_targets, f.kin)
         self.state.publish(
             {
                 "t": f.t,
@@ -93,9 +121,13 @@ class View:
                 "gesture_truth": f.gesture_truth,
                 "p_unsafe": float(f.p_unsafe),
                 "alarm": bool(f.alarm),
+                "alarm_arms": sorted(f.alarm_arms),
                 "rules": list(f.rules),
-                "alarms": alarms,
+                "alarms": list(f.alarms)[-ALARMS_SHOWN:],
+                "n_alarms": len(f.alarms),
                 "fault": f.fault,
+                "erroneous": bool(f.erroneous),
+                "finished": bool(f.finished),
             }
         )
 
