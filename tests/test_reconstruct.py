@@ -166,3 +166,32 @@ def test_a_real_needle_passing_excerpt_meets_the_targets():
     assert rc.position_residual.max() <= 1e-4
     assert np.degrees(rc.orientation_residual.max()) <= 0.1
     assert rc.fraction_inside_limits == 1.0
+
+
+def test_import_jigsaws_reconstruct_joints_writes_joint_states(tmp_path):
+    """`twin import-jigsaws --reconstruct-joints` on a tiny folder made from known joints."""
+    import json
+
+    from twin.cli import main
+    from twin.mcap_io import read_log
+
+    n = 150
+    left, _, _ = _recording(n, seed=5)
+    right, _, _ = _recording(n, seed=6)
+    rows = np.zeros((n, 76))
+    rows[:, 38:57], rows[:, 57:76] = left, right
+    task = tmp_path / "Needle_Passing"
+    (task / "kinematics" / "AllGestures").mkdir(parents=True)
+    (task / "transcriptions").mkdir()
+    np.savetxt(task / "kinematics" / "AllGestures" / "Needle_Passing_B001.txt", rows, fmt="%.9f")
+    (task / "transcriptions" / "Needle_Passing_B001.txt").write_text("1 80 G1 \n81 150 G2 \n")
+    out = tmp_path / "out"
+    assert main(["import-jigsaws", str(task), "--out", str(out), "--reconstruct-joints"]) == 0
+    log = read_log(out / "Needle_Passing_B001.mcap")
+    traj = log.require_trajectory()
+    assert traj.robots() == {"left": "dvrk_psm", "right": "dvrk_psm"}
+    assert traj.arms["left"].q.shape == (n, 6)
+    figures = json.loads((out / "index.json").read_text())["trials"][0]["reconstruction"]
+    for arm in ("left", "right"):
+        assert figures[arm]["position_residual_max_mm"] < 0.1
+        assert figures[arm]["inside_limits"] == 1.0

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from twin.types import N_KIN, Kinematics
+from twin.types import N_KIN, Kinematics, Trajectory
 
 RATE_HZ = 30.0
 N_COLUMNS = 76
@@ -621,8 +621,9 @@ def log_meta(trial: JigsawsTrial) -> dict:
     }
 
 
-def write_log(trial: JigsawsTrial, path: str | Path) -> None:
-    """One kinematics-level MCAP log: PSM kinematics every frame, labels on change."""
+def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None = None) -> None:
+    """One MCAP log: PSM kinematics every frame, labels on change; with `joints` (a
+    reconstructed joint stream, twin.reconstruct) also /robot/joint_states every frame."""
     from twin.mcap_io import LogWriter  # imported here: reading JIGSAWS needs no MCAP
 
     t = trial.kinematics.t.tolist()
@@ -638,8 +639,17 @@ def write_log(trial: JigsawsTrial, path: str | Path) -> None:
     )
     grs = "" if np.isnan(trial.grs) else f"{trial.grs:g}"
     info = {"name": trial.name, "skill": trial.skill, "grs": grs}
-    with LogWriter(path, log_meta(trial), labels=carried, info=info) as w:
+    meta = log_meta(trial)
+    if joints is not None:
+        meta |= {"robot": "dvrk", "base_pose": joints.meta.get("base_pose")}
+        robots = joints.robots()
+        qs = {a: j.q.tolist() for a, j in joints.arms.items()}
+        jaws = {a: j.jaw.tolist() for a, j in joints.arms.items()}
+    with LogWriter(path, meta, labels=carried, info=info) as w:
         for i, ti in enumerate(t):
+            if joints is not None:
+                q_i = {a: q[i] for a, q in qs.items()}
+                w.joint_states(ti, q_i, {a: j[i] for a, j in jaws.items()}, robots)
             w.kinematics(ti, "left", left[i])
             w.kinematics(ti, "right", right[i])
             # Labels follow the kinematics of their frame, so the file stays in time order.
