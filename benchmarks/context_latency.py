@@ -4,7 +4,7 @@ Times `model.stream().step(x)` in eager torch (inference_mode; oneDNN on and off
 exported ONNX step in onnxruntime (1 thread), for the LSTM baseline and the causal TCN at
 their evaluation sizes (untrained weights: latency does not depend on their values).
 
-    nice -n 10 .venv/bin/python benchmarks/context_latency.py --steps 2000
+    .venv/bin/python benchmarks/context_latency.py --steps 2000
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ def main() -> int:
     models = {
         "lstm 512-96": LSTMGestureClassifier(hidden=(512, 96), dense=64, epochs=0),
         "tcn 64x10": TCNGestureClassifier(channels=64, layers=10, epochs=0),
+        "tcn 128x6": TCNGestureClassifier(channels=128, layers=6, epochs=0),
     }
     print(f"{'model':<14}{'backend':<28}{'median us':>10}{'p99 us':>10}")
     with tempfile.TemporaryDirectory() as tmp:

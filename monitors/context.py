@@ -73,7 +73,7 @@ class _LSTMNet(nn.Module):
         return self.out(self.drop(F.relu(self.dense(self.bn(h)))))
 
 
-class _TCNNet(nn.Module):
+class _TCNStage(nn.Module):
     """Input 1x1 conv, L residual layers (causal dilated conv, ReLU, 1x1, dropout), output."""
 
     def __init__(
@@ -90,15 +90,59 @@ class _TCNNet(nn.Module):
         self.drop = nn.Dropout(dropout)
         self.out = nn.Linear(channels, n_out)
 
-    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, T, n_in] -> [B, T, C]."""
         z = self.inp(x.transpose(1, 2))
         for d, conv, pw in zip(self.dilations, self.dil, self.pw, strict=True):
             y = F.relu(conv(F.pad(z, ((self.kernel - 1) * d, 0))))  # left pad only: causal
             z = z + self.drop(pw(y))
-        return z.transpose(1, 2), []
+        return z.transpose(1, 2)
+
+    def step(self, x: torch.Tensor, state: list[torch.Tensor]):
+        """One tick: x [1, n_in] -> (logits [1, n_out], new layer buffers)."""
+        z = self.inp(x[:, :, None])  # [1, C, 1]
+        new: list[torch.Tensor] = []
+        for buf, d, conv, pw in zip(state, self.dilations, self.dil, self.pw, strict=True):
+            taps = torch.cat([buf[:, :, ::d], z], dim=2)  # inputs at t-(k-1)d, ..., t-d, t
+            y = F.relu(F.conv1d(taps, conv.weight, conv.bias))
+            new.append(torch.cat([buf[:, :, 1:], z], dim=2))
+            z = z + pw(y)
+        return self.out(z[:, :, 0]), new
+
+
+class _TCNNet(nn.Module):
+    """MS-TCN style stages: stage 1 reads the features, each later stage refines the
+    previous stage's probabilities. `aux_logits` keeps the earlier stages' outputs of the
+    last `encode` for the training loss."""
+
+    def __init__(
+        self,
+        n_in: int,
+        channels: int,
+        layers: int,
+        kernel: int,
+        n_out: int,
+        dropout: float,
+        stages: int = 1,
+    ) -> None:
+        super().__init__()
+        self.stages = nn.ModuleList(
+            _TCNStage(n_in if k == 0 else n_out, channels, layers, kernel, n_out, dropout)
+            for k in range(stages)
+        )
+        self.aux_logits: list[torch.Tensor] = []
+
+    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+        h = self.stages[0].encode(x)
+        self.aux_logits = []
+        for st, prev in zip(self.stages[1:], self.stages[:-1], strict=True):
+            logits = prev.out(h)
+            self.aux_logits.append(logits)
+            h = st.encode(torch.softmax(logits, dim=-1))
+        return h, []
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
-        return self.out(h)
+        return self.stages[-1].out(h)
 
 
 # ---------------------------------------------------------------------------- one step
@@ -124,7 +168,8 @@ class _LSTMStep(nn.Module):
 
 
 class _TCNStep(nn.Module):
-    """One tick with one buffer per layer holding its last (k-1)*d inputs [1, C, (k-1)d]."""
+    """One tick with one buffer per layer (stage by stage) holding that layer's last
+    (k-1)*d inputs [1, C, (k-1)d]."""
 
     def __init__(self, net: _TCNNet, mean: np.ndarray, scale: np.ndarray) -> None:
         super().__init__()
@@ -133,19 +178,23 @@ class _TCNStep(nn.Module):
         self.register_buffer("scale", torch.as_tensor(scale))
 
     def initial_state(self) -> list[torch.Tensor]:
-        c = self.net.inp.out_channels
-        return [torch.zeros(1, c, (self.net.kernel - 1) * d) for d in self.net.dilations]
+        return [
+            torch.zeros(1, st.inp.out_channels, (st.kernel - 1) * d)
+            for st in self.net.stages
+            for d in st.dilations
+        ]
 
     def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        net = self.net
-        z = net.inp(((x - self.mean) / self.scale)[:, :, None])  # [1, C, 1]
+        inp = (x - self.mean) / self.scale
         new: list[torch.Tensor] = []
-        for buf, d, conv, pw in zip(state, net.dilations, net.dil, net.pw, strict=True):
-            taps = torch.cat([buf[:, :, ::d], z], dim=2)  # inputs at t-(k-1)d, ..., t-d, t
-            y = F.relu(F.conv1d(taps, conv.weight, conv.bias))
-            new.append(torch.cat([buf[:, :, 1:], z], dim=2))
-            z = z + pw(y)
-        return (torch.softmax(net.head(z[:, :, 0]), dim=-1), *new)
+        k = 0
+        for st in self.net.stages:
+            n = len(st.dilations)
+            logits, bufs = st.step(inp, list(state[k : k + n]))
+            new += bufs
+            k += n
+            inp = torch.softmax(logits, dim=-1)  # the next stage refines these
+        return (inp, *new)
 
 
 class TorchStream:
@@ -186,11 +235,78 @@ class OnnxStream:
     def reset(self) -> None:
         self._state = [np.zeros(s, dtype=np.float32) for s in self._shapes]
 
+    def fork(self) -> OnnxStream:
+        """A new stream (fresh state) sharing this one's session (sessions are costly)."""
+        other = copy.copy(self)
+        other.reset()
+        return other
+
     def step(self, x: np.ndarray) -> np.ndarray:
         x = _check_sample(x, self.n_features)[None]
         out = self._sess.run(None, dict(zip(self._names, [x, *self._state], strict=True)))
         self._state = out[1:]
         return out[0][0].astype(np.float64)
+
+
+class NumpyTCNStream:
+    """The TCN's streaming step in numpy float32 (`TCNGestureClassifier.use_numpy`): per layer
+    one ring buffer of its last (k-1)d inputs and one matmul over the k taps x C inputs. The
+    same numbers as the torch step to float32 rounding; on one core about twice as fast as
+    onnxruntime on the exported step graph, whose ~85 small nodes each cost a dispatch
+    (docs/performance.md)."""
+
+    def __init__(self, model: TCNGestureClassifier) -> None:
+        self.n_features = int(model.n_features_in_)
+        self._mean = np.asarray(model.mean_, dtype=np.float32)
+        self._scale = np.asarray(model.scale_, dtype=np.float32)
+        self._stages = [self._weights(st) for st in model.model_.stages]
+        self.reset()
+
+    @staticmethod
+    def _weights(st: _TCNStage) -> tuple:
+        def arr(t: torch.Tensor) -> np.ndarray:
+            return t.detach().numpy().astype(np.float32)
+
+        layers = []
+        for d, conv, pw in zip(st.dilations, st.dil, st.pw, strict=True):
+            w = arr(conv.weight)  # [C_out, C_in, k] -> [(tap, C_in), C_out]
+            w2 = w.transpose(2, 1, 0).reshape(-1, w.shape[0]).copy()
+            layers.append((d, w2, arr(conv.bias), arr(pw.weight)[:, :, 0].T.copy(), arr(pw.bias)))
+        w_in, w_out = arr(st.inp.weight)[:, :, 0].T.copy(), arr(st.out.weight).T.copy()
+        return st.kernel, w_in, arr(st.inp.bias), layers, w_out, arr(st.out.bias)
+
+    def reset(self) -> None:
+        self._rings = [
+            [np.zeros(((k - 1) * d, w_in.shape[1]), np.float32) for d, *_ in layers]
+            for k, w_in, _, layers, _, _ in self._stages
+        ]
+        self._pos = [[0] * len(r) for r in self._rings]  # per ring: index of the oldest input
+
+    def fork(self) -> NumpyTCNStream:
+        """A new stream (fresh state) sharing the weights."""
+        other = copy.copy(self)
+        other.reset()
+        return other
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        h = (_check_sample(x, self.n_features) - self._mean) / self._scale
+        for (k, w_in, b_in, layers, w_out, b_out), rings, pos in zip(
+            self._stages, self._rings, self._pos, strict=True
+        ):
+            z = h @ w_in + b_in
+            for i, (d, w, b, wp, bp) in enumerate(layers):
+                ring, p = rings[i], pos[i]
+                n = len(ring)
+                taps = z
+                if n:  # inputs at t-(k-1)d, ..., t-d from the ring, then t
+                    taps = np.concatenate([*(ring[(p + m * d) % n] for m in range(k - 1)), z])
+                    ring[p] = z
+                    pos[i] = (p + 1) % n
+                z = z + (np.maximum(taps @ w + b, 0.0) @ wp + bp)
+            logits = z @ w_out + b_out
+            e = np.exp(logits - logits.max())
+            h = e / e.sum()  # the next stage refines these probabilities
+        return h.astype(np.float64)
 
 
 def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:
@@ -220,7 +336,7 @@ class _CausalGestureClassifier:
         weight_decay: float = 0.0,
         patience: int = 15,
         val_fraction: float = 0.15,
-        label_smoothing: float = 0.1,
+        label_smoothing: float = 0.0,  # > 0 flattens p, which the Markov prior then divides by f
         smooth_weight: float = 0.0,
         noise_std: float = 0.0,
         time_warp: float = 0.0,
@@ -297,11 +413,13 @@ class _CausalGestureClassifier:
         """
         if len(X_list) != len(y_list) or not len(X_list):
             raise ContextError(f"{len(X_list)} feature arrays for {len(y_list)} label arrays")
-        for attr in ("n_features_in_",):
-            self.__dict__.pop(attr, None)
+        self.__dict__.pop("_stream_proto", None)  # made from the old weights
+        self.n_features_in_ = int(np.shape(X_list[0])[-1])  # every trial must match trial 0
         Xs = [self._check_X(X, f"trial {i}") for i, X in enumerate(X_list)]
-        self.n_features_in_ = Xs[0].shape[1]
-        Xs = [self._check_X(X, f"trial {i}") for i, X in enumerate(Xs)]
+        if feature_names is not None and len(feature_names) != self.n_features_in_:
+            raise ContextError(
+                f"{len(feature_names)} feature names for {self.n_features_in_} features"
+            )
         labels = {str(g) for y in y_list for g in np.asarray(y).astype(str)} - {""}
         if len(labels) < 2:
             raise ContextError(f"need at least 2 gesture classes, got {sorted(labels)}")
@@ -316,7 +434,7 @@ class _CausalGestureClassifier:
         self.scale_ = np.maximum(allx.std(axis=0), 1e-6).astype(np.float32)
         Xs = [(X - self.mean_) / self.scale_ for X in Xs]
         rng = np.random.default_rng(self.seed)
-        torch.manual_seed(self.seed)
+        torch.manual_seed(self.seed)  # weight init and dropout draw from torch's generator
         val, train = self._split(len(Xs), groups, rng)
         self.model_ = self._build(self.n_features_in_, len(self.classes_))
         self._train(Xs, ys, train, val, rng)
@@ -376,6 +494,13 @@ class _CausalGestureClassifier:
         h, _ = self.model_.encode(xb)
         logits = torch.zeros(len(xs), n, len(self.classes_))
         logits[valid] = self.model_.head(h[valid])  # padding never enters BatchNorm
+        aux = getattr(self.model_, "aux_logits", [])
+        return sum((self._seq_loss(lg, yb, valid) for lg in aux), self._seq_loss(logits, yb, valid))
+
+    def _seq_loss(
+        self, logits: torch.Tensor, yb: torch.Tensor, valid: torch.Tensor
+    ) -> torch.Tensor:
+        """Cross-entropy on labelled frames (+ smoothing loss) of one output [B, T, C]."""
         lab = yb >= 0
         if lab.any():
             loss = F.cross_entropy(logits[lab], yb[lab], label_smoothing=self.label_smoothing)
@@ -457,10 +582,27 @@ class _CausalGestureClassifier:
         """Most probable gesture per frame [N] (str)."""
         return self.classes_[self.predict_proba(X).argmax(axis=1)]
 
-    def stream(self) -> TorchStream:
-        """Streaming form of `predict_proba` (same numbers, one sample per `step`)."""
+    def stream(self) -> TorchStream | OnnxStream:
+        """Streaming form of `predict_proba` (same numbers, one sample per `step`); an
+        onnxruntime stream after `use_onnx`."""
         self._fitted()
+        proto = getattr(self, "_stream_proto", None)  # set by use_onnx / use_numpy
+        if proto is not None:
+            return proto.fork()
         return TorchStream(self._step_module(), self.n_features_in_)
+
+    def use_onnx(self, path: str | Path, n_threads: int = 1) -> None:
+        """Make `stream()` run the step graph `export_onnx` wrote under onnxruntime."""
+        self._fitted()
+        path = Path(path)
+        if not path.is_file():
+            raise ContextError(f"{path}: no such file (export_onnx writes it)")
+        onnx = OnnxStream(path, n_threads)
+        if onnx.n_features != self.n_features_in_:
+            raise ContextError(
+                f"{path}: graph takes {onnx.n_features} features, model {self.n_features_in_}"
+            )
+        self._stream_proto = onnx
 
     def export_onnx(self, path: str | Path) -> Path:
         """Write the streaming step as ONNX (inputs x, state...; outputs probs, state...)."""
@@ -501,7 +643,7 @@ class _CausalGestureClassifier:
         state = dict(self.model_.state_dict())
         state["mean_"] = torch.from_numpy(self.mean_)
         state["scale_"] = torch.from_numpy(self.scale_)
-        jp, pp = prefix.with_suffix(".json"), prefix.with_suffix(".pt")
+        jp, pp = _paths(prefix)
         jp.write_text(json.dumps(cfg, indent=1))
         torch.save(state, pp)
         return jp, pp
@@ -525,28 +667,105 @@ class LSTMGestureClassifier(_CausalGestureClassifier):
 
 
 class TCNGestureClassifier(_CausalGestureClassifier):
-    """Single-stage causal dilated TCN: `layers` layers of `channels`, kernel `kernel`."""
+    """Causal dilated TCN: `stages` stages of `layers` layers of `channels`, kernel `kernel`
+    (stages > 1: MS-TCN style refinement of the previous stage's probabilities)."""
 
     kind = "tcn"
 
     def __init__(
-        self, channels: int = 64, layers: int = 10, kernel: int = 3, **kwargs: Any
+        self,
+        channels: int = 64,
+        layers: int = 10,
+        kernel: int = 3,
+        stages: int = 1,
+        **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
         self.channels = channels
         self.layers = layers
         self.kernel = kernel
+        self.stages = stages
 
     @property
     def receptive_field(self) -> int:
         """Samples that output t depends on (t itself included)."""
-        return 1 + (self.kernel - 1) * (2**self.layers - 1)
+        return 1 + self.stages * (self.kernel - 1) * (2**self.layers - 1)
 
     def _build(self, n_in: int, n_out: int) -> nn.Module:
-        return _TCNNet(n_in, self.channels, self.layers, self.kernel, n_out, self.dropout)
+        return _TCNNet(
+            n_in, self.channels, self.layers, self.kernel, n_out, self.dropout, self.stages
+        )
 
     def _step_module(self) -> nn.Module:
         return _TCNStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
+
+    def use_numpy(self) -> None:
+        """Make `stream()` run the step in numpy (`NumpyTCNStream`, the fastest on one core)."""
+        self._fitted()
+        self._stream_proto = NumpyTCNStream(self)
+
+
+class _EnsembleStream:
+    """Streams of the members; `step` averages their probabilities."""
+
+    def __init__(self, streams: list[TorchStream]) -> None:
+        self.streams = streams
+
+    def reset(self) -> None:
+        for s in self.streams:
+            s.reset()
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        return np.mean([s.step(x) for s in self.streams], axis=0)
+
+
+class GestureEnsemble:
+    """Mean of the probabilities of several causal classifiers (still causal).
+
+    `members` are unfitted classifiers (e.g. one configuration with different seeds); `fit`
+    trains each on the same data. Members must end with the same classes and features.
+    """
+
+    kind = "ensemble"
+
+    def __init__(self, members: Sequence[_CausalGestureClassifier]) -> None:
+        self.members = list(members)
+
+    def fit(self, X_list, y_list, feature_names=None, groups=None) -> GestureEnsemble:
+        for m in self.members:
+            m.fit(X_list, y_list, feature_names=feature_names, groups=groups)
+        self._adopt()
+        return self
+
+    def _adopt(self) -> None:
+        first = self.members[0]
+        for m in self.members[1:]:
+            if list(m.classes_) != list(first.classes_) or m.n_features_in_ != first.n_features_in_:
+                raise ContextError("ensemble members disagree on classes or feature count")
+        self.classes_ = first.classes_
+        self.n_features_in_ = first.n_features_in_
+        self.feature_names_in_ = first.feature_names_in_
+        self.history_ = [m.history_ for m in self.members]
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        return np.mean([m.predict_proba(X) for m in self.members], axis=0)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.classes_[self.predict_proba(X).argmax(axis=1)]
+
+    def stream(self) -> _EnsembleStream:
+        return _EnsembleStream([m.stream() for m in self.members])
+
+    def save(self, prefix: str | Path) -> tuple[Path, Path]:
+        """`prefix.json` lists the members, each saved as `prefix.m<i>.json/.pt`."""
+        prefix = Path(prefix)
+        names = []
+        for i, m in enumerate(self.members):
+            m.save(prefix.with_name(f"{prefix.name}.m{i}"))
+            names.append(f"{prefix.name}.m{i}")
+        jp = _paths(prefix)[0]
+        jp.write_text(json.dumps({"kind": self.kind, "members": names}, indent=1))
+        return jp, _paths(prefix.with_name(names[0]))[1]
 
 
 KINDS: dict[str, type[_CausalGestureClassifier]] = {
@@ -555,12 +774,24 @@ KINDS: dict[str, type[_CausalGestureClassifier]] = {
 }
 
 
-def load_classifier(prefix: str | Path) -> _CausalGestureClassifier:
+def _paths(prefix: str | Path) -> tuple[Path, Path]:
+    """`prefix.json`, `prefix.pt` (a trailing .json / .pt on `prefix` is dropped)."""
+    p = Path(prefix)
+    if p.suffix in (".json", ".pt"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".json"), p.with_name(p.name + ".pt")
+
+
+def load_classifier(prefix: str | Path) -> _CausalGestureClassifier | GestureEnsemble:
     """Read a classifier written by `save(prefix)` (no unpickling: weights_only=True)."""
-    prefix = Path(prefix)
-    jp, pp = prefix.with_suffix(".json"), prefix.with_suffix(".pt")
+    jp, pp = _paths(prefix)
+    prefix = jp.with_name(jp.name[: -len(".json")])
     try:
         cfg = json.loads(jp.read_text())
+        if cfg.get("kind") == "ensemble":
+            ens = GestureEnsemble([load_classifier(prefix.with_name(n)) for n in cfg["members"]])
+            ens._adopt()
+            return ens
         cls = KINDS[cfg["kind"]]
         model = cls(**cfg["params"])
         model.classes_ = np.array(cfg["classes"])

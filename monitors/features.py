@@ -12,6 +12,7 @@ between trials) and the left-minus-right tool vector with its length.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -128,23 +129,40 @@ class FeatureStream:
         self.reset()
 
     def reset(self) -> None:
-        self._origin: dict[str, np.ndarray] = {}
+        self._origin: dict[str, list[float]] = {}  # each arm's first tool position
 
     def step(
         self, sample: Mapping[str, np.ndarray], joints: Mapping[str, np.ndarray] | None = None
     ) -> np.ndarray:
-        kin = {a: np.asarray(v, dtype=np.float64).reshape(1, -1) for a, v in sample.items()}
-        jt = None if joints is None else {a: np.reshape(v, (1, -1)) for a, v in joints.items()}
-        _check(kin, jt, self.config)
-        for arm in self.config.arms:
-            self._origin.setdefault(arm, kin[arm][0, POS].copy())
-        t = np.zeros(1)
-        k = Kinematics(t, {a: kin[a] for a in self.config.arms})
-        x = features(k, self.config, jt)
-        # features() used this sample as the origin; correct with the stored start pose.
-        if self.config.derived and self.config.relative_to_start:
-            names = feature_names(self.config)
-            for arm in self.config.arms:
-                j = names.index(f"{arm}.dx0")
-                x[0, j : j + 3] = (kin[arm][0, POS] - self._origin[arm]).astype(np.float32)
-        return x[0]
+        """One sample's [F] features, in Python floats: the same IEEE operations in the same
+        order as `features()` (norms as ((x*x + y*y) + z*z), then sqrt), so the same bits,
+        several times faster than numpy on one row."""
+        c = self.config
+        kin = {a: np.asarray(v, dtype=np.float64).reshape(-1) for a, v in sample.items()}
+        jt = None if joints is None else {a: np.reshape(v, -1) for a, v in joints.items()}
+        _check(kin, jt, c)
+        sqrt = math.sqrt
+        vals: list[float] = []
+        pos = {}
+        for arm in c.arms:
+            k = kin[arm].tolist()
+            p = pos[arm] = k[POS]
+            origin = self._origin.setdefault(arm, p)
+            vals += k
+            if c.derived:
+                vx, vy, vz = k[VEL]
+                wx, wy, wz = k[OMEGA]
+                vals += [sqrt(vx * vx + vy * vy + vz * vz), sqrt(wx * wx + wy * wy + wz * wz)]
+                if c.relative_to_start:
+                    vals += [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]
+            if c.joints:
+                vals += np.asarray(jt[arm], dtype=np.float64)[: c.joints].tolist()
+        if c.derived and len(c.arms) == 2:
+            a, b = pos[c.arms[0]], pos[c.arms[1]]
+            d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+            vals += [*d, sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])]
+        x = np.array(vals, dtype=np.float32)  # float64 -> float32 rounding, as astype does
+        if not np.isfinite(x).all():
+            j = int(np.flatnonzero(~np.isfinite(x))[0])
+            raise FeatureError(f"non-finite feature {feature_names(c)[j]!r} at sample 0")
+        return x

@@ -9,6 +9,7 @@ import torch
 
 from monitors.context import (
     ContextError,
+    GestureEnsemble,
     LSTMGestureClassifier,
     OnnxStream,
     TCNGestureClassifier,
@@ -37,16 +38,16 @@ def synthetic(rng: np.random.Generator, n_trials: int, seg: int = 25):
 
 
 def tiny(kind: str, **kw):
-    common = dict(epochs=40, lr=1e-2, lr_step=20, batch_size=4, dropout=0.0, seed=0, **kw)
+    common = dict(epochs=20, lr=2e-2, lr_step=10, batch_size=4, dropout=0.0, seed=0) | kw
     if kind == "lstm":
         return LSTMGestureClassifier(hidden=(16, 8), dense=8, **common)
-    return TCNGestureClassifier(channels=8, layers=4, **common)
+    return TCNGestureClassifier(channels=8, layers=4, stages=2, **common)
 
 
 @pytest.fixture(scope="module", params=["lstm", "tcn"])
 def fitted(request):
     rng = np.random.default_rng(1)
-    Xs, ys = synthetic(rng, 10)
+    Xs, ys = synthetic(rng, 8)
     model = tiny(request.param).fit(Xs, ys)
     Xt, yt = synthetic(rng, 2)
     return model, Xt, yt
@@ -90,6 +91,21 @@ def test_onnx_stream_equals_batch(fitted, tmp_path):
     assert np.abs(np.stack([o.step(x) for x in Xt[1][:60]]) - p).max() < 1e-5
 
 
+def test_numpy_stream_equals_batch(fitted):
+    model, Xt, _ = fitted
+    if not hasattr(model, "use_numpy"):
+        pytest.skip("numpy streaming is for the TCN")
+    model.use_numpy()
+    try:
+        s = model.stream()
+        p = model.predict_proba(Xt[1][:60])
+        assert np.abs(np.stack([s.step(x) for x in Xt[1][:60]]) - p).max() < 1e-5
+        s.reset()
+        assert np.abs(s.step(Xt[1][0]) - p[0]).max() < 1e-5
+    finally:
+        model.__dict__.pop("_stream_proto")  # the module-scoped fixture is shared
+
+
 def test_save_load_roundtrip_weights_only(fitted, tmp_path):
     model, Xt, _ = fitted
     jp, pp = model.save(tmp_path / "ctx")
@@ -116,11 +132,28 @@ def test_bad_input_raises_clear_error(fitted, tmp_path):
         tiny("tcn").fit([Xt[0], Xt[0][:, :3]], [np.array(["G1"] * len(Xt[0]))] * 2)
 
 
+def test_ensemble_streams_saves_and_loads(tmp_path):
+    rng = np.random.default_rng(6)
+    Xs, ys = synthetic(rng, 6)
+    ens = GestureEnsemble([tiny("tcn", seed=0), tiny("lstm", seed=1)]).fit(Xs, ys)
+    x = Xs[0]
+    p = ens.predict_proba(x)
+    parts = [m.predict_proba(x) for m in ens.members]
+    assert np.allclose(p, (parts[0] + parts[1]) / 2)
+    s = ens.stream()
+    assert np.abs(np.stack([s.step(v) for v in x]) - p).max() < 1e-5
+    ens.save(tmp_path / "ens")
+    back = load_classifier(tmp_path / "ens.json")
+    assert isinstance(back, GestureEnsemble)
+    assert np.array_equal(back.predict_proba(x), p)
+
+
 def test_receptive_field_of_tcn():
     rng = np.random.default_rng(2)
     Xs, ys = synthetic(rng, 4)
     m = TCNGestureClassifier(channels=4, layers=3, epochs=1, val_fraction=0.0).fit(Xs, ys)
     rf = m.receptive_field  # 1 + 2 * (1 + 2 + 4) = 15
+    assert TCNGestureClassifier(layers=3, stages=2).receptive_field == 29
     x = Xs[0].copy()
     p = m.predict_proba(x)
     x[50] += 10.0
