@@ -10,7 +10,7 @@ split: the subject/user, and `source` the fault-free demonstration a faulty run 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ class Recording:
     source: str = ""  # the fault-free demonstration this run derives from ("" = itself)
     faulty: bool = False  # a fault was injected (some sample has an active fault)
     meta: dict[str, Any] = field(default_factory=dict)
+    path: str = ""  # the log it was read from, if any
 
     @property
     def t(self) -> np.ndarray:
@@ -95,7 +96,7 @@ def from_log(path: str | Path, name: str | None = None) -> Recording:
     log = read_log(path)
     name = name or Path(path).stem
     if log.trajectory is not None:
-        return from_trajectory(log.trajectory, name)
+        return replace(from_trajectory(log.trajectory, name), path=str(path))
     g, e, o = _labels(len(log.t), log.gesture, log.erroneous, log.error_onset)
     meta = dict(log.meta)
     return Recording(
@@ -108,6 +109,7 @@ def from_log(path: str | Path, name: str | None = None) -> Recording:
         subject=str(meta.get("subject", meta.get("user", ""))),
         trial=int(meta.get("trial", 0) or 0),
         meta=meta,
+        path=str(path),
     )
 
 

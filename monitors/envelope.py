@@ -221,6 +221,10 @@ class _Table:
             )
         return out
 
+    def explanation(self, k: int, v, lo, hi, gesture: str) -> str:
+        """Row k's one-line explanation (what its Verdict would say), built alone."""
+        return _explain(self.rows[k], float(v[k]), float(lo[k]), float(hi[k]), gesture)[1]
+
 
 @dataclass(frozen=True)
 class EnvelopeSample:
@@ -248,7 +252,9 @@ class EnvelopeSample:
         """The first violated rule's explanation (table order), None when all hold."""
         if not self.violated.any():
             return None
-        return self.violations()[0].explanation
+        viol = self.table.enabled & ((self.values < self.lower) | (self.values > self.upper))
+        k = int(np.flatnonzero(viol)[0])  # the verdicts' order: only the first is built
+        return self.table.explanation(k, self.values, self.lower, self.upper, self.gesture)
 
 
 @dataclass(frozen=True)
@@ -284,8 +290,14 @@ class EnvelopeResult:
         """Per sample, the first violated rule's explanation or None (fusion's `violation`);
         explanations are built only at violated samples."""
         out: list[str | None] = [None] * len(self.values)
-        for i in np.flatnonzero(self.any):
-            out[i] = self.sample(int(i)).first_violation()
+        idx = np.flatnonzero(self.any)
+        if not len(idx):
+            return out
+        V, L, H = self.values[idx], self.lower[idx], self.upper[idx]
+        first = (self.table.enabled & ((V < L) | (V > H))).argmax(axis=1)
+        for j, (i, k) in enumerate(zip(idx.tolist(), first.tolist(), strict=True)):
+            g = str(self.gestures[i]) if len(self.gestures) else ""
+            out[i] = self.table.explanation(k, V[j], L[j], H[j], g)
         return out
 
     def sample(self, i: int) -> EnvelopeSample:

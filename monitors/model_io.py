@@ -77,9 +77,20 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
     return path
 
 
+BACKENDS = ("torch", "onnx", "fast")
+
+
 def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
-    """Read a model folder written by `save_bundle`."""
+    """Read a model folder written by `save_bundle`.
+
+    backend: "torch" (eager), "onnx" (classifier step and detectors under onnxruntime, one
+    thread; needs save_bundle(onnx=True)) or "fast" (the fastest per part on one core as
+    measured by `twin bench`: a TCN classifier's step in numpy, the rest as "onnx" when the
+    folder has ONNX files, else eager torch).
+    """
     folder = Path(folder)
+    if backend not in BACKENDS:
+        raise ModelError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
     path = folder / "monitor.json"
     if not path.is_file():
         raise ModelError(f"{folder}: not a model folder (no monitor.json)")
@@ -97,9 +108,16 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         prior = MarkovPrior.from_dict(doc["prior"]) if doc.get("prior") else None
         envelope = Envelope.from_dict(doc["envelope"]) if doc.get("envelope") else None
         classifier = load_classifier(folder / "classifier")
+        # "fast" takes what the folder has: ONNX files only when save_bundle(onnx=True) wrote them
+        onnx = backend == "onnx" or (backend == "fast" and any(folder.glob("*.onnx")))
+        if backend == "fast" and hasattr(classifier, "use_numpy"):
+            classifier.use_numpy()
+        elif onnx and hasattr(classifier, "use_onnx"):  # (ensembles stay in torch)
+            classifier.use_onnx(folder / "classifier.onnx")
         parts = doc.get("parts", {})
-        det = ErrorDetectors.load(folder, "detectors", backend) if "detectors" in parts else None
-        nc = ErrorDetectors.load(folder, "non_context", backend) if "non_context" in parts else None
+        dbe = "onnx" if onnx else "torch"  # the detectors' backend
+        det = ErrorDetectors.load(folder, "detectors", dbe) if "detectors" in parts else None
+        nc = ErrorDetectors.load(folder, "non_context", dbe) if "non_context" in parts else None
     except (KeyError, TypeError) as exc:
         raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
     except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:

@@ -211,8 +211,9 @@ class Monitor:
         violations, reason = [], None
         if self.uses_envelope:
             v = self.envelope.step(s.t, kin, s.q, s.jaw, gesture=gesture or None)
-            if v.any:
-                violations, reason = v.violations(), v.first_violation()
+            if v.any:  # explanations are built once, only at violated samples
+                violations = v.violations()
+                reason = violations[0].explanation
         n_events = len(self.fusion.events)
         alarm = self.fusion.step(s.t, gesture, self._p, reason, tick)
         return MonitorOutput(
@@ -229,15 +230,23 @@ class Monitor:
 
     def _tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
         if self._cls is not None:
-            x = self._features.step(kin, s.q if self.feature_config.joints else None)
-            probs = self._cls.step(x)
-            post = self._filter.step(probs) if self._filter is not None else probs
-            self._posterior = post
-            self._gesture = str(self.classifier.classes_[int(np.argmax(post))])
+            self._context_tick(s, kin)
         if self.uses_detectors:
-            g = s.gesture_truth if self.config.setup == "perfect-boundaries" else self._gesture
-            x = select_sample(kin, self.config.detector_groups, self.config.arms, s.q)
-            self._p = float(self.detectors.step(x, g))
+            self._detector_tick(s, kin)
+
+    def _context_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
+        """Features -> classifier -> Markov filter -> gesture (timed alone by the bench)."""
+        x = self._features.step(kin, s.q if self.feature_config.joints else None)
+        probs = self._cls.step(x)
+        post = self._filter.step(probs) if self._filter is not None else probs
+        self._posterior = post
+        self._gesture = str(self.classifier.classes_[int(np.argmax(post))])
+
+    def _detector_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
+        """The current gesture's detector on the newest sample (timed alone by the bench)."""
+        g = s.gesture_truth if self.config.setup == "perfect-boundaries" else self._gesture
+        x = select_sample(kin, self.config.detector_groups, self.config.arms, s.q)
+        self._p = float(self.detectors.step(x, g))
 
     # ---- offline -------------------------------------------------------------------------
     def run(self, rec: Recording) -> MonitorRun:

@@ -68,6 +68,7 @@ class TrainConfig:
     threshold_mode: str = "f1"
     seed: int = 0
     progress: bool = True
+    # constructor options passed through: {"context": {...}, "detectors": {...}}
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -105,11 +106,14 @@ def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, i
 def _classifier(cfg: TrainConfig, model_rate: float):
     s = SIZES[cfg.size]
     common = {"epochs": cfg.context_epochs, "seed": cfg.seed, "verbose": False}
+    extra = cfg.extra.get("context", {})  # further classifier options, e.g. dropout, chunk
     if cfg.classifier == "lstm":
-        return LSTMGestureClassifier(hidden=s["lstm"], dense=s["dense"], **common)
+        return LSTMGestureClassifier(
+            **{"hidden": s["lstm"], "dense": s["dense"], **common, **extra}
+        )
     if cfg.classifier == "tcn":
         channels, layers = s["tcn"]
-        return TCNGestureClassifier(channels=channels, layers=layers, **common)
+        return TCNGestureClassifier(**{"channels": channels, "layers": layers, **common, **extra})
     raise TrainError(f"unknown classifier {cfg.classifier!r} (tcn or lstm)")
 
 
@@ -122,6 +126,7 @@ def _detectors(cfg: TrainConfig, window: int, context: bool) -> ErrorDetectors:
         context=context,
         epochs=cfg.detector_epochs,
         seed=cfg.seed,
+        **cfg.extra.get("detectors", {}),  # further detector options, e.g. patience
     )
 
 

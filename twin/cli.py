@@ -27,6 +27,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     for module, name in (
         ("twin.mcap_io", "LogError"),
         ("twin.jigsaws", "JigsawsError"),
+        ("twin.reconstruct", "ReconstructionError"),
         ("scenarios.schema", "ScenarioError"),
         ("monitors.model_io", "ModelError"),
         ("monitors.data", "DataError"),
@@ -83,30 +84,98 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- demo
 
+# What the method reports for its simulated Raven II Block Transfer (DSN 2020, Table VII/VIII).
+PAPER_BLOCK_TRANSFER = {"learned": (0.88, 0.86, -1693.0), "non-context": (0.73, 0.74, None)}
+
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """The main job: a generated two-arm joint stream through the twin, tool poses printed."""
-    import robots
-    from twin import ArmJoints, Trajectory, Twin
+    """The main job: simulate, inject faults, train, evaluate, replay with the view."""
+    import time
+    from importlib.resources import files
+    from pathlib import Path
 
-    rate, seconds = 1000.0, 5.0
-    t = np.arange(int(rate * seconds)) / rate
-    arms = {}
-    for k, (arm, name) in enumerate((("left", "raven2_left"), ("right", "raven2_right"))):
-        r = robots.load(name)
-        mid, half = (r.lower + r.upper) / 2, (r.upper - r.lower) / 6
-        q = mid + half * np.sin(2 * np.pi * 0.25 * t[:, None] + np.arange(r.nq) + k)
-        arms[arm] = ArmJoints(name, q, 0.5 + 0.3 * np.sin(2 * np.pi * 0.5 * t))
-    traj = Trajectory(t, arms, meta={"robot": "raven2", "rate_hz": rate})
-    kin = Twin.for_trajectory(traj).run(traj)
-    print(f"Twin of a two-arm Raven II: {len(t)} samples at {rate:.0f} Hz ({seconds:.0f} s)")
-    print(f"{'t (s)':>6} {'arm':>5} {'x (mm)':>8} {'y (mm)':>8} {'z (mm)':>8} {'speed (mm/s)':>12}")
-    for i in range(0, len(t), len(t) // 5):
-        for arm, k in kin.arms.items():
-            x, y, z = k[i, 0:3] * 1e3
-            speed = np.linalg.norm(k[i, 12:15]) * 1e3
-            print(f"{t[i]:6.2f} {arm:>5} {x:8.2f} {y:8.2f} {z:8.2f} {speed:12.2f}")
-    return 0
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    campaign_file = str(files("scenarios") / "library" / "demo_campaign.yaml")
+    _demo_step(1, "simulate 6 Block Transfer demos (2 subjects, Raven II, 1 kHz) + 24 faulty runs")
+    rc = main(["campaign", campaign_file, "--out", str(out / "campaign"), "--workers", "2"])
+    if rc:
+        return rc
+    _demo_step(2, "train the hybrid monitor on 4 demos' runs (2 demos held out)")
+    bundle, test = _demo_train(out, args.quick)
+    _demo_step(3, "evaluate every setup on the held-out demos")
+    _demo_evaluate(bundle, test, out)
+    _demo_step(4, "replay one held-out faulty run through Monitor.step")
+    log = _demo_pick_log(test)
+    replay = ["replay", log, "--models", str(out / "models"), "--out", str(out / "replay.mcap")]
+    replay += ["--json", str(out / "replay.json")]
+    if args.no_view:
+        replay += ["--fast", "--quiet"]
+    else:
+        linger = None if sys.stdin.isatty() else 0.0  # interactive: keep the view up
+        replay += ["--view", "--port", str(args.port)]
+        replay += [] if linger is None else ["--linger", str(linger)]
+    rc = main(replay)
+    print(f"\ndemo done in {time.perf_counter() - t0:.0f} s; everything is under {out.resolve()}")
+    return rc
+
+
+def _demo_step(k: int, what: str) -> None:
+    print(f"\n== {k}/4 {what}", flush=True)
+
+
+def _demo_train(out, quick: bool):
+    from monitors.data import load_folder
+    from monitors.model_io import fingerprint, save_bundle
+    from monitors.splits import folds, validation_split
+    from monitors.train import TrainConfig, train
+
+    recs = load_folder(out / "campaign", progress=True)
+    _, train_part, test = next(folds(recs, "kfold", k=3))
+    fit, val = validation_split(train_part, "kfold")
+    cfg = TrainConfig(
+        size="tiny" if quick else "small",
+        context_epochs=4 if quick else 12,
+        detector_epochs=3 if quick else 10,
+    )
+    bundle = train(fit, val, cfg)
+    bundle.info["data"] = fingerprint(train_part)
+    save_bundle(bundle, out / "models")
+    timings = ", ".join(
+        f"{k.removesuffix('_s')} {v:.0f} s" for k, v in bundle.info["timings"].items()
+    )
+    print(f"trained {bundle.monitor().describe()}\n  ({timings}); model in {out / 'models'}")
+    return bundle, test
+
+
+def _demo_evaluate(bundle, test, out) -> None:
+    import json
+
+    from monitors.evaluate import evaluate_bundle, summarize
+
+    res = summarize(evaluate_bundle(bundle, test))
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
+    head = f"{'setup':<20s} {'F1':>5s} {'AUC':>5s} {'reaction ms':>11s} {'early %':>7s}"
+    print(f"{head}  paper (F1, AUC, ms)")
+    for setup in ("non-context", "learned", "perfect-boundaries", "envelope", "hybrid"):
+        r = res["setups"][setup]
+        paper = PAPER_BLOCK_TRANSFER.get(setup)
+        ref = (
+            "" if paper is None else "  " + ", ".join("-" if v is None else f"{v:g}" for v in paper)
+        )
+        print(
+            f"{setup:<20s} {r['f1']:5.2f} {r['auc']:5.2f} {r['reaction_ms_mean']:11.0f} "
+            f"{r['early_pct']:7.0f}{ref}"
+        )
+    print(f"gesture accuracy {res['gesture']['accuracy']:.1%} (paper: 95.16% on its simulator)")
+    print(f"(per-sample metrics on {len(test)} held-out recordings; full tables: twin evaluate)")
+
+
+def _demo_pick_log(test) -> str:
+    """A held-out run whose fault caused an error (the most interesting one to watch)."""
+    faulty = [r for r in test if r.faulty and r.erroneous.any()] or [r for r in test if r.faulty]
+    rec = (faulty or list(test))[0]
+    return rec.path
 
 
 # ---------------------------------------------------------------- import-jigsaws
@@ -134,8 +203,11 @@ def cmd_import_jigsaws(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         entries = []
         for trial in tqdm(task, total=len(task), unit="trial", desc=task.task):
-            write_log(trial, out / f"{trial.name}.mcap")
+            joints, figures = _reconstruct(trial) if args.reconstruct_joints else (None, None)
+            write_log(trial, out / f"{trial.name}.mcap", joints)
             entries.append(index_entry(trial, f"{trial.name}.mcap"))
+            if figures:
+                entries[-1]["reconstruction"] = figures
     notes = [str(w.message) for w in caught]
     totals = {
         "trials": len(entries),
@@ -158,6 +230,25 @@ def cmd_import_jigsaws(args: argparse.Namespace) -> int:
     (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
     _print_import_summary(index, out, time.perf_counter() - t0)
     return 0
+
+
+def _reconstruct(trial) -> tuple:
+    """A trial's joint streams (twin.reconstruct) and their per-arm figures for index.json."""
+    from twin.jigsaws import log_meta
+    from twin.reconstruct import reconstruct_trial, to_trajectory
+
+    recon = reconstruct_trial(trial.kinematics, sweep=False)
+    traj = to_trajectory(trial.kinematics, recon, meta=log_meta(trial))
+    figures = {
+        arm: {
+            "position_residual_max_mm": float(r.position_residual.max() * 1e3),
+            "orientation_residual_max_deg": float(np.degrees(r.orientation_residual.max())),
+            "inside_limits": float(r.fraction_inside_limits),
+            "min_margin_fraction": float(r.min_margin_fraction),
+        }
+        for arm, r in recon.items()
+    }
+    return traj, figures
 
 
 def _print_import_summary(index: dict, out: object, seconds: float) -> None:
@@ -422,6 +513,388 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+# ---------------------------------------------------------------- evaluate
+
+
+def _parse_setups(text: str) -> tuple[str, ...]:
+    from monitors.evaluate import SETUPS
+
+    if text == "all":
+        return SETUPS
+    chosen = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in chosen if s not in SETUPS]
+    if bad or not chosen:
+        raise UserError(f"--setups: unknown {bad or text!r} (all, or some of {', '.join(SETUPS)})")
+    return chosen
+
+
+def _parse_seeds(args: argparse.Namespace) -> list[int]:
+    if not args.seeds:
+        return [args.seed]
+    try:
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"--seeds takes integers separated by commas, got {args.seeds!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise UserError(f"--seeds needs distinct integers, got {args.seeds!r}")
+    return seeds
+
+
+def _parse_options(items: list[str] | None, flag: str) -> dict:
+    import json
+
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UserError(f"{flag} takes KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _evaluate_plots(out, ev, recs, seed: int) -> list:
+    """The report's PNGs (viz is wired here, never from monitors)."""
+    from pathlib import Path
+
+    from monitors.analysis import distribution_analysis, gesture_chain
+    from monitors.detectors import select_features
+    from monitors.evaluate import plot_data
+    from viz import plots
+
+    out = Path(out)
+    d = plot_data(ev)
+    paths = [plots.plot_roc_curves(d["roc"], out / "roc_curves.png")]
+    if d["timeline"] is not None:
+        tl = d["timeline"]
+        paths.append(
+            plots.plot_timeline(
+                tl["t"], tl["true"], tl["est"], tl["p_unsafe"], tl["alarm"], tl["onsets"],
+                out / "timeline.png", title=tl["title"], erroneous=tl["erroneous"],
+            )
+        )  # fmt: skip
+    paths.append(plots.plot_reaction_histogram(d["reaction_ms"], out / "reaction_times.png"))
+    rate = float(np.median([r.rate_hz for r in recs]))
+    step = max(1, round(rate / 30))  # the analysis at ~30 Hz: neighbouring frames add little
+    arms = sorted(recs[0].kin.arms)
+    feats = [select_features(r.kin, "CRGV", arms)[::step] for r in recs]
+    try:
+        res = distribution_analysis(
+            feats,
+            [r.gesture[::step] for r in recs],
+            [r.erroneous[::step] for r in recs],
+            np.random.default_rng(seed),
+        )
+        paths.append(
+            plots.plot_jsd_heatmap(
+                res.matrix, res.names, res.counts, res.small, out / "jsd_heatmap.png",
+                segments=res.segments,
+            )
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"  no JSD heatmap: {exc}", file=sys.stderr)
+    chain = gesture_chain([r.gesture for r in recs], rate)
+    trans, init, dur = chain.as_dicts()
+    paths.append(plots.plot_markov_graph(trans, init, dur, out / "markov_chain.png"))
+    return paths
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Train per fold and evaluate every setup on the held-out folds (or evaluate fixed
+    models); write report.md, PNG plots and results.json."""
+    import json
+    import shlex
+    import time
+    from dataclasses import replace
+    from pathlib import Path
+
+    from monitors import evaluate as E
+
+    t0 = time.perf_counter()
+    setups = _parse_setups(args.setups)
+    seeds = _parse_seeds(args)
+    if args.folds < 2:
+        raise UserError(f"--folds must be >= 2, got {args.folds}")
+    if args.decimate < 1:
+        raise UserError(f"--decimate must be >= 1, got {args.decimate}")
+    cfg = _train_config(args)
+    cfg = replace(
+        cfg,
+        extra={
+            "context": _parse_options(args.context_option, "--context-option"),
+            "detectors": _parse_options(args.detector_option, "--detector-option"),
+        },
+    )
+    labels = args.labels[0] if args.labels else None
+    labels_path = args.labels[1] if args.labels and len(args.labels) > 1 else None
+    if args.labels and len(args.labels) > 2:
+        raise UserError(f"--labels takes KIND [PATH], got {len(args.labels)} values")
+    recs = E.load_recordings(args.data, labels, labels_path, args.decimate, not args.quiet)
+    if not recs:
+        raise UserError(f"{args.data}: no recordings")
+    per_seed, evals = {}, {}
+    for seed in seeds:
+        if args.models:
+            from monitors.model_io import load_bundle
+
+            ev = E.evaluate_bundle(load_bundle(args.models), recs, setups, not args.quiet)
+        else:
+            ev = E.run_protocol(
+                recs, args.split, replace(cfg, seed=seed), setups, args.folds, args.max_folds,
+                not args.quiet,
+            )  # fmt: skip
+        evals[seed], per_seed[seed] = ev, E.summarize(ev)
+    train_s = [f.train_s for ev in evals.values() for f in ev.folds]
+    protocol = {
+        "data": str(args.data),
+        "command": "twin evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+        "split": "model" if args.models else args.split,
+        "models": args.models,
+        "labels": labels or "",
+        "n_folds": len(evals[seeds[0]].folds),
+        "k": args.folds,
+        "seeds": seeds,
+        "n_recordings": len(recs),
+        "n_test_recordings": per_seed[seeds[0]]["n_test_recordings"],
+        "n_test_samples": per_seed[seeds[0]]["n_test_samples"],
+        "input_rate_hz": float(np.median([r.rate_hz for r in recs])),
+        "decimate": args.decimate,
+        "train_config": {k: v for k, v in vars(cfg).items() if k != "progress"},
+        "train_s_mean": float(np.mean(train_s)) if train_s else None,
+        "train_s_max": float(np.max(train_s)) if train_s else None,
+        "folds_test": {f.name: f.test for f in evals[seeds[0]].folds},
+        "folds_train": {f.name: f.train + f.val for f in evals[seeds[0]].folds},
+    }
+    results = E.aggregate(per_seed, protocol)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = _evaluate_plots(out, evals[seeds[0]], recs, seeds[0])
+    protocol["elapsed_s"] = time.perf_counter() - t0
+    (out / "report.md").write_text(E.report_markdown(results, plots))
+    doc = json.dumps(E.clean_json(results), indent=1)
+    (out / "results.json").write_text(doc + "\n")
+    if args.json:
+        Path(args.json).write_text(doc + "\n")
+    _print_evaluate_summary(results, out)
+    return 0
+
+
+def _print_evaluate_summary(results: dict, out) -> None:
+    g = results["gesture"]
+    print(
+        f"gestures: accuracy {100 * (g['accuracy'] or 0):.2f}% (prior), "
+        f"{100 * (g['raw']['accuracy'] or 0):.2f}% (raw); edit {g['edit']:.1f} / "
+        f"{g['raw']['edit']:.1f}"
+    )
+    print(f"{'setup':<20s} {'AUC':>6s} {'F1':>6s} {'segF1':>6s} {'react ms':>9s} {'FA/min':>7s}")
+    for s, d in results["setups"].items():
+        vals = [d.get(k) for k in ("auc", "f1", "segment_f1", "reaction_ms_mean")]
+        fa = d.get("false_alarms_per_min")
+        txt = " ".join(f"{v:6.3f}" if v == v else "   n/a" for v in vals[:3])
+        rt = vals[3]
+        print(f"{s:<20s} {txt} {rt:9.0f} {fa:7.2f}" if rt == rt and fa == fa else
+              f"{s:<20s} {txt} {'n/a':>9s} {fa if fa == fa else float('nan'):7.2f}")  # fmt: skip
+    print(f"wrote report.md, plots and results.json to {out}")
+
+
+# ---------------------------------------------------------------- replay, view
+
+
+def _open_view(source, args, info: dict):
+    """The browser view of a log on 127.0.0.1:args.port; prints its URL."""
+    from viz.view import View
+
+    meta = dict(source.meta) | {"duration": float(source.t[-1] - source.t[0])}
+    info = {"log": source.path.name, "t0": float(source.t[0])} | info
+    try:
+        view = View(source.robots, meta, port=args.port, arms=source.arms, info=info)
+    except OSError as exc:
+        raise UserError(f"--port {args.port}: cannot serve the view there ({exc})") from None
+    print(f"view: {view.url}  (Ctrl-C to stop)", flush=True)
+    return view
+
+
+def _check_playback_args(args: argparse.Namespace) -> None:
+    if not 0 <= args.port <= 65535:
+        raise UserError(f"--port must be in 0..65535, got {args.port}")
+    if not 0.01 <= args.speed <= 100.0:
+        raise UserError(f"--speed must be in 0.01..100, got {args.speed}")
+    if args.linger is not None and args.linger < 0:
+        raise UserError(f"--linger must be >= 0 s, got {args.linger}")
+
+
+def _replay_monitor(source, args):
+    from viz.replay import envelope_monitor, model_monitor
+
+    if args.models:
+        return model_monitor(args.models, args.setup, source)
+    if args.setup not in (None, "envelope"):
+        raise UserError(f"--setup {args.setup} needs --models (without it: envelope rules only)")
+    print(
+        "no --models: robot envelope rules only (no gesture estimate, no learned detector)",
+        flush=True,
+    )
+    return envelope_monitor(source)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """A log through the twin and Monitor.step, paced; alarms to MCAP, status, summary."""
+    import json
+    from pathlib import Path
+
+    from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, summarize, summary_lines
+
+    _check_playback_args(args)
+    if args.out and Path(args.out).resolve() == Path(args.log).resolve():
+        raise UserError(f"--out {args.out}: must differ from the input log")
+    source = LogSource.open(args.log)
+    monitor = _replay_monitor(source, args)
+    view = _open_view(source, args, {"monitor": monitor.describe()}) if args.view else None
+    try:
+        writer = ReplayWriter(args.out, source, monitor) if args.out else None
+        status = StatusLine(enabled=not args.quiet)
+        replay = Replay(
+            source, monitor, speed=args.speed, fast=args.fast, writer=writer, status=status,
+            view=view,
+        )  # fmt: skip
+        result = replay.run(linger=args.linger)
+    finally:
+        if view is not None:
+            view.close()
+    s = summarize(result)
+    print("\n".join(summary_lines(s)))
+    if args.json:
+        Path(args.json).write_text(json.dumps(s, indent=1, default=str) + "\n")
+    return 0 if result.complete else 130
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """The browser view of a log: its recorded labels and alarms (or a monitor's, --models)."""
+    from viz.replay import LogSource, Playback, Replay
+
+    _check_playback_args(args)
+    source = LogSource.open(args.log)
+    for w in source.warnings:
+        print(f"twin view: warning: {w}", file=sys.stderr)
+    monitor = _replay_monitor(source, args) if args.models else None
+    what = monitor.describe() if monitor else source.meta.get("replay", {}).get("monitor", "")
+    info = {"monitor": what or "recorded labels and alarms"}
+    view = _open_view(source, args, info)
+    try:
+        if monitor is None:
+            n = len(source.log.alarms)
+            print(f"playing {source.path.name}: recorded labels, {n} alarm messages")
+            Playback(source, view, speed=args.speed).run(linger=args.linger)
+        else:
+            Replay(source, monitor, speed=args.speed, view=view).run(linger=args.linger)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        view.close()
+    return 0
+
+
+def _add_playback_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG", help="an MCAP log (joint-level or kinematics-level)")
+    p.add_argument("--models", metavar="MODELS", help="a model folder (twin train)")
+    p.add_argument("--setup", help="monitor setup of the model (default: the model's)")
+    p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
+    p.add_argument(
+        "--linger",
+        type=float,
+        metavar="S",
+        help="keep the view up S seconds after the end (default: until Ctrl-C)",
+    )
+
+
+# ---------------------------------------------------------------- bench
+
+
+def _bench_log(duration_s: float, seed: int):
+    """The bench's recordings: a two-arm Raven II Block Transfer demo at 1 kHz with the
+    grasper fault of scenarios/library/grasper_g5.yaml (the faulty run is the one measured),
+    and the fault-free demo (both train the bench's models)."""
+    from pathlib import Path
+
+    import scenarios
+    from monitors.data import from_trajectory
+    from scenarios.block_transfer import simulate_demo
+    from scenarios.consequence import label
+    from scenarios.faults import inject
+    from scenarios.schema import load_scenario
+
+    rng = np.random.default_rng(seed)
+    demo = simulate_demo("raven2", 1, 1, rng, rate_hz=1000.0, duration_s=duration_s, seed=seed)
+    scn = load_scenario(Path(scenarios.__file__).parent / "library" / "grasper_g5.yaml")
+    faulty = label(inject(demo, scn, np.random.default_rng([seed, 1])))
+    return from_trajectory(faulty, "bench_grasper_g5"), from_trajectory(label(demo), "bench_demo")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Per-sample latency and throughput of the monitor, side by side with the published
+    architecture, on one core (see monitors/bench.py and docs/performance.md)."""
+    import json
+    import time
+    from pathlib import Path
+
+    from monitors import bench
+
+    quick = args.quick
+    duration = args.duration or (15.0 if quick else 60.0)
+    if duration < 10.0:
+        raise UserError(f"--duration must be >= 10 s (the simulator's shortest), not {duration:g}")
+    opts = bench.BenchOptions(
+        samples=args.samples or (3000 if quick else 10_000),
+        baseline_samples=args.baseline_samples or (1500 if quick else 10_000),
+        warmup=100 if quick else 300,
+        offline_repeats=1 if quick else 3,
+        size=args.size,
+        context_epochs=1 if quick else 2,
+        detector_epochs=1 if quick else 2,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+    t0 = time.perf_counter()
+    bench.single_thread()
+    print(f"bench: simulating a {duration:g} s two-arm 1 kHz Block Transfer log (grasper fault)")
+    faulty, clean = _bench_log(duration, args.seed)
+    if args.models:
+        from monitors.model_io import check_compatible, load_bundle
+
+        bundle = load_bundle(args.models)
+        check_compatible(bundle.config, faulty, args.models)
+        print(f"bench: models from {args.models}")
+    else:
+        print(f"bench: training {args.size} models ({opts.context_epochs} epoch(s): speed only)")
+        bundle = bench.train_models([faulty, clean], opts)
+    result = bench.run_bench(faulty, bundle, opts, [faulty, clean], _bench_replay())
+    result["options"] = {k: v for k, v in vars(args).items() if k not in ("func", "command")}
+    result["elapsed_s"] = round(time.perf_counter() - t0, 1)
+    print(bench.format_table(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _bench_replay():
+    """What `twin replay LOG --models M --fast --out OUT --quiet` runs, as a function of
+    (log, models, out) for the bench (viz is wired here, never from monitors)."""
+    from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, model_monitor
+
+    def replay_fast(log, models, out) -> int:
+        source = LogSource.open(log)
+        monitor = model_monitor(models, None, source)
+        writer = ReplayWriter(out, source, monitor)
+        run = Replay(source, monitor, fast=True, writer=writer, status=StatusLine(enabled=False))
+        return run.run(linger=0.0).processed
+
+    replay_fast.how = "viz.replay: LogSource + Replay(fast=True) + ReplayWriter, torch models"
+    return replay_fast
+
+
 # ---------------------------------------------------------------- parser
 
 Command = Callable[[argparse.Namespace], int]
@@ -444,7 +917,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("robot", help="robot name, e.g. dvrk_psm, raven2_left, example:panda")
     p.add_argument("q", nargs="+", type=float, help="joint values (rad or m)")
     p.add_argument("--jaw", type=float, default=0.0, help="grasper opening (rad)")
-    add("demo", cmd_demo, "run the main job (what `make demo` runs)")
+    p = add("demo", cmd_demo, "run the main job (what `make demo` runs)")
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument(
+        "--no-view", action="store_true", help="headless: replay --fast, no browser view"
+    )
+    p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1")
+    p.add_argument(
+        "--quick", action="store_true", help="tiny models (a smoke test of the pipeline)"
+    )
     # COMMANDS: further subcommands are registered below this line.
     p = add("import-jigsaws", cmd_import_jigsaws, "import a JIGSAWS task folder as MCAP logs")
     p.add_argument("task_dir", metavar="TASK_DIR", help="e.g. .../jigsaws/Needle_Passing")
@@ -455,6 +936,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("KIND", "PATH"),
         help="error labels: 'consensus [PATH]' (default PATH TASK_DIR/error_labels) or "
         "'dsn2020 PATH' (folder of failure_times_G*.csv); put TASK_DIR first",
+    )
+    p.add_argument(
+        "--reconstruct-joints",
+        action="store_true",
+        help="also recover PSM joint streams (twin.reconstruct) and write /robot/joint_states",
     )
     p = add("info", cmd_info, "print topics, duration, rate, gestures, faults, alarms of a log")
     p.add_argument("log", metavar="LOG", help="an MCAP log")
@@ -486,6 +972,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setup", default="hybrid", help="default setup of the model")
     p.add_argument("--onnx", action="store_true", help="also export ONNX models")
     p.add_argument("--json", metavar="PATH", help="write the training summary as JSON")
+    p = add("evaluate", cmd_evaluate, "train per fold and evaluate every setup (report, plots)")
+    _add_data_args(p)
+    _add_train_args(p)
+    p.add_argument("--setups", default="all", help="all, or a comma list of setups")
+    p.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
+    p.add_argument("--json", metavar="PATH", help="also write results.json here")
+    p.add_argument("--models", metavar="M", help="evaluate this model folder on all of DATA")
+    p.add_argument("--seeds", help="comma list of seeds (mean ± std); default --seed")
+    p.add_argument("--folds", type=int, default=5, help="k of the kfold split (default 5)")
+    p.add_argument("--max-folds", type=int, help="evaluate only the first N folds")
+    p.add_argument("--decimate", type=int, default=1, help="keep every k-th input sample")
+    p.add_argument("--context-option", action="append", metavar="KEY=VALUE",
+                   help="gesture classifier option (repeatable), e.g. dropout=0.5")  # fmt: skip
+    p.add_argument("--detector-option", action="append", metavar="KEY=VALUE",
+                   help="error detector option (repeatable), e.g. patience=3")  # fmt: skip
+    p = add("replay", cmd_replay, "replay a log through the twin and the monitor (alarms, MCAP)")
+    _add_playback_args(p)
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
+    p.add_argument("--out", metavar="OUT.mcap", help="write the input + monitor topics here")
+    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p = add("view", cmd_view, "play a log in the browser view (recorded labels and alarms)")
+    _add_playback_args(p)
+    p.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    p = add("bench", cmd_bench, "latency per sample and throughput of the monitor (one core)")
+    p.add_argument("--quick", action="store_true", help="a 15 s log and fewer samples (~1 min)")
+    p.add_argument("--models", metavar="M", help="a model folder (default: train models here)")
+    p.add_argument("--size", choices=("tiny", "small", "full"), default="full",
+                   help="size of the models trained when --models is not given")  # fmt: skip
+    p.add_argument("--duration", type=float, help="log length in s (default 60, quick 15)")
+    p.add_argument("--samples", type=int, help="timed samples per stage (default 10000)")
+    p.add_argument("--baseline-samples", type=int, help="samples of the published pipeline")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no stage messages")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     return parser
 
 

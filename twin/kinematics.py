@@ -8,6 +8,7 @@ sample of a stream has zero velocity.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -16,6 +17,8 @@ import pinocchio as pin
 from robots import Robot, RobotError, load
 from twin.fk import ChainFK, poses_with_pinocchio
 from twin.types import GRIP, N_KIN, OMEGA, POS, ROT, VEL, Kinematics, Trajectory, TwinInputError
+
+_ZERO3 = np.zeros(3)
 
 
 def log3_batch(R: np.ndarray) -> np.ndarray:
@@ -47,6 +50,7 @@ class _ArmStream:
         self.jaw_index = robot._jaw_index
         self.prev_p: np.ndarray | None = None
         self.prev_R: np.ndarray | None = None
+        self._zeros = np.zeros(robot.nq)
 
     def reset(self) -> None:
         self.prev_p = self.prev_R = None
@@ -58,7 +62,8 @@ class _ArmStream:
                 f"arm {self.arm!r}, sample {index}: {q.size} joint values, "
                 f"robot {self.robot.name!r} has {self.robot.nq}"
             )
-        if not (np.isfinite(q).all() and np.isfinite(jaw)):
+        # q . 0 is 0 for finite q and NaN otherwise (inf * 0 = NaN): one call, not two
+        if not (math.isfinite(jaw) and math.isfinite(q.dot(self._zeros))):
             raise TwinInputError(f"arm {self.arm!r}, sample {index}: non-finite joint value")
         self.config[self.q_index] = q
         if self.jaw_index >= 0:
@@ -66,18 +71,14 @@ class _ArmStream:
         pin.forwardKinematics(self.robot.model, self.data, self.config)
         M = pin.updateFramePlacement(self.robot.model, self.data, self.fid)
         p, R = M.translation, M.rotation
-        out = np.empty(N_KIN)
-        out[POS] = p
-        out[ROT] = R.ravel()
         if self.prev_p is None:
-            out[VEL] = 0.0
-            out[OMEGA] = 0.0
+            v = w = _ZERO3
         else:
-            out[VEL] = (p - self.prev_p) / dt
-            out[OMEGA] = pin.log3(R @ self.prev_R.T) / dt
-        out[GRIP] = jaw
+            v = (p - self.prev_p) / dt
+            w = pin.log3(R @ self.prev_R.T) / dt
         self.prev_p, self.prev_R = p, R
-        return out
+        # one concatenate instead of five slice assignments (the layout of twin.types)
+        return np.concatenate((p, R.reshape(9), v, w, (jaw,)))
 
 
 def _as_robot(r: Robot | str) -> Robot:
@@ -113,7 +114,7 @@ class Twin:
     ) -> dict[str, np.ndarray]:
         """One sample through every arm: returns {arm: 19 variables}."""
         i = self._index
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise TwinInputError(f"sample {i}: non-finite timestamp {t}")
         if self._prev_t is not None and t <= self._prev_t:
             raise TwinInputError(

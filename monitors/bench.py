@@ -1,0 +1,634 @@
+"""Real-time performance of the monitor (`twin bench`): latency per input sample and throughput.
+
+On one core (torch and onnxruntime at one thread) and one joint-level recording (the CLI
+simulates a 60 s two-arm 1 kHz Block Transfer log with a grasper fault), this measures:
+
+- per input sample, wall-clock median / p99 / max µs (and the same on-CPU, which leaves out
+  the time other processes held the core): the twin step (all arms), the envelope step, a
+  context tick (features -> classifier -> Markov filter), a detector tick (select features ->
+  the gesture's CNN), and the whole `Monitor.step` at the input rate with the learned parts at
+  their model rate — a model tick's cost lands in the sample where it happens;
+- `Monitor.step` with the backends "onnx" and eager torch for comparison, and the same
+  pipeline built with the published architecture (stacked LSTM
+  512 -> 96 + dense 64 evaluated on every input sample, CNN 512 -> 128 detector, eager torch),
+  in the same run, and the ratio of the p99s;
+- offline `Monitor.run` throughput and replay throughput with MCAP output (× real time).
+
+Inputs are built before each timed loop and frozen out of the garbage collector's reach
+(`gc.freeze`): they are the benchmark's, not the monitor's. Each loop runs a warm-up first
+(the first onnxruntime call of a session is slow), then resets the stream.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from monitors.data import Recording
+from monitors.monitor import Monitor, MonitorConfig, Sample
+from monitors.train import MonitorBundle, TrainConfig
+
+PAPER = {"lstm": (512, 96), "dense": 64, "conv": (512, 128), "det_dense": (32, 16)}
+TARGETS = {
+    "monitor_step_p99_us": 1000.0,  # every sample inside the 1 ms Raven II control cycle
+    "ratio_p99": 3.0,
+    "offline_x_realtime": 100.0,
+    "replay_x_realtime": 20.0,
+}
+
+
+@dataclass
+class BenchOptions:
+    """How much to measure. `samples`: timed samples per stage (the monitor step always runs
+    over the whole recording); `baseline_samples`: samples of the published pipeline."""
+
+    samples: int = 10_000
+    baseline_samples: int = 10_000
+    warmup: int = 300
+    offline_repeats: int = 3
+    size: str = "full"
+    context_epochs: int = 2
+    detector_epochs: int = 2
+    seed: int = 0
+    progress: bool = True
+
+
+# ---- timing ------------------------------------------------------------------------------
+
+
+def stats(us: np.ndarray) -> dict[str, float]:
+    """p50 / p99 / max / mean µs and the sample count."""
+    us = np.asarray(us, dtype=float)
+    if not len(us):
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "mean": math.nan, "n": 0}
+    p50, p99 = np.percentile(us, [50, 99])
+    return {
+        "p50": round(float(p50), 1),
+        "p99": round(float(p99), 1),
+        "max": round(float(us.max()), 1),
+        "mean": round(float(us.mean()), 1),
+        "n": int(len(us)),
+    }
+
+
+def time_calls(fn: Callable[..., Any], args: Sequence[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """Wall-clock and on-CPU µs of `fn(*a)` for each a (the inputs exist before timing)."""
+    n = len(args)
+    wall, cpu = np.empty(n), np.empty(n)
+    pc, tt = time.perf_counter_ns, time.thread_time_ns
+    gc.collect()
+    gc.freeze()  # the prepared inputs are not the monitor's: keep them out of GC passes
+    try:
+        for i, a in enumerate(args):
+            c0 = tt()
+            t0 = pc()
+            fn(*a)
+            t1 = pc()
+            c1 = tt()
+            wall[i] = t1 - t0
+            cpu[i] = c1 - c0
+    finally:
+        gc.unfreeze()
+    return wall / 1e3, cpu / 1e3
+
+
+def _record(out: dict, key: str, wall: np.ndarray, cpu: np.ndarray) -> None:
+    out[key] = stats(wall)
+    out[key.replace("_us", "_cpu_us")] = stats(cpu)
+
+
+# ---- inputs ------------------------------------------------------------------------------
+
+
+def samples_of(rec: Recording, n: int | None = None, start: int = 0) -> list[Sample]:
+    """The recording's joint samples as `Monitor.step` inputs (true gestures attached)."""
+    traj = rec.traj
+    if traj is None:
+        raise ValueError(f"{rec.name}: the bench needs a joint-level recording")
+    stop = len(traj.t) if n is None else min(len(traj.t), start + n)
+    arms = list(traj.arms)
+    q = {a: traj.arms[a].q for a in arms}
+    jaw = {a: traj.arms[a].jaw.tolist() for a in arms}
+    t, g = traj.t.tolist(), [str(x) for x in rec.gesture]
+    return [
+        Sample(t[i], {a: q[a][i] for a in arms}, {a: jaw[a][i] for a in arms}, gesture_truth=g[i])
+        for i in range(start, stop)
+    ]
+
+
+def _cycle(seq: Sequence, n: int) -> list:
+    """n items of seq, repeated from its start when it is shorter (latency is per call)."""
+    return [seq[i % len(seq)] for i in range(n)]
+
+
+# ---- the stages --------------------------------------------------------------------------
+
+
+def bench_twin(rec: Recording, n: int, warmup: int) -> tuple[np.ndarray, np.ndarray]:
+    from twin.kinematics import Twin
+
+    twin = Twin(rec.robots)
+    ss = samples_of(rec, n)
+    args = [(s.t, s.q, s.jaw) for s in ss]
+    for a in args[:warmup]:
+        twin.step(*a)
+    twin.reset()
+    return time_calls(twin.step, args)
+
+
+def bench_envelope(m: Monitor, rec: Recording, n: int, warmup: int):
+    env = m.envelope
+    ss = samples_of(rec, n)
+    K = {a: np.asarray(rec.kin.arms[a]) for a in rec.kin.arms}
+    args = [(s.t, {a: K[a][i] for a in K}, s.q, s.jaw, s.gesture_truth or None) for i, s in
+            enumerate(ss)]  # fmt: skip
+    for a in args[:warmup]:
+        env.step(*a)
+    env.reset()
+    return time_calls(env.step, args)
+
+
+def bench_context_tick(m: Monitor, rec: Recording, n: int, warmup: int):
+    """The context part of a model tick, on n consecutive input samples (the cost of a tick
+    does not depend on the spacing of its inputs)."""
+    ss = _cycle(samples_of(rec, n), n)
+    K = {a: np.asarray(rec.kin.arms[a]) for a in rec.kin.arms}
+    N = len(rec.t)
+    args = [(s, {a: K[a][i % N] for a in K}) for i, s in enumerate(ss)]
+    m.reset()
+    for a in args[:warmup]:
+        m._context_tick(*a)
+    m.reset()
+    return time_calls(m._context_tick, args)
+
+
+def bench_detector_tick(bundle: MonitorBundle, rec: Recording, n: int, warmup: int):
+    """A detector tick that always runs a CNN: the perfect-boundaries monitor, given a gesture
+    that has a trained detector (the worst case of a tick; other gestures score a constant)."""
+    det = bundle.detectors
+    if det is None or not det.models_:
+        return None
+    m = bundle.monitor("perfect-boundaries")
+    gesture = sorted(det.models_)[0]
+    ss = _cycle(samples_of(rec, n), n)
+    K = {a: np.asarray(rec.kin.arms[a]) for a in rec.kin.arms}
+    N = len(rec.t)
+    args = [
+        (Sample(s.t, s.q, s.jaw, gesture_truth=gesture), {a: K[a][i % N] for a in K})
+        for i, s in enumerate(ss)
+    ]
+    m.reset()
+    for a in args[:warmup]:
+        m._detector_tick(*a)
+    m.reset()
+    return time_calls(m._detector_tick, args)
+
+
+def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -> dict[str, Any]:
+    """`Monitor.step` over the recording (n samples, None = all) at its input rate."""
+    ss = samples_of(rec, n)
+    m.reset()
+    for s in ss[:warmup]:
+        m.step(s)
+    m.reset()
+    ticks: list[bool] = []
+    gestures: list[str] = []
+
+    def step(s: Sample) -> None:
+        out = m.step(s)
+        ticks.append(out.tick)
+        gestures.append(out.gesture)
+
+    wall, cpu = time_calls(step, [(s,) for s in ss])
+    tick = np.array(ticks)
+    det = m.detectors if m.uses_detectors else None
+    detector_ran = []
+    if det is not None:  # which ticks ran a network (the others score a constant)
+        keys = np.array(gestures)[tick] if det.context else np.full(int(tick.sum()), "*")
+        detector_ran = [str(g) in det.models_ for g in keys]
+    res: dict[str, Any] = {}
+    _record(res, "step_us", wall, cpu)
+    res["tick_us"] = stats(wall[tick])
+    res["tick_cpu_us"] = stats(cpu[tick])
+    res["no_tick_us"] = stats(wall[~tick])
+    res["tick_fraction"] = round(float(tick.mean()), 4)
+    res["detector_ran_fraction"] = round(float(np.mean(detector_ran)), 4) if detector_ran else 0.0
+    return res
+
+
+def bench_offline(m: Monitor, rec: Recording, repeats: int) -> dict[str, float]:
+    """`Monitor.run` over the whole recording; the median of `repeats` runs."""
+    m.run(rec)  # warm-up
+    secs = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        m.run(rec)
+        secs.append(time.perf_counter() - t0)
+    s = float(np.median(secs))
+    duration = float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz
+    return {
+        "seconds": round(s, 4),
+        "samples_per_s": round(len(rec.t) / s, 1),
+        "x_realtime": round(duration / s, 1),
+    }
+
+
+# ---- replay --------------------------------------------------------------------------------
+
+
+def replay_own(m: Monitor, log_in: Path, log_out: Path) -> int:
+    """Replay with MCAP output: frames from `log_in` through `Monitor.step`, written to
+    `log_out` with the joint states, the context at model ticks and the alarm events."""
+    from twin.mcap_io import LogWriter, iter_frames
+
+    classes = [str(c) for c in m.classifier.classes_] if m.uses_context else []
+    m.reset()
+    n, last_g = 0, None
+    with LogWriter(log_out, {"source": str(log_in)}, labels=["gesture"]) as w:
+        for f in iter_frames(log_in):
+            out = m.step(Sample(f.t, f.q, f.jaw, gesture_truth=f.gesture))
+            w.joint_states(f.t, f.q, f.jaw, f.robots)
+            if f.gesture != last_g:
+                w.gesture(f.t, f.gesture)
+                last_g = f.gesture
+            if out.tick and out.posterior is not None:
+                w.context(f.t, out.gesture, dict(zip(classes, out.posterior.tolist(), strict=True)))
+            for a in out.new_alarms:
+                w.alarm(f.t, a)
+            n += 1
+    return n
+
+
+def bench_replay(
+    m: Monitor, rec: Recording, folder: Path, models: Path, replay: Callable | None
+) -> dict[str, Any]:
+    """Replay throughput (× real time) of the recording's MCAP log, with MCAP output.
+
+    `replay(log_in, models, log_out)` is the project's replay function when given; else the
+    bench's own loop (`replay_own`) measures the same work: read, step, write."""
+    from twin.mcap_io import write_trajectory
+
+    log_in, log_out = folder / "bench_in.mcap", folder / "bench_out.mcap"
+    write_trajectory(log_in, rec.traj)
+    duration = float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz
+    t0 = time.perf_counter()
+    if replay is not None:
+        replay(log_in, models, log_out)
+        how = getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}")
+    else:
+        replay_own(m, log_in, log_out)
+        how = "monitors.bench.replay_own (iter_frames -> Monitor.step -> LogWriter)"
+    s = time.perf_counter() - t0
+    return {
+        "seconds": round(s, 3),
+        "x_realtime": round(duration / s, 1),
+        "output_bytes": log_out.stat().st_size if log_out.exists() else 0,
+        "how": how,
+    }
+
+
+def replay_parts(m: Monitor, rec: Recording, folder: Path) -> dict[str, float]:
+    """Seconds of the pieces a replay is made of, each done in one batch call on the whole
+    log: reading it, `Monitor.run`, writing the joint states, and writing them with a tool
+    pose per arm and sample (what the replay output carries). Shows where a batch `--fast`
+    path would stand."""
+    from twin.fk import batch_poses
+    from twin.mcap_io import read_log, write_trajectory
+
+    traj = rec.traj
+    poses = {a: batch_poses(m.twin.robots[a], traj.arms[a].q) for a in traj.arms}
+    out = {}
+    for name, call in (
+        ("read_log_s", lambda: read_log(folder / "bench_in.mcap")),
+        ("monitor_run_s", lambda: m.run(rec)),
+        ("write_joints_s", lambda: write_trajectory(folder / "parts1.mcap", traj)),
+        ("write_joints_tool_poses_s",
+         lambda: write_trajectory(folder / "parts2.mcap", traj, tool_poses=poses)),
+    ):  # fmt: skip
+        t0 = time.perf_counter()
+        call()
+        out[name] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+# ---- the published architecture --------------------------------------------------------------
+
+
+def paper_monitor(bundle: MonitorBundle, recs: Sequence[Recording], seed: int = 0) -> Monitor:
+    """The same pipeline (twin, envelope, Markov filter, fusion) with the published learned
+    parts: LSTM 512 -> 96 + dense 64 on every input sample and a CNN 512 -> 128 detector, in
+    eager torch. The detector is one CNN for all gestures (`context=False`, the same network)
+    so that it runs on every sample, as the published per-gesture library does on data where
+    every gesture has errors (on the bench's log only the faulted gesture has a detector).
+    Trained for one epoch on the model-rate ticks: latency does not depend on how well."""
+    from monitors.context import LSTMGestureClassifier
+    from monitors.detectors import ErrorDetectors
+    from monitors.features import FeatureConfig
+    from monitors.fusion import Fusion
+    from monitors.markov import MarkovPrior
+    from monitors.train import _ticked
+
+    cfg = bundle.config
+    fcfg = FeatureConfig.from_dict(cfg.features)
+    ticked = [_ticked(r, cfg, fcfg) for r in recs]
+    clf = LSTMGestureClassifier(hidden=PAPER["lstm"], dense=PAPER["dense"], epochs=1, seed=seed)
+    clf.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
+    rate = cfg.input_rate_hz  # evaluated on every input sample
+    prior = MarkovPrior(model_rate_hz=rate).fit(
+        [k.gesture for k in ticked], cfg.model_rate_hz, clf.classes_
+    )
+    window = bundle.detectors.window if bundle.detectors is not None else 10
+    det = None
+    if any(k.erroneous.any() for k in ticked):
+        det = ErrorDetectors(
+            window=window, conv=PAPER["conv"], dense=PAPER["det_dense"], context=False,
+            epochs=1, seed=seed,
+        ).fit([k.x_detect for k in ticked], [k.erroneous for k in ticked],
+              [k.gesture for k in ticked])  # fmt: skip
+    mcfg = MonitorConfig(**{**cfg.to_dict(), "setup": "hybrid", "model_rate_hz": rate})
+    fusion = Fusion("hybrid", bundle.thresholds.get("hybrid", {}))
+    return Monitor(mcfg, bundle.envelope, clf, prior, det, fusion)
+
+
+@contextmanager
+def _mkldnn(enabled: bool) -> Iterator[None]:
+    import torch
+
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = enabled
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
+
+
+def best_mkldnn(paper: Monitor, rec: Recording, opts: BenchOptions) -> dict[str, Any]:
+    """The published pipeline's faster eager-torch setting: oneDNN on or off (off is ~2x
+    faster for the LSTM on small batches here). A short probe of each; the baseline is then
+    measured at its best, so the ratio is not flattered by a slow setting."""
+    n = max(50, min(500, opts.baseline_samples // 3))
+    p50 = {}
+    for flag in (True, False):
+        with _mkldnn(flag):
+            p50[flag] = bench_monitor_step(paper, rec, n, min(opts.warmup, 100))["step_us"]["p50"]
+    best = min(p50, key=p50.get)
+    return {"enabled": best, "probe_p50_us": {"on": p50[True], "off": p50[False]}}
+
+
+# ---- the whole benchmark ---------------------------------------------------------------------
+
+
+def machine() -> dict[str, Any]:
+    """CPU model, cores, load, library versions and thread settings of this run."""
+    import onnxruntime
+    import torch
+
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": model or platform.processor(),
+        "logical_cores": os.cpu_count(),
+        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()],
+        "nice": os.nice(0),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "onnxruntime": onnxruntime.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "onnxruntime_threads": 1,
+        "mkldnn_enabled": bool(torch.backends.mkldnn.enabled),
+        "platform": platform.platform(),
+    }
+
+
+def single_thread() -> None:
+    """One core: torch at one thread (onnxruntime sessions here are made with one)."""
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # can only be set before torch starts parallel work
+        pass
+
+
+def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle:
+    """Models for the bench (hybrid setup, the size asked for, few epochs: speed only)."""
+    from monitors.train import train
+
+    cfg = TrainConfig(
+        size=opts.size,
+        context_epochs=opts.context_epochs,
+        detector_epochs=opts.detector_epochs,
+        seed=opts.seed,
+        progress=False,
+    )
+    return train(list(recs), list(recs[:1]), cfg)
+
+
+def _stage(progress: bool, name: str) -> None:
+    if progress:
+        print(f"  {name} ...", flush=True)
+
+
+def run_bench(
+    rec: Recording,
+    bundle: MonitorBundle,
+    opts: BenchOptions,
+    train_recs: Sequence[Recording] | None = None,
+    replay: Callable | None = None,
+    workdir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Every measurement on `rec` with the models in `bundle` (ours: backend "fast")."""
+    from monitors.model_io import load_bundle, save_bundle
+
+    single_thread()
+    result: dict[str, Any] = {"machine_start": machine()}
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        tmp = Path(tmp)
+        models = tmp / "models"
+        save_bundle(bundle, models, onnx=True)
+        ours_b = load_bundle(models, backend="fast")
+        ours = ours_b.monitor("hybrid")
+        n, w = opts.samples, opts.warmup
+        result["log"] = {
+            "name": rec.name,
+            "samples": len(rec.t),
+            "duration_s": round(float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz, 3),
+            "rate_hz": rec.rate_hz,
+            "arms": list(rec.kin.arms),
+            "model_rate_hz": ours.config.model_rate_hz,
+            "classifier": type(ours.classifier).__name__,
+            "size": opts.size,
+            "backend": "fast: TCN step in numpy, LSTM and detectors in onnxruntime (1 thread)",
+        }
+        _stage(opts.progress, "twin step")
+        _record(result, "twin_step_us", *bench_twin(rec, n, w))
+        _stage(opts.progress, "envelope step")
+        _record(result, "envelope_step_us", *bench_envelope(ours, rec, n, w))
+        _stage(opts.progress, "context tick")
+        _record(result, "context_tick_us", *bench_context_tick(ours, rec, n, w))
+        _stage(opts.progress, "detector tick")
+        dt = bench_detector_tick(ours_b, rec, n, w)
+        if dt is not None:
+            _record(result, "detector_tick_us", *dt)
+        else:
+            result["detector_tick_us"] = stats(np.zeros(0))
+        _stage(opts.progress, f"Monitor.step over {len(rec.t)} samples")
+        ms = bench_monitor_step(ours, rec, None, w)
+        result["monitor_step_us"] = ms.pop("step_us")
+        result["monitor_step_cpu_us"] = ms.pop("step_cpu_us")
+        result["monitor_step_detail"] = ms
+        if ours_b.non_context is not None:
+            _stage(opts.progress, "Monitor.step, a detector CNN on every tick")
+            from monitors.fusion import Fusion
+
+            fusion = Fusion("hybrid", ours_b.thresholds.get("non-context", {}))
+            worst = Monitor(ours.config, ours.envelope, ours.classifier, ours.prior,
+                            ours_b.non_context, fusion)  # fmt: skip
+            wm = bench_monitor_step(worst, rec, None, w)
+            result["monitor_step_worst_us"] = wm["step_us"]
+            result["monitor_step_worst_cpu_us"] = wm["step_cpu_us"]
+        _stage(opts.progress, "Monitor.step, ONNX backend")
+        onnx_m = load_bundle(models, backend="onnx").monitor("hybrid")
+        om = bench_monitor_step(onnx_m, rec, min(len(rec.t), n), w)
+        result["monitor_step_onnx_us"], result["monitor_step_onnx_cpu_us"] = (
+            om["step_us"], om["step_cpu_us"])  # fmt: skip
+        _stage(opts.progress, "published architecture")
+        paper = paper_monitor(bundle, train_recs or [rec], opts.seed)
+        mkldnn = result["eager_torch_mkldnn"] = best_mkldnn(paper, rec, opts)
+        torch_ours = bundle.monitor("hybrid")  # the same trained models in eager torch
+        with _mkldnn(mkldnn["enabled"]):
+            tm = bench_monitor_step(torch_ours, rec, min(len(rec.t), opts.baseline_samples), w)
+            pb = bench_monitor_step(paper, rec, opts.baseline_samples, w)
+        result["monitor_step_torch_us"] = tm["step_us"]
+        result["monitor_step_torch_cpu_us"] = tm["step_cpu_us"]
+        result["paper_baseline_step_us"] = pb.pop("step_us")
+        result["paper_baseline_step_cpu_us"] = pb.pop("step_cpu_us")
+        result["paper_baseline_detail"] = pb
+        result["ratio_p99"] = round(
+            result["paper_baseline_step_us"]["p99"] / result["monitor_step_us"]["p99"], 2
+        )
+        if "monitor_step_worst_us" in result:  # both with a CNN on every model tick
+            for suffix in ("us", "cpu_us"):
+                base = result[f"paper_baseline_step_{suffix}"]["p99"]
+                key = "ratio_p99_worst" + ("_cpu" if suffix == "cpu_us" else "")
+                result[key] = round(base / result[f"monitor_step_worst_{suffix}"]["p99"], 2)
+        result["ratio_p99_cpu"] = round(
+            result["paper_baseline_step_cpu_us"]["p99"] / result["monitor_step_cpu_us"]["p99"], 2
+        )
+        _stage(opts.progress, "offline Monitor.run")
+        off = bench_offline(ours, rec, opts.offline_repeats)
+        result["offline"] = off
+        result["offline_x_realtime"] = off["x_realtime"]
+        _stage(opts.progress, "replay with MCAP output")
+        rp = bench_replay(ours, rec, tmp, models, replay)
+        rp["parts"] = replay_parts(ours, rec, tmp)
+        result["replay"] = rp
+        result["replay_x_realtime"] = rp["x_realtime"]
+    result["machine"] = machine()
+    result["targets"] = check_targets(result)
+    return result
+
+
+def check_targets(r: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each target: the value, the bound and whether it is met."""
+    vals = {
+        "monitor_step_p99_us": (r["monitor_step_us"]["p99"], "<="),
+        "ratio_p99": (r["ratio_p99"], ">="),
+        "offline_x_realtime": (r["offline_x_realtime"], ">="),
+        "replay_x_realtime": (r["replay_x_realtime"], ">="),
+    }
+    out = {}
+    for k, (v, op) in vals.items():
+        bound = TARGETS[k]
+        ok = v <= bound if op == "<=" else v >= bound
+        out[k] = {"value": v, "target": f"{op} {bound:g}", "met": bool(ok)}
+    return out
+
+
+ROWS = (
+    ("twin_step_us", "twin step (2 arms)"),
+    ("envelope_step_us", "envelope step"),
+    ("context_tick_us", "context tick (features, TCN, Markov)"),
+    ("detector_tick_us", "detector tick (CNN, onnxruntime)"),
+    ("monitor_step_us", "Monitor.step, ours (backend fast)"),
+    ("monitor_step_worst_us", "  ours, a detector CNN every tick"),
+    ("monitor_step_onnx_us", "  ours, backend onnx"),
+    ("monitor_step_torch_us", "  ours, eager torch"),
+    ("paper_baseline_step_us", "Monitor.step, published (eager)"),
+)
+
+
+def format_table(r: dict[str, Any]) -> str:
+    """The result as a text table (what `twin bench` prints)."""
+    mach = r["machine"]
+    lines = [
+        f"machine: {mach['cpu']}, {mach['logical_cores']} logical cores, load "
+        f"{' '.join(map(str, r['machine_start']['load_avg_1_5_15']))} (start) / "
+        f"{' '.join(map(str, mach['load_avg_1_5_15']))} (end); torch {mach['torch']}, "
+        f"onnxruntime {mach['onnxruntime']}, 1 thread",
+        f"log: {r['log']['duration_s']:g} s, {r['log']['samples']} samples at "
+        f"{r['log']['rate_hz']:g} Hz, arms {','.join(r['log']['arms'])}; models at "
+        f"{r['log']['model_rate_hz']:g} Hz ({r['log']['classifier']}, size {r['log']['size']})",
+        "",
+        f"{'per input sample (µs)':<38}{'p50':>8}{'p99':>9}{'max':>9}{'cpu p99':>9}{'n':>8}",
+    ]
+    for key, label in ROWS:
+        s = r.get(key)
+        if not s or not s.get("n"):
+            continue
+        cpu = r.get(key.replace("_us", "_cpu_us"), {}).get("p99", math.nan)
+        lines.append(
+            f"{label:<38}{s['p50']:>8.0f}{s['p99']:>9.0f}{s['max']:>9.0f}{cpu:>9.0f}{s['n']:>8}"
+        )
+    d, mk = r["monitor_step_detail"], r["eager_torch_mkldnn"]
+    lines += [
+        f"  ours: model ticks on {100 * d['tick_fraction']:.1f} % of samples "
+        f"(tick p50 {d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f} µs; other samples "
+        f"p50 {d['no_tick_us']['p50']:.0f} µs); a detector CNN ran on "
+        f"{100 * d['detector_ran_fraction']:.0f} % of ticks",
+        f"ratio p99 published / ours: {r['ratio_p99']:.1f}x wall clock, "
+        f"{r['ratio_p99_cpu']:.1f}x on-CPU; with a CNN on every tick of ours too: "
+        f"{r.get('ratio_p99_worst', math.nan):.1f}x wall clock, "
+        f"{r.get('ratio_p99_worst_cpu', math.nan):.1f}x on-CPU",
+        f"eager torch at its faster setting, oneDNN {'on' if mk['enabled'] else 'off'} "
+        f"(published pipeline p50 {mk['probe_p50_us']['on']:.0f} µs on, "
+        f"{mk['probe_p50_us']['off']:.0f} µs off)",
+        f"offline Monitor.run: {r['offline']['samples_per_s']:,.0f} samples/s = "
+        f"{r['offline_x_realtime']:.0f}x real time",
+        f"replay with MCAP output: {r['replay_x_realtime']:.1f}x real time ({r['replay']['how']})",
+        "  batch pieces on the whole log (s): "
+        + ", ".join(f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["replay"]["parts"].items()),
+        "",
+    ]
+    for k, t in r["targets"].items():
+        lines.append(f"target {k} {t['target']}: {t['value']:g} {'met' if t['met'] else 'MISSED'}")
+    return "\n".join(lines)
+
+
+def summary_keys() -> Iterable[str]:
+    """The keys every bench JSON has (tests check them)."""
+    return (
+        "twin_step_us", "envelope_step_us", "context_tick_us", "detector_tick_us",
+        "monitor_step_us", "paper_baseline_step_us", "ratio_p99", "offline_x_realtime",
+        "replay_x_realtime", "machine",
+    )  # fmt: skip

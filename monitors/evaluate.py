@@ -1,0 +1,816 @@
+"""The evaluation protocol: train per fold, run every setup on the held-out fold, score it.
+
+`run_protocol(recs, split, cfg)` does, for each fold of `monitors.splits.folds`: a validation
+split of the training part (`validation_split`: early stopping and alarm thresholds never see
+the held-out fold), `monitors.train.train`, then for every setup `bundle.monitor(setup).run`
+on each held-out recording. `evaluate_bundle` does the same for one fixed, already trained
+model. `summarize` turns the pooled per-sample outputs into the numbers of results.json with
+`monitors.metrics`; `aggregate` averages several seeds (mean and std). `report_markdown`
+writes report.md; the plots are drawn by the CLI (monitors never imports viz) from
+`plot_data`.
+
+Definitions used here (report.md repeats them):
+- per-sample detection: every input sample of every held-out recording is one case, truth =
+  its `erroneous` flag, decision = the fused alarm flag; TPR/TNR/PPV/NPV/F1 are micro averages
+  (pooled counts). The method labels the whole gesture in which an error manifests as
+  erroneous, so the part of it before the fault began counts as a false negative for every
+  causal monitor.
+- erroneous-gesture (segment) detection: a segment is a maximal run of samples with one true
+  gesture and one erroneous flag; it is predicted positive when an alarm fires anywhere
+  inside it. TPR = detected erroneous segments / erroneous segments, TNR = normal segments
+  without an alarm / normal segments, PPV and F1 from the same counts.
+- score for the ROC AUC: p_unsafe for `learned` and `non-context`; for `envelope` the rule
+  margin (max over rules and arms of the exceedance beyond the bound, relative to the
+  bound's range: > 0 means violated); for `hybrid` and `perfect-boundaries`
+  max(p_unsafe, 1 if an envelope rule is violated at that sample else 0).
+- gesture-identity baseline: each sample scored with its gesture's share of erroneous samples
+  in the fold's training part (no kinematics) — with the true gesture, and with the gesture
+  each setup acted on.
+- false alarms per minute: alarm events on held-out recordings with no injected fault and no
+  erroneous sample (`fa_recordings` counts them); `false_alarms_per_min_no_error` pools every
+  recording without erroneous samples (faulty runs whose fault caused no error included).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from monitors import metrics as M
+from monitors.data import DataError, Recording, from_log, from_trajectory, iter_progress
+from monitors.markov import gesture_key
+from monitors.splits import folds, validation_split
+from monitors.train import MonitorBundle, TrainConfig, train
+from twin.types import ArmJoints, Kinematics, Trajectory
+
+SETUPS = ("non-context", "learned", "perfect-boundaries", "envelope", "hybrid")
+SETUP_TITLES = {
+    "non-context": "(1) non-context",
+    "learned": "(2) learned, estimated gestures",
+    "perfect-boundaries": "(3) perfect boundaries",
+    "envelope": "(4) envelope only",
+    "hybrid": "(5) hybrid",
+}
+SETUP_KEYS = (
+    "auc",
+    "f1",
+    "tpr",
+    "tnr",
+    "ppv",
+    "npv",
+    "reaction_ms_mean",
+    "reaction_ms_median",
+    "early_pct",
+    "false_alarms_per_min",
+    "compute_ms_per_sample",
+)
+GESTURE_KEYS = ("accuracy", "edit", "f1@10", "f1@25", "f1@50", "jitter_ms_mean")
+SCORE_FLOOR = -1e6  # rule margin where no rule has a value (keeps scores finite)
+
+
+# ---------------------------------------------------------------- data
+
+
+def _decimate_traj(traj: Trajectory, k: int) -> Trajectory:
+    s = np.s_[::k]
+    arms = {a: ArmJoints(j.robot, j.q[s], j.jaw[s]) for a, j in traj.arms.items()}
+    labels = {
+        n: (None if getattr(traj, n) is None else getattr(traj, n)[s])
+        for n in ("gesture", "erroneous", "fault", "error_onset")
+    }
+    meta = dict(traj.meta) | {"rate_hz": traj.rate_hz / k, "decimated_by": k}
+    return Trajectory(traj.t[s], arms, meta=meta, **labels)
+
+
+def decimate(rec: Recording, k: int) -> Recording:
+    """Every k-th sample of a recording (labels kept; the twin recomputes joint-level kin)."""
+    if k <= 1:
+        return rec
+    if rec.traj is not None:
+        return from_trajectory(_decimate_traj(rec.traj, k), rec.name)
+    s = np.s_[::k]
+    kin = Kinematics(rec.kin.t[s], {a: x[s] for a, x in rec.kin.arms.items()})
+    meta = dict(rec.meta) | {"rate_hz": rec.rate_hz / k, "decimated_by": k}
+    return dataclasses.replace(
+        rec,
+        kin=kin,
+        gesture=rec.gesture[s],
+        erroneous=rec.erroneous[s],
+        error_onset=rec.error_onset[s],
+        meta=meta,
+    )
+
+
+def load_recordings(
+    path: str | Path,
+    labels: str | None = None,
+    labels_path=None,
+    decimate_by: int = 1,
+    progress: bool = False,
+) -> list[Recording]:
+    """`monitors.data.load_folder`, optionally keeping every k-th sample while reading (a
+    1 kHz campaign is then never held in memory at full rate)."""
+    from monitors.data import load_folder
+
+    path = Path(path)
+    if decimate_by < 1:
+        raise DataError(f"decimation must be >= 1, got {decimate_by}")
+    if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
+        recs = load_folder(path, labels, labels_path, progress)
+        return [decimate(r, decimate_by) for r in recs]
+    from twin.mcap_io import read_log
+
+    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
+    logs += sorted(path.glob("runs/*.mcap"))
+    if not logs:
+        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    out = []
+    for p in iter_progress(logs, "reading logs", progress):
+        name = str(p.relative_to(path).with_suffix(""))
+        log = read_log(p)
+        if log.trajectory is not None:
+            out.append(from_trajectory(_decimate_traj(log.trajectory, decimate_by), name))
+        else:
+            out.append(decimate(from_log(p, name), decimate_by))
+    return out
+
+
+# ---------------------------------------------------------------- outputs
+
+
+@dataclass
+class Truth:
+    """What a held-out recording really did (per input sample)."""
+
+    name: str
+    fold: str
+    t: np.ndarray
+    gesture: np.ndarray
+    erroneous: np.ndarray
+    error_onset: np.ndarray
+    faulty: bool
+    estimated: np.ndarray  # gestures with the Markov prior (if the model has one)
+    estimated_raw: np.ndarray  # gestures without the prior
+    identity: np.ndarray  # gesture-identity baseline score with the true gesture
+
+
+@dataclass
+class Output:
+    """One setup's output on one held-out recording (per input sample)."""
+
+    gesture: np.ndarray  # the gesture the setup acted on
+    p_unsafe: np.ndarray
+    score: np.ndarray  # the ROC score (see the module docstring)
+    alarm: np.ndarray
+    identity: np.ndarray  # identity baseline with the acted-on gesture
+    compute_s: float
+
+
+@dataclass
+class FoldInfo:
+    name: str
+    train: list[str]
+    val: list[str]
+    test: list[str]
+    train_s: float
+    timings: dict[str, float]
+    thresholds: dict[str, dict[str, float]]
+    anomaly_rate: dict[str, float]
+    train_sizes: dict[str, dict[str, int]]  # gesture -> {"samples", "erroneous", "segments"}
+
+
+@dataclass
+class Evaluation:
+    """One seed's protocol: per held-out recording its truth and every setup's output."""
+
+    seed: int
+    setups: tuple[str, ...]
+    truths: list[Truth] = field(default_factory=list)
+    outputs: dict[str, list[Output]] = field(default_factory=dict)
+    folds: list[FoldInfo] = field(default_factory=list)
+    model: dict[str, Any] = field(default_factory=dict)
+
+
+def anomaly_rates(recs: Sequence[Recording]) -> dict[str, float]:
+    """Share of erroneous samples per gesture over recordings (the identity baseline)."""
+    g = np.concatenate([r.gesture for r in recs])
+    e = np.concatenate([r.erroneous for r in recs])
+    return {str(k): float(e[g == k].mean()) for k in np.unique(g) if k}
+
+
+def gesture_sizes(recs: Sequence[Recording]) -> dict[str, dict[str, int]]:
+    """Per gesture: samples, erroneous samples, gesture segments and erroneous segments."""
+    out: dict[str, dict[str, int]] = {}
+    for r in recs:
+        for g, s, e in M.segments(r.gesture, ignore=("",)):
+            d = out.setdefault(g, {"samples": 0, "erroneous": 0, "segments": 0, "err_segments": 0})
+            n_err = int(r.erroneous[s:e].sum())
+            d["samples"] += e - s
+            d["erroneous"] += n_err
+            d["segments"] += 1
+            d["err_segments"] += int(n_err > 0)
+    return out
+
+
+def _identity(gesture: np.ndarray, rates: dict[str, float]) -> np.ndarray:
+    return np.array([rates.get(str(g), 0.0) for g in gesture], dtype=float)
+
+
+def envelope_margin(bundle: MonitorBundle, rec: Recording, gesture: np.ndarray) -> np.ndarray:
+    """Per sample: max over rules of (value beyond the bound) / (the bound's range); > 0 =
+    violated. Where no rule has a value the score is SCORE_FLOOR."""
+    res = bundle.envelope.run(rec.kin, rec.traj, gestures=gesture)
+    v, lo, hi = res.values, res.lower, res.upper
+    width = hi - lo
+    ref = np.where(np.isfinite(hi), np.abs(hi), np.abs(lo))
+    scale = np.where(np.isfinite(width) & (width > 0), width, np.maximum(ref, 1e-9))
+    with np.errstate(invalid="ignore"):
+        m = np.fmax((v - hi) / scale, (lo - v) / scale)
+    m = np.where(np.isfinite(m), m, SCORE_FLOOR)
+    return np.clip(m.max(axis=1), SCORE_FLOOR, -SCORE_FLOOR) if m.shape[1] else np.zeros(len(v))
+
+
+def _no_prior(bundle: MonitorBundle) -> MonitorBundle:
+    return dataclasses.replace(bundle, config=dataclasses.replace(bundle.config, use_prior=False))
+
+
+def evaluate_fold(
+    bundle: MonitorBundle,
+    test: Sequence[Recording],
+    setups: Sequence[str],
+    rates: dict[str, float],
+    fold: str,
+    ev: Evaluation,
+    progress: bool = False,
+) -> None:
+    """Every setup of a trained bundle on the held-out recordings, appended to `ev`."""
+    monitors = {s: bundle.monitor(s) for s in setups}
+    raw = _no_prior(bundle).monitor("envelope") if bundle.classifier is not None else None
+    for rec in iter_progress(test, f"{fold}: held-out", progress):
+        first = None
+        for setup, mon in monitors.items():
+            run = mon.run(rec)
+            first = first or run
+            if setup == "envelope":
+                score = envelope_margin(bundle, rec, run.gesture)
+            elif setup in ("hybrid", "perfect-boundaries"):
+                score = np.maximum(run.p_unsafe, run.envelope.astype(float))
+            else:
+                score = run.p_unsafe
+            ev.outputs.setdefault(setup, []).append(
+                Output(
+                    run.gesture.copy(),
+                    run.p_unsafe.astype(np.float32),
+                    np.asarray(score, dtype=float),
+                    run.alarm.copy(),
+                    _identity(run.gesture, rates),
+                    run.compute_s,
+                )
+            )
+        est_raw = raw.run(rec).gesture_estimated if raw is not None else first.gesture_estimated
+        ev.truths.append(
+            Truth(
+                rec.name,
+                fold,
+                rec.t,
+                rec.gesture,
+                rec.erroneous,
+                rec.error_onset,
+                rec.faulty,
+                first.gesture_estimated,
+                est_raw,
+                _identity(rec.gesture, rates),
+            )
+        )
+
+
+def run_protocol(
+    recs: Sequence[Recording],
+    split: str,
+    cfg: TrainConfig,
+    setups: Sequence[str] = SETUPS,
+    k: int = 5,
+    max_folds: int | None = None,
+    progress: bool = False,
+) -> Evaluation:
+    """Cross-validation: train on each fold's training part, evaluate on its held-out part."""
+    ev = Evaluation(cfg.seed, tuple(setups))
+    all_folds = list(folds(recs, split, k))
+    if max_folds:
+        all_folds = all_folds[:max_folds]
+    for name, train_part, test in iter_progress(all_folds, f"folds (seed {cfg.seed})", progress):
+        fit, val = validation_split(train_part, split)
+        t0 = time.perf_counter()
+        bundle = train(fit, val, dataclasses.replace(cfg, progress=False))
+        train_s = time.perf_counter() - t0
+        rates = anomaly_rates(train_part)
+        ev.folds.append(
+            FoldInfo(
+                name,
+                [r.name for r in fit],
+                [r.name for r in val],
+                [r.name for r in test],
+                train_s,
+                dict(bundle.info.get("timings", {})),
+                bundle.thresholds,
+                rates,
+                gesture_sizes(train_part),
+            )
+        )
+        evaluate_fold(bundle, test, setups, rates, name, ev, progress)
+    return ev
+
+
+def evaluate_bundle(
+    bundle: MonitorBundle,
+    recs: Sequence[Recording],
+    setups: Sequence[str] = SETUPS,
+    progress: bool = False,
+) -> Evaluation:
+    """A fixed model on recordings it was not trained on (names in its training set are
+    left out; DataError if nothing is left)."""
+    seen = set(bundle.info.get("train_names", []))
+    test = [r for r in recs if r.name not in seen]
+    if not test:
+        raise DataError("every recording of DATA is in the model's training set")
+    train_cfg = bundle.info.get("train_config", {})
+    ev = Evaluation(int(train_cfg.get("seed", 0)), tuple(setups))
+    rates = bundle.info.get("anomaly_rate") or anomaly_rates(test)
+    ev.model = {
+        "left_out_as_trained_on": len(recs) - len(test),
+        "anomaly_rate_source": "model" if bundle.info.get("anomaly_rate") else "test data",
+    }
+    names = [r.name for r in test]
+    ev.folds.append(
+        FoldInfo("model", sorted(seen), [], names, 0.0, {}, bundle.thresholds, rates, {})
+    )
+    evaluate_fold(bundle, test, setups, rates, "model", ev, progress)
+    return ev
+
+
+# ---------------------------------------------------------------- metrics
+
+
+def _segment_confusion(t: Truth, alarm: np.ndarray) -> M.Confusion:
+    """Erroneous-gesture level: one case per (true gesture, erroneous) run."""
+    key = np.char.add(t.gesture.astype(str), np.where(t.erroneous, "|e", "|n"))
+    c = M.Confusion()
+    for _, s, e in M.segments(key):
+        if t.gesture[s] == "":
+            continue
+        y, p = bool(t.erroneous[s]), bool(alarm[s:e].any())
+        c += M.Confusion(int(y and p), int(p and not y), int(not (y or p)), int(y and not p))
+    return c
+
+
+def _reactions(t: Truth, alarm: np.ndarray) -> np.ndarray:
+    return M.reaction_times(t.t, t.erroneous, alarm, t.error_onset, t.gesture)
+
+
+def _err_seg_gestures(t: Truth) -> list[str]:
+    return [str(t.gesture[s]) for s, _ in M.erroneous_segments(t.erroneous, t.gesture)]
+
+
+def setup_summary(ev: Evaluation, setup: str) -> dict[str, Any]:
+    """The per-setup block of results.json (and extras) from the pooled held-out outputs."""
+    outs, truths = ev.outputs[setup], ev.truths
+    y = [t.erroneous for t in truths]
+    d = M.detection_summary(y, [o.alarm for o in outs], [o.score for o in outs])
+    react = [_reactions(t, o.alarm) for t, o in zip(truths, outs, strict=True)]
+    d |= M.timeliness_summary(react)
+    clean = [i for i, t in enumerate(truths) if not t.faulty and not t.erroneous.any()]
+    no_err = [i for i, t in enumerate(truths) if not t.erroneous.any()]
+    d["false_alarms_per_min"] = M.false_alarms_per_minute(
+        [truths[i].t for i in clean], [outs[i].alarm for i in clean]
+    )
+    d["fa_recordings"] = len(clean)
+    d["false_alarms_per_min_no_error"] = M.false_alarms_per_minute(
+        [truths[i].t for i in no_err], [outs[i].alarm for i in no_err]
+    )
+    n = sum(len(t.t) for t in truths)
+    d["compute_ms_per_sample"] = M.ms_per_sample(sum(o.compute_s for o in outs), n)
+    seg = M.Confusion()
+    for t, o in zip(truths, outs, strict=True):
+        seg += _segment_confusion(t, o.alarm)
+    d |= {f"segment_{k}": v for k, v in seg.scores().items()}
+    d["segment_counts"] = dataclasses.asdict(seg)
+    d["identity_auc"] = M.roc_auc(y, [o.identity for o in outs])
+    g = [t.gesture for t in truths]
+    d["per_gesture_auc"] = M.auc_by_group(y, [o.score for o in outs], g)
+    d["per_gesture"] = _per_gesture(truths, outs, react)
+    return d
+
+
+def _per_gesture(truths: list[Truth], outs: list[Output], react: list[np.ndarray]) -> dict:
+    """Per true gesture: F1 (samples of that gesture), reaction times of its erroneous ones."""
+    g = np.concatenate([t.gesture for t in truths])
+    y = np.concatenate([t.erroneous for t in truths])
+    a = np.concatenate([o.alarm for o in outs])
+    rg = np.array(sum((_err_seg_gestures(t) for t in truths), []), dtype=str)
+    r = np.concatenate([np.array([])] + react)
+    out = {}
+    for k in sorted({str(x) for x in np.unique(g) if x}, key=gesture_key):
+        m = g == k
+        c = M.confusion(y[m], a[m])
+        rk = r[rg == k] if len(rg) else np.array([])
+        found = rk[np.isfinite(rk)]
+        out[k] = {
+            "f1": c.f1,
+            "tpr": c.tpr,
+            "reaction_ms_mean": float(found.mean() * 1e3) if len(found) else float("nan"),
+            "n_err_segments": int(len(rk)),
+            "n_detected": int(len(found)),
+        }
+    return out
+
+
+def gesture_block(ev: Evaluation) -> dict[str, Any]:
+    """Gesture metrics with the prior (stable keys) and without it (`raw`), per gesture."""
+    ts = [t.t for t in ev.truths]
+    true = [t.gesture for t in ev.truths]
+    with_prior = M.gesture_summary(ts, true, [t.estimated for t in ev.truths])
+    raw = M.gesture_summary(ts, true, [t.estimated_raw for t in ev.truths])
+    per_acc = M.per_gesture_accuracy(true, [t.estimated for t in ev.truths])
+    per_acc_raw = M.per_gesture_accuracy(true, [t.estimated_raw for t in ev.truths])
+    jit: dict[str, list[float]] = {}
+    for t in ev.truths:
+        j = M.jitter(t.t, t.gesture, t.estimated)
+        for (g, _, _), v in zip(M.segments(t.gesture, ignore=("",)), j, strict=True):
+            jit.setdefault(g, []).append(v)
+    per = {
+        g: {
+            "accuracy": per_acc[g],
+            "accuracy_raw": per_acc_raw.get(g, float("nan")),
+            "jitter_ms_mean": _nanmean_ms(jit.get(g, [])),
+        }
+        for g in sorted(per_acc, key=gesture_key)
+    }
+    return with_prior | {"raw": raw, "per_gesture": per}
+
+
+def _nanmean_ms(v: Sequence[float]) -> float:
+    a = np.asarray(v, float)
+    a = a[np.isfinite(a)]
+    return float(a.mean() * 1e3) if len(a) else float("nan")
+
+
+def heldout_sizes(ev: Evaluation) -> dict[str, dict[str, int]]:
+    """Per gesture, over the held-out recordings: as `gesture_sizes`."""
+    out: dict[str, dict[str, int]] = {}
+    for t in ev.truths:
+        for g, s, e in M.segments(t.gesture, ignore=("",)):
+            d = out.setdefault(g, {"samples": 0, "erroneous": 0, "segments": 0, "err_segments": 0})
+            n_err = int(t.erroneous[s:e].sum())
+            d["samples"] += e - s
+            d["erroneous"] += n_err
+            d["segments"] += 1
+            d["err_segments"] += int(n_err > 0)
+    return out
+
+
+def summarize(ev: Evaluation) -> dict[str, Any]:
+    """One seed's results: setups, gesture, baselines and the protocol facts."""
+    y = [t.erroneous for t in ev.truths]
+    train_sizes: dict[str, dict[str, int]] = {}
+    for f in ev.folds:  # summed over folds: each sample is in the training part of k-1 folds
+        for g, d in f.train_sizes.items():
+            acc = train_sizes.setdefault(g, dict.fromkeys(d, 0))
+            for key, v in d.items():
+                acc[key] += v
+    return {
+        "setups": {s: setup_summary(ev, s) for s in ev.setups},
+        "gesture": gesture_block(ev),
+        "baselines": {"identity_auc_true_gesture": M.roc_auc(y, [t.identity for t in ev.truths])},
+        "sizes": {"train_summed_over_folds": train_sizes, "test": heldout_sizes(ev)},
+        "folds": [
+            {
+                "name": f.name,
+                "n_fit": len(f.train),
+                "n_val": len(f.val),
+                "n_test": len(f.test),
+                "train_s": f.train_s,
+                "timings": f.timings,
+                "thresholds": f.thresholds,
+            }
+            for f in ev.folds
+        ],
+        "n_test_recordings": len(ev.truths),
+        "n_test_samples": int(sum(len(t.t) for t in ev.truths)),
+    }
+
+
+def _mean_std(values: list) -> tuple[Any, Any]:
+    """Mean and std over seeds of numbers (NaN-aware), or recurse into dicts."""
+    if all(isinstance(v, dict) for v in values):
+        keys = values[0].keys()
+        pairs = {k: _mean_std([v.get(k, float("nan")) for v in values]) for k in keys}
+        return {k: p[0] for k, p in pairs.items()}, {k: p[1] for k, p in pairs.items()}
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        a = np.asarray(values, float)
+        if np.all(np.isnan(a)):
+            return float("nan"), float("nan")
+        std = float(np.nanstd(a, ddof=1)) if np.sum(np.isfinite(a)) > 1 else float("nan")
+        return float(np.nanmean(a)), std
+    return values[0], None
+
+
+def aggregate(per_seed: dict[int, dict[str, Any]], protocol: dict[str, Any]) -> dict[str, Any]:
+    """results.json: means over seeds in the stable keys, `<key>_std` beside them, and every
+    seed's own results under "seeds"."""
+    runs = list(per_seed.values())
+    out: dict[str, Any] = {"setups": {}, "gesture": {}, "protocol": protocol}
+    for s in runs[0]["setups"]:
+        mean, std = _mean_std([r["setups"][s] for r in runs])
+        out["setups"][s] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+    mean, std = _mean_std([r["gesture"] for r in runs])
+    out["gesture"] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+    out["gesture"]["raw_std"] = std["raw"]
+    bmean, bstd = _mean_std([r["baselines"] for r in runs])
+    out["baselines"] = bmean | {f"{k}_std": v for k, v in bstd.items()}
+    out["sizes"] = runs[0]["sizes"]
+    out["seeds"] = {str(k): {"folds": v["folds"]} for k, v in per_seed.items()}
+    for k, v in per_seed.items():
+        out["seeds"][str(k)] |= {"setups": v["setups"], "gesture": v["gesture"]}
+    return out
+
+
+def _nested(v: Any) -> bool:
+    return isinstance(v, dict)
+
+
+def clean_json(x: Any) -> Any:
+    """NaN/inf -> None, numpy scalars -> Python: strict JSON."""
+    if isinstance(x, dict):
+        return {str(k): clean_json(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [clean_json(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+# ---------------------------------------------------------------- plot data
+
+
+def plot_data(ev: Evaluation) -> dict[str, Any]:
+    """What the report's plots need from one seed's evaluation (arrays only)."""
+    from monitors.analysis import representative_trials
+
+    names = [t.name for t in ev.truths]
+    roc = {}
+    for s in ev.setups:
+        pairs = [(t.erroneous, o.score) for t, o in zip(ev.truths, ev.outputs[s], strict=True)]
+        roc[SETUP_TITLES.get(s, s)] = representative_trials(pairs, names)
+    react = {
+        SETUP_TITLES.get(s, s): 1e3
+        * np.concatenate(
+            [np.array([])]
+            + [_reactions(t, o.alarm) for t, o in zip(ev.truths, ev.outputs[s], strict=True)]
+        )
+        for s in ev.setups
+    }
+    return {"roc": roc, "reaction_ms": react, "timeline": _timeline(ev)}
+
+
+def _timeline(ev: Evaluation) -> dict[str, Any] | None:
+    """The held-out trial shown on the timeline: the first with an erroneous gesture."""
+    setup = "hybrid" if "hybrid" in ev.setups else ev.setups[-1]
+    for t, o in zip(ev.truths, ev.outputs[setup], strict=True):
+        if t.erroneous.any():
+            onsets = np.unique(t.error_onset[np.isfinite(t.error_onset)])
+            if not len(onsets):  # JIGSAWS: the erroneous gestures' starts
+                onsets = np.array([t.t[s] for s, _ in M.erroneous_segments(t.erroneous)])
+            return {
+                "t": t.t,
+                "true": t.gesture,
+                "est": o.gesture if setup != "perfect-boundaries" else t.estimated,
+                "p_unsafe": o.p_unsafe,
+                "alarm": o.alarm,
+                "onsets": onsets,
+                "erroneous": t.erroneous,
+                "title": f"{t.name} ({t.fold}), setup {setup}",
+            }
+    return None
+
+
+# ---------------------------------------------------------------- report
+
+
+def _f(x: Any, nd: int = 3, scale: float = 1.0) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "n/a"
+    return f"{x * scale:.{nd}f}"
+
+
+def _pm(d: dict, key: str, nd: int = 3, scale: float = 1.0) -> str:
+    s = d.get(f"{key}_std")
+    base = _f(d.get(key), nd, scale)
+    if s is None or (isinstance(s, float) and not np.isfinite(s)) or base == "n/a":
+        return base
+    return f"{base} ± {_f(s, nd, scale)}"
+
+
+DEFINITIONS = """\
+## Definitions
+
+- **Held-out only**: every number below is computed on recordings of the held-out fold of
+  the split; the fold's training part is split once more (`validation_split`) for early
+  stopping and the alarm thresholds. With `--models`, recordings named in the model's
+  training set are left out.
+- **Per-sample detection** (TPR, TNR, PPV, NPV, F1, AUC): each input sample of each held-out
+  recording is one case (truth = erroneous flag, decision = fused alarm), counts pooled over
+  all recordings (micro average). The whole gesture in which an error manifests is labelled
+  erroneous (as in the method), so its part before the fault began is a false negative for
+  every causal monitor.
+- **Erroneous-gesture (segment) detection**: a segment is a maximal run of one true gesture
+  with one erroneous flag; it is flagged when an alarm fires anywhere inside it. Segment TPR =
+  flagged erroneous segments / erroneous segments; TNR = unflagged normal segments / normal
+  segments; PPV, F1 from the same counts.
+- **ROC score**: p_unsafe for `learned` and `non-context`; for `envelope` the rule margin
+  (max over rules and arms of the exceedance beyond the bound divided by the bound's range;
+  > 0 = violated); for `hybrid` and `perfect-boundaries` max(p_unsafe, envelope violated ? 1 :
+  0).
+- **Gesture-identity baseline**: a sample's score is its gesture's share of erroneous samples
+  in the fold's training part (no kinematics). "true" uses the true gesture; beside each setup
+  the gesture that setup acted on.
+- **Reaction time** = time of the error - time of the first alarm inside the erroneous gesture
+  (positive = before the error manifests; JIGSAWS: the error time is the gesture start);
+  missed gestures are counted, not averaged. **% early** = share of detected erroneous
+  gestures with positive reaction time.
+- **False alarms / min**: alarm events (rising edges) on held-out recordings with no injected
+  fault and no erroneous sample, per minute of them.
+- **Compute**: `MonitorRun.compute_s` (twin + features + models + envelope + fusion, batch
+  path) per input sample.
+- **Gestures**: frame accuracy pooled over labelled frames, edit score averaged per trial,
+  F1@k from pooled segment counts, jitter = true onset - first report (positive = early);
+  "prior" = Markov-filtered, "raw" = the classifier's causal argmax.
+- With several seeds: mean ± std (sample std) over seeds.
+"""
+
+
+def report_markdown(results: dict[str, Any], plots: Sequence[str] = ()) -> str:
+    """report.md: the method's tables from results.json (aggregated over seeds)."""
+    p = results["protocol"]
+    setups = results["setups"]
+    lines = [
+        f"# Evaluation: {p.get('data', '')}",
+        "",
+        f"- command: `{p.get('command', '')}`",
+        f"- split: {p.get('split')} ({p.get('n_folds')} folds evaluated), seeds "
+        f"{p.get('seeds')}, setups: {', '.join(setups)}",
+        f"- recordings: {p.get('n_recordings')} ({p.get('n_test_recordings')} held-out "
+        f"evaluations, {p.get('n_test_samples')} samples), input rate {p.get('input_rate_hz')} Hz"
+        f"{' (decimated by ' + str(p['decimate']) + ')' if p.get('decimate', 1) > 1 else ''}",
+        f"- training: {p.get('train_config')}",
+        f"- training time per fold: mean {_f(p.get('train_s_mean'), 1)} s, max "
+        f"{_f(p.get('train_s_max'), 1)} s; whole evaluation {_f(p.get('elapsed_s'), 0)} s",
+        "",
+        DEFINITIONS,
+    ]
+    lines += _gesture_table(results) + _detection_table(setups) + _pipeline_table(results)
+    lines += _per_gesture_table(results) + _effects_table(results) + _fold_table(results)
+    if plots:
+        lines += ["## Plots", ""] + [f"![{Path(x).stem}]({Path(x).name})" for x in plots] + [""]
+    return "\n".join(lines) + "\n"
+
+
+def _gesture_table(r: dict) -> list[str]:
+    g = r["gesture"]
+    raw = g.get("raw", {})
+    raw_std = g.get("raw_std") or {}
+    raw_d = raw | {f"{k}_std": v for k, v in raw_std.items()}
+    rows = [
+        "## Gesture classification (context estimator)",
+        "",
+        "| | accuracy (%) | edit | F1@10 | F1@25 | F1@50 | jitter mean (ms) | missed segments |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, d in (("with Markov prior", g), ("raw (no prior)", raw_d)):
+        rows.append(
+            f"| {label} | {_pm(d, 'accuracy', 2, 100)} | {_pm(d, 'edit', 1)} | "
+            f"{_pm(d, 'f1@10', 1)} | {_pm(d, 'f1@25', 1)} | {_pm(d, 'f1@50', 1)} | "
+            f"{_pm(d, 'jitter_ms_mean', 0)} | {_f(d.get('jitter_missed'), 0)} |"
+        )
+    return rows + [""]
+
+
+def _detection_table(setups: dict) -> list[str]:
+    rows = [
+        "## Erroneous-gesture classification per setup",
+        "",
+        "Per sample (micro) and per erroneous gesture (segment level).",
+        "",
+        "| setup | TPR | TNR | PPV | NPV | F1 | segment TPR | segment TNR | segment PPV | "
+        "segment F1 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s, d in setups.items():
+        rows.append(
+            f"| {SETUP_TITLES.get(s, s)} | {_pm(d, 'tpr')} | {_pm(d, 'tnr')} | {_pm(d, 'ppv')} | "
+            f"{_pm(d, 'npv')} | {_pm(d, 'f1')} | {_pm(d, 'segment_tpr')} | "
+            f"{_pm(d, 'segment_tnr')} | {_pm(d, 'segment_ppv')} | {_pm(d, 'segment_f1')} |"
+        )
+    return rows + [""]
+
+
+def _pipeline_table(r: dict) -> list[str]:
+    rows = [
+        "## The whole pipeline per setup",
+        "",
+        "| setup | AUC | identity-baseline AUC | F1 | reaction mean (ms) | reaction median (ms) "
+        "| % early | detected / missed | false alarms / min | compute (ms / sample) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s, d in r["setups"].items():
+        rows.append(
+            f"| {SETUP_TITLES.get(s, s)} | {_pm(d, 'auc')} | {_pm(d, 'identity_auc')} | "
+            f"{_pm(d, 'f1')} | {_pm(d, 'reaction_ms_mean', 0)} | "
+            f"{_pm(d, 'reaction_ms_median', 0)} | {_pm(d, 'early_pct', 1)} | "
+            f"{_f(d.get('n_detected'), 0)} / {_f(d.get('n_missed'), 0)} | "
+            f"{_pm(d, 'false_alarms_per_min', 2)} | {_pm(d, 'compute_ms_per_sample', 3)} |"
+        )
+    b = r.get("baselines", {})
+    rows += [
+        "",
+        f"Gesture-identity-only baseline with the true gesture: AUC "
+        f"{_pm(b, 'identity_auc_true_gesture')}. False alarms per minute pool "
+        f"{_f(next(iter(r['setups'].values()), {}).get('fa_recordings'), 0)} fault-free "
+        "held-out recordings per seed.",
+        "",
+    ]
+    return rows
+
+
+def _per_gesture_table(r: dict) -> list[str]:
+    tr = r["sizes"]["train_summed_over_folds"]
+    te = r["sizes"]["test"]
+    setups = list(r["setups"])
+    head = " | ".join(f"AUC {SETUP_TITLES.get(s, s)}" for s in setups)
+    rows = [
+        "## Per gesture: train/test sizes, % errors, AUC",
+        "",
+        "Sizes in samples (training sizes summed over folds: each recording is in the training "
+        "part of all folds but its own); segments in brackets.",
+        "",
+        f"| gesture | train samples (segments) | train % err | test samples (segments) | "
+        f"test % err | test erroneous segments | {head} |",
+        "|---|---|---|---|---|---|---|" + "---|" * len(setups),
+    ]
+    for g in sorted(set(tr) | set(te), key=gesture_key):
+        a, b = tr.get(g, {}), te.get(g, {})
+        pct_a = 100 * a["erroneous"] / a["samples"] if a.get("samples") else float("nan")
+        pct_b = 100 * b["erroneous"] / b["samples"] if b.get("samples") else float("nan")
+        aucs = " | ".join(_f(r["setups"][s].get("per_gesture_auc", {}).get(g)) for s in setups)
+        rows.append(
+            f"| {g} | {a.get('samples', 0)} ({a.get('segments', 0)}) | {_f(pct_a, 1)} | "
+            f"{b.get('samples', 0)} ({b.get('segments', 0)}) | {_f(pct_b, 1)} | "
+            f"{b.get('err_segments', 0)} | {aucs} |"
+        )
+    return rows + [""]
+
+
+def _effects_table(r: dict) -> list[str]:
+    est = "hybrid" if "hybrid" in r["setups"] else None
+    perf = "perfect-boundaries" if "perfect-boundaries" in r["setups"] else None
+    if not (est and perf):
+        return []
+    pg = r["gesture"].get("per_gesture", {})
+    e, p = r["setups"][est]["per_gesture"], r["setups"][perf]["per_gesture"]
+    rows = [
+        "## The pipeline's effects per gesture (hybrid: estimated gestures vs perfect boundaries)",
+        "",
+        "| gesture | jitter mean (ms) | gesture accuracy (%) | reaction estimated (ms) | "
+        "reaction perfect (ms) | F1 estimated | F1 perfect | erroneous segments |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for g in sorted(set(pg) | set(e), key=gesture_key):
+        a, b, c = pg.get(g, {}), e.get(g, {}), p.get(g, {})
+        rows.append(
+            f"| {g} | {_f(a.get('jitter_ms_mean'), 0)} | {_f(a.get('accuracy'), 1, 100)} | "
+            f"{_f(b.get('reaction_ms_mean'), 0)} | {_f(c.get('reaction_ms_mean'), 0)} | "
+            f"{_f(b.get('f1'))} | {_f(c.get('f1'))} | {_f(b.get('n_err_segments'), 0)} |"
+        )
+    return rows + [""]
+
+
+def _fold_table(r: dict) -> list[str]:
+    rows = [
+        "## Folds (first seed)",
+        "",
+        "| fold | fit / val / test recordings | training (s) |",
+        "|---|---|---|",
+    ]
+    first = next(iter(r["seeds"].values()))
+    for f in first["folds"]:
+        rows.append(
+            f"| {f['name']} | {f['n_fit']} / {f['n_val']} / {f['n_test']} | {_f(f['train_s'], 1)} |"
+        )
+    return rows + [""]
