@@ -619,12 +619,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise UserError(f"--folds must be >= 2, got {args.folds}")
     if args.decimate < 1:
         raise UserError(f"--decimate must be >= 1, got {args.decimate}")
+    if args.threads is not None:
+        if args.threads < 1:
+            raise UserError(f"--threads must be >= 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)  # a shared machine: oversubscription is costly
     cfg = _train_config(args)
     cfg = replace(
         cfg,
         extra={
             "context": _parse_options(args.context_option, "--context-option"),
             "detectors": _parse_options(args.detector_option, "--detector-option"),
+            "prior": _parse_options(args.prior_option, "--prior-option"),
         },
     )
     labels = args.labels[0] if args.labels else None
@@ -858,12 +865,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     )
     t0 = time.perf_counter()
     bench.single_thread()
-    print(f"bench: simulating a {duration:g} s two-arm 1 kHz Block Transfer log (grasper fault)")
-    faulty, clean = _bench_log(duration, args.seed)
-    if args.models:
+    if args.models:  # read first: a bad folder fails before the log is simulated
         from monitors.model_io import check_compatible, load_bundle
 
         bundle = load_bundle(args.models)
+    print(f"bench: simulating a {duration:g} s two-arm 1 kHz Block Transfer log (grasper fault)")
+    faulty, clean = _bench_log(duration, args.seed)
+    if args.models:
         check_compatible(bundle.config, faulty, args.models)
         print(f"bench: models from {args.models}")
     else:
@@ -987,6 +995,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gesture classifier option (repeatable), e.g. dropout=0.5")  # fmt: skip
     p.add_argument("--detector-option", action="append", metavar="KEY=VALUE",
                    help="error detector option (repeatable), e.g. patience=3")  # fmt: skip
+    p.add_argument("--prior-option", action="append", metavar="KEY=VALUE",
+                   help="Markov prior option (repeatable), e.g. freq_power=0.5")  # fmt: skip
+    p.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     p = add("replay", cmd_replay, "replay a log through the twin and the monitor (alarms, MCAP)")
     _add_playback_args(p)
     pace = p.add_mutually_exclusive_group()
