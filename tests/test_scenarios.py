@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import robots
+from scenarios.campaign import load_campaign
 from scenarios.consequence import ConsequenceParams, consequences, label, thresholds
 from scenarios.faults import inject
 from scenarios.schema import ScenarioError, load_scenario, parse_scenario
@@ -159,13 +160,16 @@ def test_missing_top_level_key_and_bad_yaml(tmp_path):
         load_scenario(p)
 
 
+CAMPAIGNS = ("paper_grid.yaml", "demo_campaign.yaml")
+
+
 def test_library_scenarios_load():
     files = sorted(LIBRARY.glob("*.yaml"))
     assert len(files) >= 8
-    targets = {
-        f.target for p in files if p.name != "paper_grid.yaml" for f in load_scenario(p).faults
-    }
+    targets = {f.target for p in files if p.name not in CAMPAIGNS for f in load_scenario(p).faults}
     assert targets == {"grasper_angle", "cartesian", "joint", "drop", "delay", "freeze", "noise"}
+    for name in CAMPAIGNS:
+        assert load_campaign(LIBRARY / name).runs > 0
 
 
 def test_cli_bad_scenario_exits_2(tmp_path, capsys):
