@@ -407,6 +407,9 @@ class Envelope:
         lo, hi = self._bounds(np.arange(len(self.gestures_)))
         self._lo_tab = lo.reshape(len(self.gestures_), -1)
         self._hi_tab = hi.reshape(len(self.gestures_), -1)
+        # what the streaming step compares with: NaN in disabled rows (never violated)
+        self._lo_chk = np.where(self.table.enabled, self._lo_tab, np.nan)
+        self._hi_chk = np.where(self.table.enabled, self._hi_tab, np.nan)
         self._cen_l, self._wht_l = self.centroid_.tolist(), self.whiten_.tolist()
 
     @property
@@ -658,13 +661,20 @@ class Envelope:
         """Forget the stream's past (the next sample is the first of a stream)."""
         A, nq, h = len(self.arms), self.nq, self.lag
         self._n = 0
-        self._t = np.zeros(2 * h + 1)  # ring of timestamps
+        self._t = [0.0] * (2 * h + 1)  # ring of timestamps (Python floats: cheap to index)
         self._q = np.zeros((2 * h + 1, A, nq))  # ring of joint rows
         self._qn = 0  # consecutive samples with joints
+        self._vh: list[np.ndarray | None] = [None] * (h + 1)  # ring of lag-h joint velocities
         self._vring = [[(0.0, 0.0, 0.0)] * A for _ in range(h + 1)]  # ring of tool velocities
         self._prev_l: list[list[float]] = []  # previous sample's variables per arm
         self._K = np.zeros((A, N_KIN))
-        self._V = np.full((A, self.table.block), np.nan)
+        self._V = V = np.full((A, self.table.block), np.nan)
+        # views of V written in place each sample: joints, velocities, accelerations, and the
+        # kinematic + workspace + learned rows (3 nq + 1 to the end)
+        self._Vq, self._Vv = V[:, 0:nq], V[:, nq : 2 * nq]
+        self._Va, self._Vk = V[:, 2 * nq : 3 * nq], V[:, 3 * nq + 1 :]
+        self._zk = np.zeros(A * N_KIN)  # x . 0 is NaN unless every x is finite
+        self._zq = np.zeros(A * nq)
         self._g_last: str | None = None
 
     def step(
@@ -686,12 +696,13 @@ class Envelope:
                 raise EnvelopeError(f"sample {n}: no kinematics for arm {arm!r}") from None
             except ValueError as e:
                 raise EnvelopeError(f"sample {n}, arm {arm!r}: {e}") from None
-        if not np.isfinite(K).all() or not math.isfinite(t):
+        # one dot product instead of isfinite + all (K . 0 is 0 only when K is all finite)
+        if not (math.isfinite(K.ravel().dot(self._zk)) and math.isfinite(t)):
             raise EnvelopeError(f"sample {n}: non-finite kinematics or time")
         if n and t <= self._t[(n - 1) % L2]:
             raise EnvelopeError(f"sample {n}: time {t} does not increase")
         slot = n % L2
-        self._t[slot] = t
+        self._t[slot] = float(t)
         V.fill(np.nan)
         if q_by_arm is not None:
             self._step_joints(n, slot, q_by_arm, jaw_by_arm)
@@ -699,13 +710,15 @@ class Envelope:
             self._qn = 0
         gi = self._gindex.get(gesture or "", 0)
         self._step_kin(n, t, gi)
-        ws = self._ws
-        V[:, ws : ws + 3] = K[:, POS]
-        lo, hi = self._lo_tab[gi], self._hi_tab[gi]
         v = V.reshape(-1).copy()
-        viol = ((v < lo) | (v > hi)) & self.table.enabled
+        # the check tables hold NaN for disabled rows: (v < NaN) and (v > NaN) are False, as
+        # `& enabled` made them
+        viol = v < self._lo_chk[gi]
+        viol |= v > self._hi_chk[gi]
         self._n = n + 1
-        return EnvelopeSample(self.table, v, lo, hi, viol, gesture or "")
+        return EnvelopeSample(
+            self.table, v, self._lo_tab[gi], self._hi_tab[gi], viol, gesture or ""
+        )
 
     def _step_joints(self, n, slot, q_by_arm, jaw_by_arm) -> None:
         h, nq, L2 = self.lag, self.nq, 2 * self.lag + 1
@@ -718,39 +731,45 @@ class Envelope:
                 raise EnvelopeError(f"sample {n}: no joints/jaw for arm {arm!r}") from None
             except ValueError as e:
                 raise EnvelopeError(f"sample {n}, arm {arm!r}: {e}") from None
-        if not np.isfinite(Qr[slot]).all():
-            raise EnvelopeError(f"sample {n}: non-finite joint value")
         q = Qr[slot]
-        V[:, 0:nq] = q
-        k = self._qn
+        if not math.isfinite(q.ravel().dot(self._zq)):
+            raise EnvelopeError(f"sample {n}: non-finite joint value")
+        self._Vq[...] = q
+        k, tn = self._qn, T[slot]
         if k >= 1:
             p = (n - 1) % L2
-            V[:, nq : 2 * nq] = (q - Qr[p]) / (T[slot] - T[p])
-        if k >= 2 * h:
-            i1, i2 = (n - h) % L2, (n - 2 * h) % L2
-            v1 = (q - Qr[i1]) / (T[slot] - T[i1])
-            v0 = (Qr[i1] - Qr[i2]) / (T[i1] - T[i2])
-            V[:, 2 * nq : 3 * nq] = (v1 - v0) / (0.5 * (T[slot] - T[i2]))
+            self._Vv[...] = (q - Qr[p]) / (tn - T[p])
+        if k >= h:
+            # the lag-h velocity, kept: h samples later it is the older one of the second
+            # difference (the same operations on the same values as computing it again)
+            i1 = (n - h) % L2
+            v1 = (q - Qr[i1]) / (tn - T[i1])
+            self._vh[n % (h + 1)] = v1
+            if k >= 2 * h:
+                v0 = self._vh[(n - h) % (h + 1)]
+                i2 = (n - 2 * h) % L2
+                self._Va[...] = (v1 - v0) / (0.5 * (tn - T[i2]))
         self._qn = k + 1
 
     def _step_kin(self, n: int, t: float, gi: int) -> None:
-        """Kinematic and learned rows of one sample, in Python floats: for two arms this is
-        several times cheaper than numpy on 3-vectors, and the same IEEE operations in the
-        same order as `_kin_values` / `_region` give the same bits."""
-        h, nq, L, sqrt = self.lag, self.nq, self._learned0, math.sqrt
-        V, ring, prev = self._V, self._vring, self._prev_l
+        """Kinematic, workspace and learned rows of one sample, in Python floats: for two arms
+        this is several times cheaper than numpy on 3-vectors, and the same IEEE operations in
+        the same order as `_kin_values` / `_region` give the same bits."""
+        h, sqrt = self.lag, math.sqrt
+        ring, prev = self._vring, self._prev_l
         vslot, old = n % (h + 1), (n - h) % (h + 1)
         dt = t - float(self._t[(n - h) % (2 * h + 1)]) if n >= h + 1 else 0.0
         kl = self._K.tolist()
         cen, wht = self._cen_l[gi], self._wht_l[gi]
         nan = math.nan
+        rows = []
         for a, k in enumerate(kl):
-            vx, vy, vz, g = k[12], k[13], k[14], k[GRIP]
+            x, y, z, vx, vy, vz, g = k[0], k[1], k[2], k[12], k[13], k[14], k[GRIP]
             speed = sqrt(vx * vx + vy * vy + vz * vz)
             step = dg = acc = nan
             if n >= 1:
                 p = prev[a]
-                dx, dy, dz = k[0] - p[0], k[1] - p[1], k[2] - p[2]
+                dx, dy, dz = x - p[0], y - p[1], z - p[2]
                 step = sqrt(dx * dx + dy * dy + dz * dz)
                 dg = abs(g - p[GRIP])
             if n >= h + 1:
@@ -758,12 +777,15 @@ class Envelope:
                 dx, dy, dz = vx - o[0], vy - o[1], vz - o[2]
                 acc = sqrt(dx * dx + dy * dy + dz * dz) / dt
             ring[vslot][a] = (vx, vy, vz)
-            c, w = cen[a], wht[a]
-            d0, d1, d2 = k[0] - c[0], k[1] - c[1], k[2] - c[2]
-            z = [wi[0] * d0 + wi[1] * d1 + wi[2] * d2 for wi in w]
-            region = sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
-            V[a, 3 * nq + 1 : 3 * nq + 4] = (speed, step, dg)
-            V[a, L:] = (g, speed, acc, step, dg, region)
+            c, (w0, w1, w2) = cen[a], wht[a]
+            d0, d1, d2 = x - c[0], y - c[1], z - c[2]
+            z0 = w0[0] * d0 + w0[1] * d1 + w0[2] * d2
+            z1 = w1[0] * d0 + w1[1] * d1 + w1[2] * d2
+            z2 = w2[0] * d0 + w2[1] * d1 + w2[2] * d2
+            region = sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+            # tool speed, jump position, jump grasper, workspace x y z, then the learned rows
+            rows.append((speed, step, dg, x, y, z, g, speed, acc, step, dg, region))
+        self._Vk[...] = rows
         self._prev_l = kl
 
     # ---- serialisation ---------------------------------------------------------------------

@@ -211,7 +211,7 @@ class Monitor:
         violations, reason = [], None
         if self.uses_envelope:
             v = self.envelope.step(s.t, kin, s.q, s.jaw, gesture=gesture or None)
-            if v.any:  # explanations are built once, only at violated samples
+            if v.violated.any():  # explanations are built once, only at violated samples
                 violations = v.violations()
                 reason = violations[0].explanation
         n_events = len(self.fusion.events)

@@ -173,6 +173,10 @@ def test_ctrl_c_leaves_a_complete_output(logs, tmp_path):
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     first = proc.stdout.readline()  # "no --models: ...": the replay starts now
     assert b"envelope rules only" in first
+    partial = out.with_name(out.name + ".partial")
+    deadline = time.monotonic() + 30  # a loaded machine may take a while to get going
+    while not partial.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
     time.sleep(1.5)  # about 1.5 s of the 12 s log at 1x
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=30)

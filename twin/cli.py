@@ -8,6 +8,7 @@ known input errors and end with one clear message on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 
@@ -736,7 +737,7 @@ def _replay_monitor(source, args):
     from viz.replay import envelope_monitor, model_monitor
 
     if args.models:
-        return model_monitor(args.models, args.setup, source)
+        return model_monitor(args.models, args.setup, source, args.backend)
     if args.setup not in (None, "envelope"):
         raise UserError(f"--setup {args.setup} needs --models (without it: envelope rules only)")
     print(
@@ -760,7 +761,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     monitor = _replay_monitor(source, args)
     view = _open_view(source, args, {"monitor": monitor.describe()}) if args.view else None
     try:
-        writer = ReplayWriter(args.out, source, monitor) if args.out else None
+        writer = ReplayWriter(args.out, source, monitor, args.pose_rate) if args.out else None
         status = StatusLine(enabled=not args.quiet)
         replay = Replay(
             source, monitor, speed=args.speed, fast=args.fast, writer=writer, status=status,
@@ -803,10 +804,30 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pose_rate(text: str) -> float:
+    """--pose-rate: Hz >= 0, or 'all' (= 0: a tool pose for every sample)."""
+    if text.strip().lower() == "all":
+        return 0.0
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = math.nan
+    if not (hz >= 0.0 and math.isfinite(hz)):
+        raise argparse.ArgumentTypeError(f"must be a rate in Hz >= 0 or 'all', not {text!r}")
+    return hz
+
+
 def _add_playback_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="LOG", help="an MCAP log (joint-level or kinematics-level)")
     p.add_argument("--models", metavar="MODELS", help="a model folder (twin train)")
     p.add_argument("--setup", help="monitor setup of the model (default: the model's)")
+    p.add_argument(
+        "--backend",
+        choices=("fast", "onnx", "torch"),
+        default="fast",
+        help="how the model's learned parts run (default fast: numpy TCN, onnxruntime "
+        "detectors where the folder has ONNX files; see docs/performance.md)",
+    )
     p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
     p.add_argument(
         "--linger",
@@ -899,7 +920,10 @@ def _bench_replay():
         run = Replay(source, monitor, fast=True, writer=writer, status=StatusLine(enabled=False))
         return run.run(linger=0.0).processed
 
-    replay_fast.how = "viz.replay: LogSource + Replay(fast=True) + ReplayWriter, torch models"
+    replay_fast.how = (
+        "viz.replay: LogSource + Replay(fast=True) + ReplayWriter (tool poses at 100 Hz), "
+        "backend fast"
+    )
     return replay_fast
 
 
@@ -1005,6 +1029,14 @@ def build_parser() -> argparse.ArgumentParser:
     pace.add_argument("--fast", action="store_true", help="as fast as possible")
     p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
     p.add_argument("--out", metavar="OUT.mcap", help="write the input + monitor topics here")
+    p.add_argument(
+        "--pose-rate",
+        type=_pose_rate,
+        default=100.0,
+        metavar="HZ",
+        help="rate of /robot/<arm>/tool_pose in --out (default 100 Hz, a display rate; "
+        "0 or 'all': every sample)",
+    )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no status line")
     p = add("view", cmd_view, "play a log in the browser view (recorded labels and alarms)")

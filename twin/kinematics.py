@@ -51,13 +51,16 @@ class _ArmStream:
         self.prev_p: np.ndarray | None = None
         self.prev_R: np.ndarray | None = None
         self._zeros = np.zeros(robot.nq)
+        self._shape = (robot.nq,)
+        self._model = robot.model
+        self._jaw = np.zeros(1)  # the GRIP entry as an array: a cheaper concatenate
 
     def reset(self) -> None:
         self.prev_p = self.prev_R = None
 
     def step(self, q: np.ndarray, jaw: float, dt: float, index: int) -> np.ndarray:
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.robot.nq,):
+        if q.shape != self._shape:
             raise TwinInputError(
                 f"arm {self.arm!r}, sample {index}: {q.size} joint values, "
                 f"robot {self.robot.name!r} has {self.robot.nq}"
@@ -68,8 +71,8 @@ class _ArmStream:
         self.config[self.q_index] = q
         if self.jaw_index >= 0:
             self.config[self.jaw_index] = 0.5 * jaw
-        pin.forwardKinematics(self.robot.model, self.data, self.config)
-        M = pin.updateFramePlacement(self.robot.model, self.data, self.fid)
+        pin.forwardKinematics(self._model, self.data, self.config)
+        M = pin.updateFramePlacement(self._model, self.data, self.fid)
         p, R = M.translation, M.rotation
         if self.prev_p is None:
             v = w = _ZERO3
@@ -78,7 +81,8 @@ class _ArmStream:
             w = pin.log3(R @ self.prev_R.T) / dt
         self.prev_p, self.prev_R = p, R
         # one concatenate instead of five slice assignments (the layout of twin.types)
-        return np.concatenate((p, R.reshape(9), v, w, (jaw,)))
+        self._jaw[0] = jaw
+        return np.concatenate((p, R.reshape(9), v, w, self._jaw))
 
 
 def _as_robot(r: Robot | str) -> Robot:
@@ -120,9 +124,10 @@ class Twin:
             raise TwinInputError(
                 f"sample {i}: time {t} does not increase (previous {self._prev_t})"
             )
-        missing = self.robots.keys() - q_by_arm.keys()
-        if missing:
-            raise TwinInputError(f"sample {i}: no joint values for arm(s) {sorted(missing)}")
+        for arm in self._streams:  # (cheaper than a set difference per sample)
+            if arm not in q_by_arm:
+                missing = sorted(self.robots.keys() - q_by_arm.keys())
+                raise TwinInputError(f"sample {i}: no joint values for arm(s) {missing}")
         dt = 0.0 if self._prev_t is None else t - self._prev_t
         out = {
             arm: s.step(q_by_arm[arm], jaw_by_arm.get(arm, 0.0), dt, i)

@@ -380,6 +380,16 @@ class LogWriter:
         }
         self._emit(tool_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
 
+    def raw(self, topic: str, t: float, data: bytes) -> None:
+        """A message of one of the twin's topics already encoded (e.g. copied verbatim from
+        another log, see `iter_payloads`): written as it is at time t, with the topic's time
+        checks. The payload is not decoded: it must come from a log that `read_log` checked."""
+        schema = schema_for_topic(topic)
+        if schema is None:
+            raise LogError(f"{self.path}: {topic}: not a topic of the twin's logs")
+        strict = topic.startswith("/robot/")  # frame topics: time strictly increases
+        self._emit(topic, schema, float(t), data, strict)
+
     def gesture(self, t: float, gesture: str, source: str = "truth") -> None:
         """The gesture from time t on ('' = unlabelled); written on change."""
         t = float(t)
@@ -1274,6 +1284,39 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[Frame]:
                 f"{JOINT_STATES} message {count[JOINT_STATES] - 1}"
             ),
             stacklevel=2,
+        )
+
+
+def iter_payloads(
+    path: str | os.PathLike[str], topics: Iterable[str], warn: bool = True
+) -> Iterator[tuple[str, bytes]]:
+    """(topic, payload bytes) of the messages on `topics`, in file order, undecoded: for
+    copying a log's messages verbatim into another (`LogWriter.raw`, `twin replay --out`).
+
+    The container checks of `read_log` run (MCAP magic, records, chunk CRCs, each channel's
+    schema and version); a truncated file ends early, with a LogWarning unless `warn` is
+    False. The payloads themselves are not checked: read the log with `read_log` first.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    wanted = set(topics)
+    sc = _Scanner(path)
+    names: dict[int, str | None] = {}  # channel id -> topic, None when not wanted
+    for cid, data in sc.messages():
+        if cid in names:
+            topic = names[cid]
+        else:
+            ch = sc.channels.get(cid)
+            if ch is None:
+                raise LogError(f"{path}: message on unknown channel id {cid}")
+            _check_schema(path, ch.topic, ch, sc.schemas)
+            topic = names[cid] = ch.topic if ch.topic in wanted else None
+        if topic is not None:
+            yield topic, data
+    if sc.truncated and warn:
+        warnings.warn(
+            LogWarning(f"{path}: truncated ({sc.problem}); its messages end early"), stacklevel=2
         )
 
 

@@ -1,14 +1,16 @@
 """Replay of a log through the twin and the monitor (`twin replay`) and playback of a
 recorded log (`twin view`).
 
-`LogSource` reads a log once for its labels, faults and metadata (and refuses a corrupt one
-before anything runs), then streams it: joint-level logs frame by frame with
-`twin.mcap_io.iter_frames`, kinematics-level logs (JIGSAWS) row by row. `Replay` feeds each
-sample to `Monitor.step` — the real-time path — paced at wall-clock speed times `speed` or as
-fast as possible, and sends what it computes to three optional sinks: an MCAP file
-(`ReplayWriter`: the input topics plus tool poses, context, alarms and log lines), the live
-status line (`StatusLine`) and the browser view (`viz.view.View`, whose playback controls it
-obeys). `Playback` of a recorded log shows the log's own labels, context and alarms.
+`LogSource` reads and checks a whole log once (`read_log`: a corrupt one is refused before
+anything runs), then streams its frames sample by sample from the checked arrays — joint-level
+logs frame by frame, kinematics-level logs (JIGSAWS) row by row — and, for the output file,
+the frames' original message bytes (`twin.mcap_io.iter_payloads`), which are copied verbatim
+instead of being decoded and encoded again. `Replay` feeds each sample to `Monitor.step` — the
+real-time path — paced at wall-clock speed times `speed` or as fast as possible, and sends what
+it computes to three optional sinks: an MCAP file (`ReplayWriter`: the input topics plus tool
+poses at a display rate, context, alarms and log lines), the live status line (`StatusLine`)
+and the browser view (`viz.view.View`, whose playback controls it obeys). `Playback` of a
+recorded log shows the log's own labels, context and alarms.
 
 Whatever stops a replay (the end, Ctrl-C, a bad message half-way), the output file is closed
 and complete up to the last sample processed.
@@ -21,9 +23,10 @@ import sys
 import threading
 import time
 import warnings
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -33,10 +36,20 @@ from monitors import metrics
 from monitors.data import Recording, from_trajectory
 from monitors.envelope import Envelope
 from monitors.fusion import Alarm
-from monitors.monitor import Monitor, MonitorConfig, Sample
-from twin.mcap_io import LogError, LogWarning, LogWriter, read_log
+from monitors.monitor import Monitor, MonitorConfig, Sample, tick_mask
+from twin.mcap_io import (
+    JOINT_STATES,
+    LogError,
+    LogWarning,
+    LogWriter,
+    iter_payloads,
+    kinematics_topic,
+    read_log,
+)
+from twin.types import N_KIN, Kinematics
 
 STATUS_HZ = 10.0
+POSE_HZ = 100.0  # default rate of /robot/<arm>/tool_pose in the output (a display rate)
 PUBLISH_HZ = 120.0  # frames handed to the view per wall second (it shows <= 60 of them)
 POLL_S = 0.02  # how often a paused replay looks at the controls
 
@@ -115,9 +128,16 @@ class LogSource:
             parts.append({"id": fid, "target": f.get("target", ""), "arm": f.get("arm", "")})
         return parts
 
-    def recording(self) -> Recording:
-        """What `check_compatible` needs to judge the log against a model."""
+    def recording(self, kinematics: bool = True) -> Recording:
+        """The log as a Recording (e.g. for `Monitor.run`, or `check_compatible` to judge it
+        against a model). `kinematics=False` skips the twin's batch run over a joint-level
+        log (0.2 s for 60 s at 1 kHz) and leaves zeros in its place: enough for
+        `check_compatible`, which looks at arms, robots, rate and gestures only."""
         lg = self.log
+        if self.joints and not kinematics:
+            zeros = np.broadcast_to(np.zeros(N_KIN), (len(lg.t), N_KIN))  # no memory
+            kin = Kinematics(lg.t, {a: zeros for a in lg.trajectory.arms})
+            return from_trajectory(lg.trajectory, self.path.stem, kin=kin)
         if self.joints:
             return from_trajectory(lg.trajectory, self.path.stem)
         n = len(lg.t)
@@ -132,23 +152,66 @@ class LogSource:
             meta=dict(lg.meta),
         )
 
-    def samples(self) -> Iterator[tuple[int, Sample]]:
-        """(frame index, Sample) in time order, from the start."""
-        if self.joints:
-            from twin.mcap_io import iter_frames
+    @cached_property
+    def gestures(self) -> list[str]:
+        """The labelled gesture per frame ("" where none), as Python strings."""
+        g = self.log.gesture
+        return [""] * len(self.t) if g is None else [str(x) for x in g]
 
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", LogWarning)  # reported once, by open()
-                for f in iter_frames(self.path):
-                    if f.index >= len(self.t):
-                        return
-                    g = self.labels(f.index)[0]
-                    yield f.index, Sample(f.t, q=f.q, jaw=f.jaw, gesture_truth=g)
+    def samples(self) -> Iterator[tuple[int, Sample]]:
+        """(frame index, Sample) in time order, from the start: the frames `open` read and
+        checked (the same values a frame-by-frame decode of the file gives)."""
+        g = self.gestures
+        if self.joints:
+            arms = self.log.trajectory.arms
+            names = tuple(arms)
+            Q = [arms[a].q for a in names]
+            J = [arms[a].jaw.tolist() for a in names]
+            for i, ti in enumerate(self.t.tolist()):
+                q = {a: Qa[i] for a, Qa in zip(names, Q, strict=True)}
+                jaw = {a: Ja[i] for a, Ja in zip(names, J, strict=True)}
+                yield i, Sample(ti, q=q, jaw=jaw, gesture_truth=g[i])
             return
         kin = self.log.kinematics
         for i, ti in enumerate(kin.t.tolist()):
-            g = self.labels(i)[0]
-            yield i, Sample(ti, kin={a: k[i] for a, k in kin.arms.items()}, gesture_truth=g)
+            yield i, Sample(ti, kin={a: k[i] for a, k in kin.arms.items()}, gesture_truth=g[i])
+
+    @property
+    def frame_topics(self) -> tuple[str, ...]:
+        """The input topics that carry the frames (what the output copies per sample)."""
+        if self.joints:
+            return (JOINT_STATES,)
+        return tuple(kinematics_topic(a) for a in self.arms)
+
+    def payloads(self) -> Iterator[tuple[tuple[str, bytes], ...]]:
+        """Per frame, in step with `samples()`: the ((topic, message bytes), ...) of the frame
+        as the file holds them (one joint-state message, or one kinematics message per arm)."""
+        topics = self.frame_topics
+        stream = iter_payloads(self.path, topics, warn=False)  # open() reported truncation
+        if len(topics) == 1:
+            yield from zip(stream)  # 1-tuples, made in C
+            return
+        pending = {tp: deque() for tp in topics}
+        for tp, data in stream:
+            pending[tp].append(data)
+            if all(pending.values()):
+                yield tuple((x, pending[x].popleft()) for x in topics)
+
+    def label_changes(self) -> list[bool]:
+        """Per frame: does any label (gesture, error, onset, fault) differ from the frame
+        before? Frame 0 counts as a change."""
+        lg, n = self.log, len(self.t)
+        ch = np.zeros(n, dtype=bool)
+        ch[:1] = True
+        for x in (lg.gesture, lg.erroneous, lg.fault):
+            if x is not None:
+                x = np.asarray(x)
+                ch[1:] |= x[1:] != x[:-1]
+        if lg.error_onset is not None:
+            o = np.asarray(lg.error_onset, dtype=float)
+            same = (o[1:] == o[:-1]) | (np.isnan(o[1:]) & np.isnan(o[:-1]))
+            ch[1:] |= ~same
+        return ch.tolist()
 
 
 def envelope_monitor(source: LogSource) -> Monitor:
@@ -163,8 +226,12 @@ def envelope_monitor(source: LogSource) -> Monitor:
     return Monitor(config, envelope=Envelope(robots, source.rate_hz))
 
 
-def model_monitor(models: str | Path, setup: str | None, source: LogSource) -> Monitor:
-    """The monitor of a model folder, checked against the log (ModelError on a mismatch)."""
+def model_monitor(
+    models: str | Path, setup: str | None, source: LogSource, backend: str = "fast"
+) -> Monitor:
+    """The monitor of a model folder, checked against the log (ModelError on a mismatch).
+    `backend`: see `monitors.model_io.load_bundle` ("fast": the fastest per part on one core;
+    the same gestures, p_unsafe and alarms as eager "torch" to float32 rounding)."""
     import torch
 
     from monitors.model_io import check_compatible
@@ -172,8 +239,8 @@ def model_monitor(models: str | Path, setup: str | None, source: LogSource) -> M
     # one stream, small tensors: extra intra-op threads only spin (a 20 Hz tick of the tiny
     # TCN took 64 ms with 2 threads on a loaded 2-core machine, 0.5 ms with 1)
     torch.set_num_threads(1)
-    monitor = Monitor.load(models, setup)
-    check_compatible(monitor.config, source.recording(), model=str(models))
+    monitor = Monitor.load(models, setup, backend=backend)
+    check_compatible(monitor.config, source.recording(kinematics=False), model=str(models))
     return monitor
 
 
@@ -187,14 +254,31 @@ def _pose(k: np.ndarray) -> np.ndarray:
     return T
 
 
+def pose_mask(t: np.ndarray, rate_hz: float | None) -> list[bool] | None:
+    """The samples that get a tool pose at `rate_hz` (the model clock's rule, `tick_mask`:
+    where floor((t - t0) * rate) advances); None (every sample) for None or 0."""
+    if not rate_hz:
+        return None
+    return tick_mask(np.asarray(t, dtype=float), float(rate_hz)).tolist()
+
+
 class ReplayWriter:
     """The replay's MCAP output: input topics, tool poses, context, alarms and log lines.
 
+    The input's frame messages are copied verbatim (`sample(..., raw=...)`); labels and faults
+    are written where they change. Tool poses (for viewing in Foxglove) go out at
+    `pose_rate_hz` on the log's timeline (default 100 Hz; None or 0: every sample).
     Samples at or before the last time written are skipped, so a replay that seeks back
     (and recomputes the same outputs) keeps the file in time order.
     """
 
-    def __init__(self, path: str | Path, source: LogSource, monitor: Monitor) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        source: LogSource,
+        monitor: Monitor,
+        pose_rate_hz: float | None = POSE_HZ,
+    ) -> None:
         self.source = source
         meta = dict(source.meta)
         meta["replay"] = {"source": str(source.path), "monitor": monitor.describe()}
@@ -210,21 +294,33 @@ class ReplayWriter:
         )
         self.last_t = -math.inf
         self._labels: tuple | None = None
+        self._changes = source.label_changes()
+        self._poses = pose_mask(source.t, pose_rate_hz)
+        self.pose_rate_hz = pose_rate_hz or None
         self.written = 0
 
-    def sample(self, i: int, s: Sample, out) -> bool:
-        """Write one processed sample; False when it was written before (after a seek)."""
+    def sample(
+        self, i: int, s: Sample, out, raw: tuple[tuple[str, bytes], ...] | None = None
+    ) -> bool:
+        """Write one processed sample; False when it was written before (after a seek).
+        `raw`: the frame's input messages as bytes (`LogSource.payloads`), copied as they are;
+        None: encoded from the sample."""
         if not s.t > self.last_t:
             return False
-        self._write_labels(s.t, self.source.labels(i))
+        if self._changes[i] or self._labels is None:  # else no label changed: nothing to write
+            self._write_labels(s.t, self.source.labels(i))
         w = self.w
-        if s.q is not None:
+        if raw is not None:
+            for topic, data in raw:
+                w.raw(topic, s.t, data)
+        elif s.q is not None:
             w.joint_states(s.t, s.q, s.jaw, self.source.robots)
         else:
             for arm, k in s.kin.items():
                 w.kinematics(s.t, arm, k)
-        for arm, k in out.kin.items():
-            w.tool_pose(s.t, arm, _pose(k))
+        if self._poses is None or self._poses[i]:
+            for arm, k in out.kin.items():
+                w.tool_pose(s.t, arm, _pose(k))
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
             w.context(s.t, out.gesture, post)
@@ -373,6 +469,8 @@ class Replay:
     def _restart(self) -> None:
         self.monitor.reset()
         self._it = self.source.samples()
+        # the frames' input messages, copied verbatim into the output
+        self._raw = self.source.payloads() if self.writer is not None else None
         self._open: list[Alarm] = []
         self._truth: dict[int, str] = {}  # id(alarm) -> labelled gesture at its start
         self._alarm_arms: set[str] = set()
@@ -387,6 +485,11 @@ class Replay:
             i, s = next(self._it)
         except StopIteration:
             return False
+        raw = None
+        if self._raw is not None:
+            raw = next(self._raw, None)
+            if raw is None:
+                raise LogError(f"{self.source.path}: fewer frame messages than when it was opened")
         c0 = time.perf_counter()
         out = self.monitor.step(s)
         c1 = time.perf_counter()
@@ -396,8 +499,11 @@ class Replay:
         self.alarm_flags[i] = out.alarm
         self.processed += 1
         self._t, self._last_out, self._last_sample, self._last_i = s.t, out, s, i
-        fresh = self.writer.sample(i, s, out) if self.writer is not None else False
-        self._alarm_events(s, out, fresh)
+        fresh = self.writer.sample(i, s, out, raw) if self.writer is not None else False
+        if out.new_alarms or self._open:
+            self._alarm_events(s, out, fresh)
+        elif self._alarm_arms:  # no alarm open: what _alarm_events would leave
+            self._alarm_arms.clear()
         return True
 
     def _alarm_events(self, s: Sample, out, fresh: bool) -> None:
@@ -466,16 +572,21 @@ class Replay:
         """Run the stream to its end, paced, obeying the view's controls."""
         anchor = None  # (wall, log time, speed) the pacing is measured from
         next_pub = 0.0
-        while not self._stop_event.is_set():
-            anchor = self._controls(anchor)
+        stopped, controls = self._stop_event.is_set, self.playback is not None
+        quiet = self.view is None and self.fast and not (self.status and self.status.tty)
+        while not stopped():
+            if controls:
+                anchor = self._controls(anchor)
             if not self._step():
                 self._publish(finished=True)
                 return
+            if quiet:  # --fast, no view, no status line: nothing else to do per sample
+                continue
             now = time.perf_counter()
             if self.view is not None and (now >= next_pub or self._last_out.new_alarms):
                 self._publish()
                 next_pub = now + 1.0 / PUBLISH_HZ
-            if self.status is not None:
+            if self.status is not None and self.status.tty:  # else update() does nothing
                 self._status()
             if not self.fast:
                 if anchor is None:
