@@ -10,9 +10,10 @@ writes report.md; the plots are drawn by the CLI (monitors never imports viz) fr
 `plot_data`.
 
 Definitions used here (report.md repeats them):
-- per-sample detection: every input sample of every held-out recording is one case, truth =
-  its `erroneous` flag, decision = the fused alarm flag; TPR/TNR/PPV/NPV/F1 are micro averages
-  (pooled counts). The method labels the whole gesture in which an error manifests as
+- per-sample detection: every input sample with a gesture label of every held-out recording
+  is one case (unlabelled frames carry no error label either), truth = its `erroneous`
+  flag, decision = the fused alarm flag; TPR/TNR/PPV/NPV/F1 are micro averages (pooled
+  counts). The method labels the whole gesture in which an error manifests as
   erroneous, so the part of it before the fault began counts as a false negative for every
   causal monitor.
 - erroneous-gesture (segment) detection: a segment is a maximal run of samples with one true
@@ -306,6 +307,10 @@ def run_protocol(
         all_folds = all_folds[:max_folds]
     for name, train_part, test in iter_progress(all_folds, f"folds (seed {cfg.seed})", progress):
         fit, val = validation_split(train_part, split)
+        if not any(r.erroneous.any() for r in train_part):
+            # gestures only (no error labels): no detector, so no thresholds to choose; the
+            # classifier keeps its own early-stopping split inside `fit`
+            fit, val = list(train_part), []
         t0 = time.perf_counter()
         bundle = train(fit, val, dataclasses.replace(cfg, progress=False))
         train_s = time.perf_counter() - t0
@@ -380,12 +385,16 @@ def _err_seg_gestures(t: Truth) -> list[str]:
 def setup_summary(ev: Evaluation, setup: str) -> dict[str, Any]:
     """The per-setup block of results.json (and extras) from the pooled held-out outputs."""
     outs, truths = ev.outputs[setup], ev.truths
-    y = [t.erroneous for t in truths]
-    d = M.detection_summary(y, [o.alarm for o in outs], [o.score for o in outs])
+    lab = [t.gesture != "" for t in truths]  # unlabelled frames have no error label either
+    y = [t.erroneous[m] for t, m in zip(truths, lab, strict=True)]
+    alarm = [o.alarm[m] for o, m in zip(outs, lab, strict=True)]
+    score = [o.score[m] for o, m in zip(outs, lab, strict=True)]
+    d = M.detection_summary(y, alarm, score)
     react = [_reactions(t, o.alarm) for t, o in zip(truths, outs, strict=True)]
     d |= M.timeliness_summary(react)
-    clean = [i for i, t in enumerate(truths) if not t.faulty and not t.erroneous.any()]
-    no_err = [i for i, t in enumerate(truths) if not t.erroneous.any()]
+    labelled = [i for i, m in enumerate(lab) if m.any()]  # e.g. untranscribed JIGSAWS trials
+    clean = [i for i in labelled if not truths[i].faulty and not truths[i].erroneous.any()]
+    no_err = [i for i in labelled if not truths[i].erroneous.any()]
     d["false_alarms_per_min"] = M.false_alarms_per_minute(
         [truths[i].t for i in clean], [outs[i].alarm for i in clean]
     )
@@ -400,9 +409,9 @@ def setup_summary(ev: Evaluation, setup: str) -> dict[str, Any]:
         seg += _segment_confusion(t, o.alarm)
     d |= {f"segment_{k}": v for k, v in seg.scores().items()}
     d["segment_counts"] = dataclasses.asdict(seg)
-    d["identity_auc"] = M.roc_auc(y, [o.identity for o in outs])
-    g = [t.gesture for t in truths]
-    d["per_gesture_auc"] = M.auc_by_group(y, [o.score for o in outs], g)
+    d["identity_auc"] = M.roc_auc(y, [o.identity[m] for o, m in zip(outs, lab, strict=True)])
+    g = [t.gesture[m] for t, m in zip(truths, lab, strict=True)]
+    d["per_gesture_auc"] = M.auc_by_group(y, score, g)
     d["per_gesture"] = _per_gesture(truths, outs, react)
     return d
 
@@ -476,18 +485,20 @@ def heldout_sizes(ev: Evaluation) -> dict[str, dict[str, int]]:
 
 def summarize(ev: Evaluation) -> dict[str, Any]:
     """One seed's results: setups, gesture, baselines and the protocol facts."""
-    y = [t.erroneous for t in ev.truths]
+    lab = [t.gesture != "" for t in ev.truths]
+    y = [t.erroneous[m] for t, m in zip(ev.truths, lab, strict=True)]
+    ident = [t.identity[m] for t, m in zip(ev.truths, lab, strict=True)]
     train_sizes: dict[str, dict[str, int]] = {}
-    for f in ev.folds:  # summed over folds: each sample is in the training part of k-1 folds
+    for f in ev.folds:  # mean over folds of the training part (fit + validation)
         for g, d in f.train_sizes.items():
             acc = train_sizes.setdefault(g, dict.fromkeys(d, 0))
             for key, v in d.items():
-                acc[key] += v
+                acc[key] += v / len(ev.folds)
     return {
         "setups": {s: setup_summary(ev, s) for s in ev.setups},
         "gesture": gesture_block(ev),
-        "baselines": {"identity_auc_true_gesture": M.roc_auc(y, [t.identity for t in ev.truths])},
-        "sizes": {"train_summed_over_folds": train_sizes, "test": heldout_sizes(ev)},
+        "baselines": {"identity_auc_true_gesture": M.roc_auc(y, ident)},
+        "sizes": {"train_mean_per_fold": train_sizes, "test": heldout_sizes(ev)},
         "folds": [
             {
                 "name": f.name,
@@ -625,11 +636,12 @@ DEFINITIONS = """\
   the split; the fold's training part is split once more (`validation_split`) for early
   stopping and the alarm thresholds. With `--models`, recordings named in the model's
   training set are left out.
-- **Per-sample detection** (TPR, TNR, PPV, NPV, F1, AUC): each input sample of each held-out
-  recording is one case (truth = erroneous flag, decision = fused alarm), counts pooled over
-  all recordings (micro average). The whole gesture in which an error manifests is labelled
-  erroneous (as in the method), so its part before the fault began is a false negative for
-  every causal monitor.
+- **Per-sample detection** (TPR, TNR, PPV, NPV, F1, AUC): each gesture-labelled input sample
+  of each held-out recording is one case (unlabelled frames, e.g. untranscribed JIGSAWS
+  trials, carry no error label and are left out); truth = erroneous flag, decision = fused
+  alarm, counts pooled over all recordings (micro average). The whole gesture in which an
+  error manifests is labelled erroneous (as in the method), so its part before the fault
+  began is a false negative for every causal monitor.
 - **Erroneous-gesture (segment) detection**: a segment is a maximal run of one true gesture
   with one erroneous flag; it is flagged when an alarm fires anywhere inside it. Segment TPR =
   flagged erroneous segments / erroneous segments; TNR = unflagged normal segments / normal
@@ -645,8 +657,8 @@ DEFINITIONS = """\
   (positive = before the error manifests; JIGSAWS: the error time is the gesture start);
   missed gestures are counted, not averaged. **% early** = share of detected erroneous
   gestures with positive reaction time.
-- **False alarms / min**: alarm events (rising edges) on held-out recordings with no injected
-  fault and no erroneous sample, per minute of them.
+- **False alarms / min**: alarm events (rising edges) on held-out recordings with gesture
+  labels, no injected fault and no erroneous sample, per minute of them.
 - **Compute**: `MonitorRun.compute_s` (twin + features + models + envelope + fusion, batch
   path) per input sample.
 - **Gestures**: frame accuracy pooled over labelled frames, edit score averaged per trial,
@@ -750,15 +762,16 @@ def _pipeline_table(r: dict) -> list[str]:
 
 
 def _per_gesture_table(r: dict) -> list[str]:
-    tr = r["sizes"]["train_summed_over_folds"]
+    tr = r["sizes"]["train_mean_per_fold"]
     te = r["sizes"]["test"]
     setups = list(r["setups"])
     head = " | ".join(f"AUC {SETUP_TITLES.get(s, s)}" for s in setups)
     rows = [
         "## Per gesture: train/test sizes, % errors, AUC",
         "",
-        "Sizes in samples (training sizes summed over folds: each recording is in the training "
-        "part of all folds but its own); segments in brackets.",
+        "Sizes in input samples; training: mean over folds of a fold's training part (fit + "
+        "validation); test: all held-out recordings (each is held out once); segments in "
+        "brackets.",
         "",
         f"| gesture | train samples (segments) | train % err | test samples (segments) | "
         f"test % err | test erroneous segments | {head} |",
@@ -770,7 +783,7 @@ def _per_gesture_table(r: dict) -> list[str]:
         pct_b = 100 * b["erroneous"] / b["samples"] if b.get("samples") else float("nan")
         aucs = " | ".join(_f(r["setups"][s].get("per_gesture_auc", {}).get(g)) for s in setups)
         rows.append(
-            f"| {g} | {a.get('samples', 0)} ({a.get('segments', 0)}) | {_f(pct_a, 1)} | "
+            f"| {g} | {a.get('samples', 0):.0f} ({a.get('segments', 0):.0f}) | {_f(pct_a, 1)} | "
             f"{b.get('samples', 0)} ({b.get('segments', 0)}) | {_f(pct_b, 1)} | "
             f"{b.get('err_segments', 0)} | {aucs} |"
         )

@@ -68,7 +68,7 @@ class TrainConfig:
     threshold_mode: str = "f1"
     seed: int = 0
     progress: bool = True
-    # constructor options passed through: {"context": {...}, "detectors": {...}}
+    # constructor options passed through: {"context": {...}, "detectors": {...}, "prior": {...}}
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -183,7 +183,8 @@ def train(
     t0 = time.perf_counter()
     classifier = _classifier(cfg, model_rate)
     classifier.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
-    prior = MarkovPrior().fit([k.gesture for k in ticked], model_rate, classifier.classes_)
+    prior = MarkovPrior(**cfg.extra.get("prior", {}))  # e.g. freq_power
+    prior.fit([k.gesture for k in ticked], model_rate, classifier.classes_)
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
