@@ -65,7 +65,7 @@ class TrainConfig:
     context_epochs: int = 60
     detector_epochs: int = 15
     use_prior: bool = True
-    threshold_mode: str = "f1"
+    threshold_mode: str = "f1"  # "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
     seed: int = 0
     progress: bool = True
     # constructor options passed through: {"context": {...}, "detectors": {...}, "prior": {...}}
@@ -239,6 +239,8 @@ def choose_setup_thresholds(
 
     The non-context baseline gets one threshold for all gestures (key "*"), as it has one
     detector for all gestures."""
+    if mode not in ("f1", "tpr", "segment"):
+        raise TrainError(f"unknown threshold mode {mode!r} (f1, tpr or segment)")
     out: dict[str, dict[str, float]] = {}
     if bundle.detectors is None:
         return out
@@ -247,11 +249,41 @@ def choose_setup_thresholds(
         ps, ys, gs = [], [], []
         for rec in val:
             run = m.run(rec)
-            ps.append(run.p_unsafe[run.tick])
-            ys.append(rec.erroneous[run.tick])
-            g = run.gesture[run.tick]
-            gs.append(np.full(len(g), "*") if setup == "non-context" else g)
-        thr = choose_thresholds(np.concatenate(ps), np.concatenate(ys), np.concatenate(gs), mode)
-        out[setup] = thr
+            p, y, g = run.p_unsafe[run.tick], rec.erroneous[run.tick], run.gesture[run.tick]
+            g = np.full(len(g), "*") if setup == "non-context" else g
+            if mode == "segment":
+                p, y, g = segment_scores(p, y, g, *m.fusion.learned_debounce)
+            ps.append(p)
+            ys.append(y)
+            gs.append(g)
+        by = "tpr" if mode == "tpr" else "f1"
+        out[setup] = choose_thresholds(
+            np.concatenate(ps), np.concatenate(ys), np.concatenate(gs), by
+        )
     out["hybrid"] = out["learned"]
     return out
+
+
+def segment_scores(p: np.ndarray, y: np.ndarray, g: np.ndarray, k: int, n: int):
+    """One (score, erroneous, gesture) per run of constant (gesture, erroneous) ticks.
+
+    The score is the highest threshold at which the k-of-n debounced alarm would still fire
+    inside the run (the best window's k-th largest p), so choosing a threshold on these
+    scores maximises the F1 over gesture segments: a fault-free segment that alarms is a
+    false positive, which per-tick F1 hardly notices.
+    """
+    scores, labels, gestures = [], [], []
+    start = 0
+    for i in range(1, len(p) + 1):
+        if i < len(p) and y[i] == y[start] and g[i] == g[start]:
+            continue
+        best = 0.0
+        for j in range(start, i):
+            window = np.sort(p[max(0, j - n + 1) : j + 1])[::-1]
+            if len(window) >= k:
+                best = max(best, float(window[k - 1]))
+        scores.append(best)
+        labels.append(bool(y[start]))
+        gestures.append(g[start])
+        start = i
+    return np.array(scores), np.array(labels, dtype=bool), np.array(gestures)

@@ -71,3 +71,18 @@ def test_choose_thresholds_maximises_f1_or_reaches_tpr():
     assert thr["G5"] == pytest.approx(0.65)  # 2 of 3 erroneous samples reach 0.65
     with pytest.raises(ValueError, match="unknown setup"):
         Fusion("magic")
+
+
+def test_segment_scores_are_the_best_debounced_window_per_segment():
+    from monitors.train import segment_scores
+
+    p = np.array([0.9, 0.1, 0.2, 0.8, 0.7, 0.1, 0.6])
+    y = np.array([0, 0, 0, 1, 1, 1, 0], bool)
+    g = np.array(["G5", "G5", "G5", "G5", "G5", "G5", "G11"])
+    s, lab, gest = segment_scores(p, y, g, k=2, n=3)
+    # segments: ticks 0-2 (G5 normal), 3-5 (G5 erroneous), 6 (G11 normal)
+    # 2nd largest of the windows ending at 0..2: -, 0.1, 0.2 -> 0.2
+    # windows ending at 3..5 (they reach back into the previous segment): [0.1 0.2 0.8] -> 0.2,
+    # [0.2 0.8 0.7] -> 0.7, [0.8 0.7 0.1] -> 0.7 -> 0.7;  tick 6: [0.7 0.1 0.6] -> 0.6
+    np.testing.assert_allclose(s, [0.2, 0.7, 0.6])
+    assert lab.tolist() == [False, True, False] and gest.tolist() == ["G5", "G5", "G11"]

@@ -435,6 +435,7 @@ def _train_config(args: argparse.Namespace):
         context_epochs=args.context_epochs,
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior,
+        threshold_mode=args.threshold_mode,
         seed=args.seed,
         progress=not args.quiet,
     )
@@ -511,6 +512,12 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--context-epochs", type=int, default=60)
     p.add_argument("--detector-epochs", type=int, default=15)
     p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
+    p.add_argument(
+        "--threshold-mode",
+        choices=("f1", "segment", "tpr"),
+        default="f1",
+        help="alarm thresholds: max F1 per tick (default) or over gesture segments",
+    )
     p.add_argument("--seed", type=int, default=0)
 
 
