@@ -108,6 +108,8 @@ def from_log(path: str | Path, name: str | None = None) -> Recording:
         error_onset=o,
         subject=str(meta.get("subject", meta.get("user", ""))),
         trial=int(meta.get("trial", 0) or 0),
+        source=_source(meta),
+        faulty=log.fault is not None and bool(np.any(np.asarray(log.fault) != "")),
         meta=meta,
         path=str(path),
     )

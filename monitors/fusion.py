@@ -103,8 +103,8 @@ def _best_threshold(p, y, mode, target_tpr, default) -> float:
     # midpoints between neighbouring scores: a threshold equal to a validation score would
     # make that sample's alarm hang on the last bits of its floating-point value
     cands = np.concatenate([[scores[0] / 2], (scores[1:] + scores[:-1]) / 2])
-    if len(cands) > 200:
-        cands = np.unique(np.quantile(p, np.linspace(0, 1, 201)))
+    if len(cands) > 200:  # keep it cheap: 201 of the midpoints, evenly by rank
+        cands = cands[np.linspace(0, len(cands) - 1, 201).astype(int)]
     best, best_val = default, -1.0
     for thr in cands[::-1]:  # high to low: first to reach the target TPR is the highest
         pred = p >= thr

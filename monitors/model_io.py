@@ -52,6 +52,8 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
     """Write a model folder; returns the path of monitor.json."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    for stale in folder.glob("*.onnx"):  # from an earlier training: must not load beside these
+        stale.unlink()
     bundle.classifier.save(folder / "classifier")
     parts = {}
     for name, det in (("detectors", bundle.detectors), ("non_context", bundle.non_context)):
@@ -70,6 +72,7 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
         "envelope": bundle.envelope.to_dict() if bundle.envelope is not None else None,
         "thresholds": bundle.thresholds,
         "parts": parts,
+        "onnx": bool(onnx),
         "info": bundle.info,
     }
     path = folder / "monitor.json"
@@ -96,8 +99,10 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         raise ModelError(f"{folder}: not a model folder (no monitor.json)")
     try:
         doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ModelError(f"{path}: expected a JSON object, got {type(doc).__name__}")
     if doc.get("format") != FORMAT or doc.get("version") != VERSION:
         raise ModelError(
             f"{path}: format {doc.get('format')!r} version {doc.get('version')!r}, "
@@ -109,7 +114,7 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         envelope = Envelope.from_dict(doc["envelope"]) if doc.get("envelope") else None
         classifier = load_classifier(folder / "classifier")
         # "fast" takes what the folder has: ONNX files only when save_bundle(onnx=True) wrote them
-        onnx = backend == "onnx" or (backend == "fast" and any(folder.glob("*.onnx")))
+        onnx = backend == "onnx" or (backend == "fast" and bool(doc.get("onnx")))
         if backend == "fast" and hasattr(classifier, "use_numpy"):
             classifier.use_numpy()
         elif onnx and hasattr(classifier, "use_onnx"):  # (ensembles stay in torch)
@@ -120,6 +125,8 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         nc = ErrorDetectors.load(folder, "non_context", dbe) if "non_context" in parts else None
     except (KeyError, TypeError) as exc:
         raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
+    except ValueError as exc:  # e.g. an unknown setup in the config
+        raise ModelError(f"{path}: {exc}") from None
     except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:
         raise ModelError(f"{folder}: {exc}") from None
     except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as exc:

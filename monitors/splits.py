@@ -56,7 +56,7 @@ def validation_split(
     """(fit, validation): the last group of the split held out of a training set."""
     groups = _groups(recs, kind, k)
     if len(groups) < 2:
-        return list(recs), list(recs)
+        return list(recs), []  # nothing to hold out: train() says so
     held = set(groups[-1])
     return [r for r in recs if _key(r, kind) not in held], [
         r for r in recs if _key(r, kind) in held

@@ -15,6 +15,7 @@ The result is a `MonitorBundle`: all parts, from which a Monitor of any setup is
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -197,12 +198,15 @@ def train(
 
     bundle = MonitorBundle(mcfg, envelope, classifier, prior, detectors, non_context)
     t0 = time.perf_counter()
+    if not val:
+        msg = "no validation recordings: alarm thresholds chosen on the training data"
+        warnings.warn(msg, stacklevel=2)
     bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
     timings["thresholds_s"] = time.perf_counter() - t0
     bundle.info = {
         "n_train": len(recs),
         "n_val": len(val),
-        "train_names": [r.name for r in recs],
+        "train_names": [r.name for r in recs] + [r.name for r in val],  # both are "seen"
         "timings": timings,
         "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
     }

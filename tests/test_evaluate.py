@@ -97,9 +97,10 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
 
     recs = load_folder(campaign)
     cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
-    bundle = train(recs[:4], recs[4:6], cfg)
+    bundle = train(recs[:4], recs[4:5], cfg)
     ev = E.evaluate_bundle(bundle, recs, ("learned", "envelope"))
-    assert [t.name for t in ev.truths] == [r.name for r in recs[4:]]
+    # the validation recording chose the thresholds: it is seen too
+    assert [t.name for t in ev.truths] == [r.name for r in recs[5:]]
     assert set(ev.outputs) == {"learned", "envelope"}
     with pytest.raises(E.DataError, match="training set"):
         E.evaluate_bundle(bundle, recs[:4], ("learned",))

@@ -153,3 +153,14 @@ def test_mismatched_data_is_refused(bundle, recordings):
     few = type(bundle.config)(**{**bundle.config.to_dict(), "gestures": ("G2",)})
     with pytest.raises(ModelError, match="does not know"):
         check_compatible(few, rec)
+
+
+def test_retraining_into_a_folder_drops_stale_onnx_files(bundle, recordings, tmp_path):
+    folder = tmp_path / "m"
+    save_bundle(bundle, folder, onnx=True)
+    assert list(folder.glob("*.onnx"))
+    save_bundle(bundle, folder)  # retrained without --onnx: old graphs must not be used
+    assert not list(folder.glob("*.onnx"))
+    fast = load_bundle(folder, backend="fast").monitor("hybrid").run(recordings[7])
+    ref = bundle.monitor("hybrid").run(recordings[7])
+    np.testing.assert_allclose(fast.p_unsafe, ref.p_unsafe, atol=1e-5)
