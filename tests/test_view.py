@@ -240,3 +240,31 @@ def _seek_to_g5(v) -> dict:
         lambda: (st := _get(v.url + "state"))["t"] == pytest.approx(6.4, abs=0.02) and st,
         what="the seek into G5",
     )
+
+
+def test_dashboard_control_refuses_other_origins():
+    import json
+    import urllib.error
+    import urllib.request
+
+    from viz.dashboard import DashboardServer, DashboardState, Playback
+
+    playback = Playback(duration=10.0)
+    server = DashboardServer(DashboardState(), playback, "about:blank").start()
+    try:
+
+        def post(body: bytes, origin: str | None) -> int:
+            req = urllib.request.Request(server.url + "control", data=body, method="POST")
+            if origin:
+                req.add_header("Origin", origin)
+            try:
+                return urllib.request.urlopen(req, timeout=5).status
+            except urllib.error.HTTPError as exc:
+                return exc.code
+
+        pause = json.dumps({"action": "pause"}).encode()
+        assert post(pause, "http://evil.example") == 403 and playback.playing
+        assert post(b"[1, 2]", None) == 400
+        assert post(pause, server.url.rstrip("/")) == 200 and not playback.playing
+    finally:
+        server.stop()

@@ -164,9 +164,17 @@ class DashboardServer:
             def do_POST(self):
                 if self.path != "/control":
                     return self._send(404, b"not found", "text/plain")
+                origin = self.headers.get("Origin")
+                port = server.httpd.server_address[1]
+                own = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
+                if origin is not None and origin.rstrip("/") not in own:
+                    # another page in the same browser must not drive the playback
+                    return self._send(403, b"cross-origin control refused", "text/plain")
                 try:
                     n = int(self.headers.get("Content-Length", "0"))
                     req = json.loads(self.rfile.read(n) or b"{}")
+                    if not isinstance(req, dict):
+                        raise ValueError("expected a JSON object")
                     server.playback.apply(req.get("action", ""), req.get("value"))
                 except (ValueError, TypeError) as exc:
                     return self._send(400, str(exc).encode(), "text/plain")

@@ -36,8 +36,14 @@ class MeshcatServer:
                 self.process.kill()
 
 
+class ViewError(OSError):
+    """The meshcat server could not be started (an OSError: the CLI reports it, exit 2)."""
+
+
 def start_server(timeout: float = 20.0) -> MeshcatServer:
-    """Start the loopback meshcat server and wait for its URLs."""
+    """Start the loopback meshcat server and wait (at most `timeout` s) for its URLs."""
+    import threading
+
     proc = subprocess.Popen(
         [sys.executable, "-m", "viz.meshcat_server"],
         stdout=subprocess.PIPE,
@@ -45,13 +51,21 @@ def start_server(timeout: float = 20.0) -> MeshcatServer:
         text=True,
     )
     urls: dict[str, str] = {}
-    while len(urls) < 2:
-        line = proc.stdout.readline()
-        if not line:
-            raise RuntimeError("meshcat server exited before printing its URLs")
-        key, _, value = line.strip().partition("=")
-        if key in ("zmq_url", "web_url"):
-            urls[key] = value
+
+    def read() -> None:
+        for line in proc.stdout:
+            key, _, value = line.strip().partition("=")
+            if key in ("zmq_url", "web_url"):
+                urls[key] = value
+            if len(urls) == 2:
+                return
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout)
+    if len(urls) < 2:
+        proc.kill()
+        raise ViewError(f"meshcat server did not start within {timeout:g} s (rc {proc.poll()})")
     return MeshcatServer(proc, urls["zmq_url"], urls["web_url"])
 
 
