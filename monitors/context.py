@@ -36,9 +36,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from monitors.markov import gesture_key
+from robots.errors import InputError
 
 
-class ContextError(ValueError):
+class ContextError(InputError):
     """Bad input to a gesture classifier (feature count, non-finite values, labels) or a bad
     model file; the message names the trial / sample / file."""
 

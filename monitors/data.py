@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import InputError
 from twin.kinematics import Twin
 from twin.types import Kinematics, Trajectory
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A data folder the monitor cannot train or evaluate on."""
 
 

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from robots.errors import InputError
 from twin.types import GRIP, OMEGA, POS, ROT, VEL, Kinematics, Trajectory
 
 GROUPS = "CRGVJ"
@@ -57,7 +58,7 @@ ALL = "*"  # key of the non-context classifier
 FORMAT = "twin.detectors/1"
 
 
-class DetectorError(ValueError):
+class DetectorError(InputError):
     """Input or a model file the detectors cannot use; the message says which and where."""
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from robots import Robot, load
+from robots.errors import InputError
 from twin.types import GRIP, N_KIN, POS, VEL, Kinematics, Trajectory
 
 ROBOT_RULES = (
@@ -70,7 +71,7 @@ UNITS = {  # joint rules: the joint's unit (rad or m) followed by this suffix
 }
 
 
-class EnvelopeError(ValueError):
+class EnvelopeError(InputError):
     """Input or configuration the envelope cannot use; the message names arm/sample/key."""
 
 

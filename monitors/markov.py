@@ -21,8 +21,10 @@ from typing import Any
 import numpy as np
 from filterpy.discrete_bayes import update
 
+from robots.errors import InputError
 
-class MarkovError(ValueError):
+
+class MarkovError(InputError):
     """Bad input to the prior: probabilities of the wrong width, non-finite values."""
 
 

@@ -28,12 +28,13 @@ from monitors.envelope import Envelope, EnvelopeError
 from monitors.markov import MarkovError, MarkovPrior
 from monitors.monitor import MonitorConfig
 from monitors.train import MonitorBundle
+from robots.errors import InputError
 
 FORMAT = "surgical-twin monitor"
 VERSION = 1
 
 
-class ModelError(ValueError):
+class ModelError(InputError):
     """A model folder that cannot be used (missing, damaged, or mismatched with the data)."""
 
 

@@ -30,6 +30,7 @@ from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, Fusion, choose_thresholds
 from monitors.markov import MarkovPrior, gesture_key
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
+from robots.errors import InputError
 
 SIZES = {  # classifier and detector sizes by name: tests use "tiny", evaluations "full"
     "tiny": {"lstm": (16, 8), "dense": 8, "tcn": (8, 4), "conv": (8, 4), "det_dense": (8, 4)},
@@ -50,7 +51,7 @@ SIZES = {  # classifier and detector sizes by name: tests use "tiny", evaluation
 }
 
 
-class TrainError(ValueError):
+class TrainError(InputError):
     """Training data the monitor cannot learn from."""
 
 

@@ -17,11 +17,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from robots.errors import InputError
+
 URDF_DIR = Path(__file__).parent / "urdf"
 JAW_JOINT = "jaw_1"  # the actuated finger; jaw_2 is its mimic
 
 
-class RobotError(ValueError):
+class RobotError(InputError):
     """A robot that does not exist or a configuration that does not fit it."""
 
 

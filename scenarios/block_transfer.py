@@ -26,10 +26,12 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 import robots
+from robots.errors import InputError
 from scenarios.motion import CartesianPath, Move, Oscillation, Profile, drift, tremor
 from scenarios.subjects import SubjectStyle, subject_style
 from twin.fk import batch_poses
 from twin.ik import IK
+from twin.progress import progress as show_progress
 from twin.types import ArmJoints, Trajectory
 
 GENERATOR = "surgical-twin 0.1.0 block_transfer v1"
@@ -51,8 +53,9 @@ RECEPTACLE_RADIUS = 0.015
 RECEPTACLE_HEIGHT = 0.02  # its rim above the table; `position` is the centre of the opening
 
 
-class SimulationError(RuntimeError):
-    """The generator produced a stream that breaks its own guarantees (a bug, not bad input)."""
+class SimulationError(InputError, RuntimeError):
+    """The generator cannot keep its guarantees for these settings (robot, rate, duration,
+    seed): the settings are the user's, so the CLI reports it and exits 2."""
 
 
 # ---------------------------------------------------------------- set-up
@@ -574,11 +577,9 @@ def simulate_set(
     **kwargs,
 ) -> list[Trajectory]:
     """n_demos demonstrations spread over n_subjects subjects (see `demo_plan`)."""
-    from tqdm import tqdm
-
     demos = iter_demos(robot, n_subjects, n_demos, seed, rate_hz, **kwargs)
     total = len(demo_plan(n_subjects, n_demos))
-    return list(tqdm(demos, total=total, disable=not progress, desc="simulate", unit="demo"))
+    return list(show_progress(demos, "simulate", "demo", total, enabled=progress))
 
 
 def world_tool_positions(traj: Trajectory) -> dict[str, np.ndarray]:

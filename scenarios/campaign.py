@@ -31,6 +31,7 @@ from scenarios.schema import (
     parse_fault,
     read_yaml,
 )
+from twin.progress import progress as show_progress
 from twin.types import Trajectory
 
 
@@ -264,18 +265,13 @@ def _write_demos(demos: list[Trajectory], folder: Path) -> None:
 
 
 def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> list:
-    from tqdm import tqdm
-
     bar = dict(
-        total=len(items),
-        desc=desc,
-        unit="run" if desc == "campaign" else "demo",
-        disable=not progress,
+        desc=desc, unit="run" if desc == "campaign" else "demo", total=len(items), enabled=progress
     )
     if workers <= 1:
-        return [func(x) for x in tqdm(items, **bar)]
+        return [func(x) for x in show_progress(items, **bar)]
     with mp.get_context("fork").Pool(workers) as pool:
-        return list(tqdm(pool.imap(func, items, chunksize=1), **bar))
+        return list(show_progress(pool.imap(func, items, chunksize=1), **bar))
 
 
 def run_campaign(

@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from robots.errors import InputError
+
 SIGNAL_TARGETS = ("grasper_angle", "cartesian", "joint")
 PACKET_TARGETS = ("drop", "delay", "freeze", "noise")
 ARMS = ("left", "right", "transfer", "other", "both")
@@ -27,7 +29,7 @@ GESTURE_RE = re.compile(r"^G([1-9]|1[0-5])$")
 Number = float | tuple[float, float]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario that cannot be used; the message names the file, key path and expectation."""
 
 

@@ -8,8 +8,11 @@ import math
 
 import pytest
 
-from monitors.bench import stats, summary_keys, time_calls
+from monitors.model_io import load_bundle, save_bundle
 from twin.cli import main
+from twin.cli.bench import bench_log
+from twin.cli.bench_report import summary_keys
+from twin.cli.bench_stages import BenchOptions, samples_of, stats, time_calls, train_models
 
 STAT_KEYS = {"p50", "p99", "max"}
 
@@ -55,11 +58,7 @@ def test_values_are_consistent(result):
 def test_fast_backend_steps_like_torch(tmp_path):
     """The bench's backend ("fast": numpy TCN step, onnxruntime detectors) changes speed only:
     the same gestures, p_unsafe (to float32 rounding) and alarms as eager torch."""
-    from monitors.bench import BenchOptions, samples_of, train_models
-    from monitors.model_io import load_bundle, save_bundle
-    from twin.cli import _bench_log
-
-    faulty, clean = _bench_log(10.0, 0)
+    faulty, clean = bench_log(10.0, 0)
     opts = BenchOptions(size="tiny", context_epochs=2, detector_epochs=1)
     save_bundle(train_models([faulty, clean], opts), tmp_path, onnx=True)
     outs = {}

@@ -55,6 +55,5 @@ def test_pose_rate_all_writes_every_sample_and_bad_rates_exit_2(faulty, tmp_path
         == 0
     )
     assert read_log(out).topics["/robot/left/tool_pose"] == len(read_log(faulty).t)
-    with pytest.raises(SystemExit) as e:
-        main(["replay", str(faulty), "--fast", "--pose-rate", "-5"])
-    assert e.value.code == 2 and "--pose-rate" in capsys.readouterr().err
+    assert main(["replay", str(faulty), "--fast", "--pose-rate", "-5"]) == 2
+    assert "--pose-rate" in capsys.readouterr().err

@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from robots.errors import InputError
 from twin.types import N_KIN, Kinematics, Trajectory
 
 RATE_HZ = 30.0
@@ -41,7 +42,7 @@ _GESTURE = re.compile(r"^G\d{1,6}$")
 _SKILLS = ("N", "I", "E")
 
 
-class JigsawsError(ValueError):
+class JigsawsError(InputError):
     """A JIGSAWS file that cannot be read; the message names the file and the line or row."""
 
 

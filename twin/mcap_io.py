@@ -47,6 +47,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from robots.errors import InputError
 from twin import mcap_schemas as S
 from twin.types import N_KIN, ArmJoints, Kinematics, Trajectory
 
@@ -72,7 +73,7 @@ _COMPRESSIONS = {
 _LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "warn": 3, "error": 4, "fatal": 5}
 
 
-class LogError(ValueError):
+class LogError(InputError):
     """A log that cannot be written or read; the message names file, topic and message index."""
 
 

@@ -42,6 +42,7 @@ import numpy as np
 
 import robots
 from robots.dh import ARMS, ArmSpec
+from robots.errors import InputError
 from twin.ik import IK
 from twin.kinematics import log3_batch
 from twin.types import GRIP, N_KIN, POS, ROT, ArmJoints, Kinematics, Trajectory
@@ -49,7 +50,7 @@ from twin.types import GRIP, N_KIN, POS, ROT, ArmJoints, Kinematics, Trajectory
 COORDS = ("x", "y", "z", "rx", "ry", "rz")
 
 
-class ReconstructionError(ValueError):
+class ReconstructionError(InputError):
     """Input the reconstruction cannot use (shape, non-finite values, not a rotation, time)."""
 
 

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import InputError
+
 # Column layout of the 19 JIGSAWS kinematic variables (per arm).
 POS = slice(0, 3)
 ROT = slice(3, 12)  # rotation matrix, row-major
@@ -27,7 +29,7 @@ KIN_NAMES = (
 )
 
 
-class TwinInputError(ValueError):
+class TwinInputError(InputError):
     """Input the twin cannot use: wrong joint count, non-finite values, time not increasing.
 
     The message names the arm and the sample index.

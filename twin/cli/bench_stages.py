@@ -1,4 +1,4 @@
-"""Real-time performance of the monitor (`twin bench`): latency per input sample and throughput.
+"""The measurements of `twin bench`: latency per input sample and throughput of the monitor.
 
 On one core (torch and onnxruntime at one thread) and one joint-level recording (the CLI
 simulates a 60 s two-arm 1 kHz Block Transfer log with a grasper fault), this measures:
@@ -27,25 +27,32 @@ import os
 import platform
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import onnxruntime
+import torch
 
+from monitors.context import LSTMGestureClassifier
 from monitors.data import Recording
+from monitors.detectors import ErrorDetectors
+from monitors.features import FeatureConfig
+from monitors.fusion import Fusion
+from monitors.markov import MarkovPrior
+from monitors.model_io import load_bundle, save_bundle
 from monitors.monitor import Monitor, MonitorConfig, Sample
-from monitors.train import MonitorBundle, TrainConfig
+from monitors.train import MonitorBundle, TrainConfig, _ticked, train
+from robots.errors import InputError
+from twin.cli.bench_report import check_targets
+from twin.fk import batch_poses
+from twin.kinematics import Twin
+from twin.mcap_io import read_log, write_trajectory
 
 PAPER = {"lstm": (512, 96), "dense": 64, "conv": (512, 128), "det_dense": (32, 16)}
-TARGETS = {
-    "monitor_step_p99_us": 1000.0,  # every sample inside the 1 ms Raven II control cycle
-    "ratio_p99": 3.0,
-    "offline_x_realtime": 100.0,
-    "replay_x_realtime": 20.0,
-}
 
 
 @dataclass
@@ -62,6 +69,7 @@ class BenchOptions:
     detector_epochs: int = 2
     seed: int = 0
     progress: bool = True
+    threads: int = 1
 
 
 # ---- timing ------------------------------------------------------------------------------
@@ -115,7 +123,7 @@ def samples_of(rec: Recording, n: int | None = None, start: int = 0) -> list[Sam
     """The recording's joint samples as `Monitor.step` inputs (true gestures attached)."""
     traj = rec.traj
     if traj is None:
-        raise ValueError(f"{rec.name}: the bench needs a joint-level recording")
+        raise InputError(f"{rec.name}: the bench needs a joint-level recording")
     stop = len(traj.t) if n is None else min(len(traj.t), start + n)
     arms = list(traj.arms)
     q = {a: traj.arms[a].q for a in arms}
@@ -136,8 +144,6 @@ def _cycle(seq: Sequence, n: int) -> list:
 
 
 def bench_twin(rec: Recording, n: int, warmup: int) -> tuple[np.ndarray, np.ndarray]:
-    from twin.kinematics import Twin
-
     twin = Twin(rec.robots)
     ss = samples_of(rec, n)
     args = [(s.t, s.q, s.jaw) for s in ss]
@@ -247,54 +253,20 @@ def bench_offline(m: Monitor, rec: Recording, repeats: int) -> dict[str, float]:
 # ---- replay --------------------------------------------------------------------------------
 
 
-def replay_own(m: Monitor, log_in: Path, log_out: Path) -> int:
-    """Replay with MCAP output: frames from `log_in` through `Monitor.step`, written to
-    `log_out` with the joint states, the context at model ticks and the alarm events."""
-    from twin.mcap_io import LogWriter, iter_frames
-
-    classes = [str(c) for c in m.classifier.classes_] if m.uses_context else []
-    m.reset()
-    n, last_g = 0, None
-    with LogWriter(log_out, {"source": str(log_in)}, labels=["gesture"]) as w:
-        for f in iter_frames(log_in):
-            out = m.step(Sample(f.t, f.q, f.jaw, gesture_truth=f.gesture))
-            w.joint_states(f.t, f.q, f.jaw, f.robots)
-            if f.gesture != last_g:
-                w.gesture(f.t, f.gesture)
-                last_g = f.gesture
-            if out.tick and out.posterior is not None:
-                w.context(f.t, out.gesture, dict(zip(classes, out.posterior.tolist(), strict=True)))
-            for a in out.new_alarms:
-                w.alarm(f.t, a)
-            n += 1
-    return n
-
-
-def bench_replay(
-    m: Monitor, rec: Recording, folder: Path, models: Path, replay: Callable | None
-) -> dict[str, Any]:
-    """Replay throughput (× real time) of the recording's MCAP log, with MCAP output.
-
-    `replay(log_in, models, log_out)` is the project's replay function when given; else the
-    bench's own loop (`replay_own`) measures the same work: read, step, write."""
-    from twin.mcap_io import write_trajectory
-
+def bench_replay(rec: Recording, folder: Path, models: Path, replay: Callable) -> dict[str, Any]:
+    """Replay throughput (× real time) of the recording's MCAP log, with MCAP output, by
+    `replay(log_in, models, log_out)`: the project's replay, wired in by the command."""
     log_in, log_out = folder / "bench_in.mcap", folder / "bench_out.mcap"
     write_trajectory(log_in, rec.traj)
     duration = float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz
     t0 = time.perf_counter()
-    if replay is not None:
-        replay(log_in, models, log_out)
-        how = getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}")
-    else:
-        replay_own(m, log_in, log_out)
-        how = "monitors.bench.replay_own (iter_frames -> Monitor.step -> LogWriter)"
+    replay(log_in, models, log_out)
     s = time.perf_counter() - t0
     return {
         "seconds": round(s, 3),
         "x_realtime": round(duration / s, 1),
         "output_bytes": log_out.stat().st_size if log_out.exists() else 0,
-        "how": how,
+        "how": getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}"),
     }
 
 
@@ -303,9 +275,6 @@ def replay_parts(m: Monitor, rec: Recording, folder: Path) -> dict[str, float]:
     log: reading it, `Monitor.run`, writing the joint states, and writing them with a tool
     pose per arm and sample (what the replay output carries). Shows where a batch `--fast`
     path would stand."""
-    from twin.fk import batch_poses
-    from twin.mcap_io import read_log, write_trajectory
-
     traj = rec.traj
     poses = {a: batch_poses(m.twin.robots[a], traj.arms[a].q) for a in traj.arms}
     out = {}
@@ -332,13 +301,6 @@ def paper_monitor(bundle: MonitorBundle, recs: Sequence[Recording], seed: int = 
     so that it runs on every sample, as the published per-gesture library does on data where
     every gesture has errors (on the bench's log only the faulted gesture has a detector).
     Trained for one epoch on the model-rate ticks: latency does not depend on how well."""
-    from monitors.context import LSTMGestureClassifier
-    from monitors.detectors import ErrorDetectors
-    from monitors.features import FeatureConfig
-    from monitors.fusion import Fusion
-    from monitors.markov import MarkovPrior
-    from monitors.train import _ticked
-
     cfg = bundle.config
     fcfg = FeatureConfig.from_dict(cfg.features)
     ticked = [_ticked(r, cfg, fcfg) for r in recs]
@@ -363,8 +325,6 @@ def paper_monitor(bundle: MonitorBundle, recs: Sequence[Recording], seed: int = 
 
 @contextmanager
 def _mkldnn(enabled: bool) -> Iterator[None]:
-    import torch
-
     before = torch.backends.mkldnn.enabled
     torch.backends.mkldnn.enabled = enabled
     try:
@@ -391,9 +351,6 @@ def best_mkldnn(paper: Monitor, rec: Recording, opts: BenchOptions) -> dict[str,
 
 def machine() -> dict[str, Any]:
     """CPU model, cores, load, library versions and thread settings of this run."""
-    import onnxruntime
-    import torch
-
     model = ""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -419,11 +376,9 @@ def machine() -> dict[str, Any]:
     }
 
 
-def single_thread() -> None:
-    """One core: torch at one thread (onnxruntime sessions here are made with one)."""
-    import torch
-
-    torch.set_num_threads(1)
+def set_threads(n: int = 1) -> None:
+    """torch at n threads (1: one core; onnxruntime sessions here are made with one)."""
+    torch.set_num_threads(n)
     try:
         torch.set_num_interop_threads(1)
     except RuntimeError:  # can only be set before torch starts parallel work
@@ -432,8 +387,6 @@ def single_thread() -> None:
 
 def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle:
     """Models for the bench (hybrid setup, the size asked for, few epochs: speed only)."""
-    from monitors.train import train
-
     cfg = TrainConfig(
         size=opts.size,
         context_epochs=opts.context_epochs,
@@ -453,14 +406,12 @@ def run_bench(
     rec: Recording,
     bundle: MonitorBundle,
     opts: BenchOptions,
-    train_recs: Sequence[Recording] | None = None,
-    replay: Callable | None = None,
+    train_recs: Sequence[Recording] | None,
+    replay: Callable,
     workdir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Every measurement on `rec` with the models in `bundle` (ours: backend "fast")."""
-    from monitors.model_io import load_bundle, save_bundle
-
-    single_thread()
+    set_threads(opts.threads)
     result: dict[str, Any] = {"machine_start": machine()}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         tmp = Path(tmp)
@@ -499,8 +450,6 @@ def run_bench(
         result["monitor_step_detail"] = ms
         if ours_b.non_context is not None:
             _stage(opts.progress, "Monitor.step, a detector CNN on every tick")
-            from monitors.fusion import Fusion
-
             fusion = Fusion("hybrid", ours_b.thresholds.get("non-context", {}))
             worst = Monitor(ours.config, ours.envelope, ours.classifier, ours.prior,
                             ours_b.non_context, fusion)  # fmt: skip
@@ -540,95 +489,10 @@ def run_bench(
         result["offline"] = off
         result["offline_x_realtime"] = off["x_realtime"]
         _stage(opts.progress, "replay with MCAP output")
-        rp = bench_replay(ours, rec, tmp, models, replay)
+        rp = bench_replay(rec, tmp, models, replay)
         rp["parts"] = replay_parts(ours, rec, tmp)
         result["replay"] = rp
         result["replay_x_realtime"] = rp["x_realtime"]
     result["machine"] = machine()
     result["targets"] = check_targets(result)
     return result
-
-
-def check_targets(r: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Each target: the value, the bound and whether it is met."""
-    vals = {
-        "monitor_step_p99_us": (r["monitor_step_us"]["p99"], "<="),
-        "ratio_p99": (r["ratio_p99"], ">="),
-        "offline_x_realtime": (r["offline_x_realtime"], ">="),
-        "replay_x_realtime": (r["replay_x_realtime"], ">="),
-    }
-    out = {}
-    for k, (v, op) in vals.items():
-        bound = TARGETS[k]
-        ok = v <= bound if op == "<=" else v >= bound
-        out[k] = {"value": v, "target": f"{op} {bound:g}", "met": bool(ok)}
-    return out
-
-
-ROWS = (
-    ("twin_step_us", "twin step (2 arms)"),
-    ("envelope_step_us", "envelope step"),
-    ("context_tick_us", "context tick (features, TCN, Markov)"),
-    ("detector_tick_us", "detector tick (CNN, onnxruntime)"),
-    ("monitor_step_us", "Monitor.step, ours (backend fast)"),
-    ("monitor_step_worst_us", "  ours, a detector CNN every tick"),
-    ("monitor_step_onnx_us", "  ours, backend onnx"),
-    ("monitor_step_torch_us", "  ours, eager torch"),
-    ("paper_baseline_step_us", "Monitor.step, published (eager)"),
-)
-
-
-def format_table(r: dict[str, Any]) -> str:
-    """The result as a text table (what `twin bench` prints)."""
-    mach = r["machine"]
-    lines = [
-        f"machine: {mach['cpu']}, {mach['logical_cores']} logical cores, load "
-        f"{' '.join(map(str, r['machine_start']['load_avg_1_5_15']))} (start) / "
-        f"{' '.join(map(str, mach['load_avg_1_5_15']))} (end); torch {mach['torch']}, "
-        f"onnxruntime {mach['onnxruntime']}, 1 thread",
-        f"log: {r['log']['duration_s']:g} s, {r['log']['samples']} samples at "
-        f"{r['log']['rate_hz']:g} Hz, arms {','.join(r['log']['arms'])}; models at "
-        f"{r['log']['model_rate_hz']:g} Hz ({r['log']['classifier']}, size {r['log']['size']})",
-        "",
-        f"{'per input sample (µs)':<38}{'p50':>8}{'p99':>9}{'max':>9}{'cpu p99':>9}{'n':>8}",
-    ]
-    for key, label in ROWS:
-        s = r.get(key)
-        if not s or not s.get("n"):
-            continue
-        cpu = r.get(key.replace("_us", "_cpu_us"), {}).get("p99", math.nan)
-        lines.append(
-            f"{label:<38}{s['p50']:>8.0f}{s['p99']:>9.0f}{s['max']:>9.0f}{cpu:>9.0f}{s['n']:>8}"
-        )
-    d, mk = r["monitor_step_detail"], r["eager_torch_mkldnn"]
-    lines += [
-        f"  ours: model ticks on {100 * d['tick_fraction']:.1f} % of samples "
-        f"(tick p50 {d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f} µs; other samples "
-        f"p50 {d['no_tick_us']['p50']:.0f} µs); a detector CNN ran on "
-        f"{100 * d['detector_ran_fraction']:.0f} % of ticks",
-        f"ratio p99 published / ours: {r['ratio_p99']:.1f}x wall clock, "
-        f"{r['ratio_p99_cpu']:.1f}x on-CPU; with a CNN on every tick of ours too: "
-        f"{r.get('ratio_p99_worst', math.nan):.1f}x wall clock, "
-        f"{r.get('ratio_p99_worst_cpu', math.nan):.1f}x on-CPU",
-        f"eager torch at its faster setting, oneDNN {'on' if mk['enabled'] else 'off'} "
-        f"(published pipeline p50 {mk['probe_p50_us']['on']:.0f} µs on, "
-        f"{mk['probe_p50_us']['off']:.0f} µs off)",
-        f"offline Monitor.run: {r['offline']['samples_per_s']:,.0f} samples/s = "
-        f"{r['offline_x_realtime']:.0f}x real time",
-        f"replay with MCAP output: {r['replay_x_realtime']:.1f}x real time ({r['replay']['how']})",
-        "  batch pieces on the whole log (s): "
-        + ", ".join(f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["replay"]["parts"].items()),
-        "",
-    ]
-    for k, t in r["targets"].items():
-        lines.append(f"target {k} {t['target']}: {t['value']:g} {'met' if t['met'] else 'MISSED'}")
-    return "\n".join(lines)
-
-
-def summary_keys() -> Iterable[str]:
-    """The keys every bench JSON has (tests check them)."""
-    return (
-        "twin_step_us", "envelope_step_us", "context_tick_us", "detector_tick_us",
-        "monitor_step_us", "paper_baseline_step_us", "ratio_p99", "offline_x_realtime",
-        "replay_x_realtime", "machine",
-    )  # fmt: skip

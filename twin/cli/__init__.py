@@ -1,0 +1,61 @@
+"""The `twin` command line, the project's composition root: the only code that imports every
+layer (robots, twin, scenarios, monitors, viz) and wires them into commands.
+
+One module per command group, each with `register(sub)`: robots (robots, fk), logs (info,
+import-jigsaws), scenarios (simulate, inject, campaign), learn (train, evaluate), play
+(replay, view), bench, demo. Every error a user can cause derives from
+`robots.errors.InputError`; `main` turns it into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from robots.errors import InputError
+from twin.cli import bench, demo, learn, logs, play, robots, scenarios
+from twin.cli.args import HelpFormatter, Parser, apply_common
+
+GROUPS = (robots, demo, logs, scenarios, learn, play, bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole `twin` parser: every group's subcommands."""
+    parser = Parser(
+        prog="twin",
+        description="Kinematic twin of surgical robots with a context-aware safety monitor.",
+        formatter_class=HelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for group in GROUPS:
+        group.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command and return its exit code: user errors (bad flags included) print one
+    line `twin CMD: error: ...` on stderr and return 2."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad flag (2, one line already printed)
+        return int(exc.code or 0)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        apply_common(args)
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        return _fail(args.command, str(exc))
+    except FileNotFoundError as exc:  # a path the user named (an OSError, not an InputError)
+        return _fail(args.command, f"no such file: {exc.filename or exc}")
+    except KeyboardInterrupt:
+        print(f"twin {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _fail(command: str, message: str) -> int:
+    first = " ".join(message.split())  # one line, whatever the message held
+    print(f"twin {command}: error: {first}", file=sys.stderr)
+    return 2

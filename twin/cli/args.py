@@ -1,0 +1,178 @@
+"""Shared pieces of the command modules: the help formatter, the common flags (`--json`,
+`--quiet`, `--threads`, `--overwrite`), the robot vocabulary and checked argument types."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any, NoReturn
+
+import torch
+
+from robots.errors import InputError
+from twin import jsonio
+from twin.progress import set_plain
+
+Command = Callable[[argparse.Namespace], int]
+
+# One robot vocabulary: the names robots.load knows. A simulated set-up is two arms of one
+# robot, named by the robot: raven2 (raven2_left + raven2_right) or dvrk_psm (two PSMs).
+SETUPS = {"raven2": "raven2", "dvrk_psm": "dvrk"}  # CLI name -> the simulator's set-up name
+SETUP_ALIASES = {"dvrk": "dvrk_psm"}  # older spelling, still accepted
+ARM_ALIASES = {"dvrk": "dvrk_psm"}
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (and exit 2), like every user error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Help that shows every option's default (unless the help text already says it or
+    there is none to show: a flag, or an option that is off unless given)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or not action.option_strings
+            or default in (None, False, argparse.SUPPRESS)
+            or isinstance(action, argparse._HelpAction | argparse._VersionAction)
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def add_command(
+    sub: argparse._SubParsersAction, name: str, func: Command, help: str
+) -> argparse.ArgumentParser:
+    """A subcommand with the project's help formatter; `func(args) -> int` runs it."""
+    p = sub.add_parser(name, help=help, description=help, formatter_class=HelpFormatter)
+    p.set_defaults(func=func)
+    return p
+
+
+def add_json(p: argparse.ArgumentParser, what: str = "the summary") -> None:
+    p.add_argument("--json", metavar="PATH", help=f"write {what} as JSON (NaN as null)")
+
+
+def add_quiet(p: argparse.ArgumentParser, what: str = "progress") -> None:
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help=f"{what} as one plain line per step instead of a redrawn bar (the same as when "
+        "stderr is not a terminal)",
+    )
+
+
+def add_threads(p: argparse.ArgumentParser, default: int | None = None) -> None:
+    shown = "torch's choice" if default is None else str(default)
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=default,
+        metavar="N",
+        help=f"torch threads (default: {shown}; on a shared machine 1 is often fastest)",
+    )
+
+
+def add_overwrite(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out folder, first removing what this command writes "
+        "there (other files are left alone)",
+    )
+
+
+def apply_common(args: argparse.Namespace) -> None:
+    """What the common flags set before a command runs: plain progress lines, torch threads."""
+    set_plain(bool(getattr(args, "quiet", False)))
+    threads = getattr(args, "threads", None)
+    if threads is not None:
+        torch.set_num_threads(threads)  # oversubscribed cores make torch many times slower
+
+
+def write_json(path: str | None, obj: Any) -> None:
+    """`--json PATH`: strict JSON (NaN and inf as null); nothing when no path was given."""
+    if path:
+        jsonio.write_json(path, obj)
+
+
+def prepare_out(
+    folder: str | Path, owned: Iterable[str], overwrite: bool, flag: str = "--out"
+) -> Path:
+    """An output folder that is empty or new; with `overwrite`, one whose entries matching the
+    glob patterns in `owned` (what the command writes) are removed first. A non-empty folder
+    without `overwrite` is refused: stale files of an earlier run would mix with new ones."""
+    out = Path(folder)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{flag} {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise InputError(
+                f"{flag} {out}: folder is not empty (use --overwrite to replace what this "
+                "command wrote there)"
+            )
+        for pattern in owned:
+            for entry in out.glob(pattern):
+                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, not {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, not {text!r}")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """A finite number (argparse type): NaN and inf are refused."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, not {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, not {text!r}")
+    return v
+
+
+def setup_name(text: str) -> str:
+    """A simulated set-up by robot name (raven2, dvrk_psm; the old `dvrk` is accepted)."""
+    name = SETUP_ALIASES.get(text, text)
+    if name not in SETUPS:
+        known = ", ".join(SETUPS)
+        raise argparse.ArgumentTypeError(
+            f"unknown robot {text!r} (known: {known}; dvrk = dvrk_psm)"
+        )
+    return name
+
+
+def arm_name(text: str) -> str:
+    """An arm as robots.load names it (the old `dvrk` is accepted for dvrk_psm)."""
+    return ARM_ALIASES.get(text, text)
+
+
+def labels_arg(labels: list[str] | None) -> tuple[str | None, str | None]:
+    """`--labels KIND [PATH]` as (kind, path)."""
+    if not labels:
+        return None, None
+    if len(labels) > 2:
+        raise InputError(f"--labels takes KIND [PATH], got {len(labels)} values")
+    return labels[0], labels[1] if len(labels) > 1 else None
+
+
+def add_labels(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--labels", nargs="+", metavar=("KIND", "PATH"), help=help)

@@ -1,0 +1,178 @@
+"""`twin info` (what a log holds) and `twin import-jigsaws` (a JIGSAWS task folder as logs)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robots.errors import InputError
+from twin.cli.args import add_command, add_json, add_labels, add_quiet, labels_arg, write_json
+from twin.jigsaws import JigsawsTask, index_entry, log_meta, write_log
+from twin.mcap_io import Log, LogWarning, info_lines, read_log
+from twin.progress import progress
+from twin.reconstruct import reconstruct_trial, to_trajectory
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "import-jigsaws", cmd_import_jigsaws, "import a JIGSAWS task folder as MCAP logs"
+    )
+    p.add_argument(
+        "task_dir", metavar="TASK_DIR", help="a JIGSAWS task folder, e.g. jigsaws/Needle_Passing"
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (logs, index.json)")
+    add_labels(
+        p,
+        "error labels: 'consensus [PATH]' (default PATH TASK_DIR/error_labels) or "
+        "'dsn2020 PATH' (folder of failure_times_G*.csv); put TASK_DIR first",
+    )
+    p.add_argument(
+        "--reconstruct-joints",
+        action="store_true",
+        help="also recover PSM joint streams (twin.reconstruct) and write /robot/joint_states",
+    )
+    add_quiet(p)
+    add_json(p, "index.json's content")
+    p = add_command(
+        sub, "info", cmd_info, "print topics, duration, rate, gestures, faults, alarms of a log"
+    )
+    p.add_argument("log", metavar="LOG", help="an MCAP log")
+    add_json(p, "the same facts")
+
+
+# ---------------------------------------------------------------- info
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print topics, duration, rate, arms, gestures, errors, faults and alarms of a log."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogWarning)
+        log = read_log(args.log)
+    for w in caught:
+        print(f"twin info: warning: {w.message}", file=sys.stderr)
+    print("\n".join(info_lines(log)))
+    write_json(args.json, info_dict(log) | {"warnings": [str(w.message) for w in caught]})
+    return 0
+
+
+def info_dict(log: Log) -> dict[str, Any]:
+    """The facts `twin info` prints, as a JSON-ready dict."""
+    gestures = Counter(log.gesture.tolist()) if log.gesture is not None else {}
+    return {
+        "path": str(log.path),
+        "bytes": log.path.stat().st_size if log.path.exists() else 0,
+        "truncated": log.truncated,
+        "meta": log.info,
+        "frames": len(log.t),
+        "duration_s": log.duration,
+        "rate_hz": log.rate_hz,
+        "robots": log.robots,
+        "kinematics_arms": list(log.kinematics.arms) if log.kinematics is not None else [],
+        "topics": log.topics,
+        "gesture_frames": dict(gestures),
+        "erroneous_frames": int(np.sum(log.erroneous)) if log.erroneous is not None else None,
+        "fault_events": len(log.faults),
+        "alarm_messages": len(log.alarms),
+    }
+
+
+# ---------------------------------------------------------------- import-jigsaws
+
+
+def cmd_import_jigsaws(args: argparse.Namespace) -> int:
+    """JIGSAWS task folder -> one kinematics-level MCAP log per trial + index.json."""
+    if not Path(args.task_dir).is_dir():
+        raise InputError(f"no such folder: {args.task_dir}")
+    kind, path = labels_arg(args.labels)
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        task = JigsawsTask(args.task_dir, kind, path)
+        out.mkdir(parents=True, exist_ok=True)
+        entries = []
+        for trial in progress(task, task.task, "trial", total=len(task)):
+            joints, figures = _reconstruct(trial) if args.reconstruct_joints else (None, None)
+            write_log(trial, out / f"{trial.name}.mcap", joints)
+            entries.append(index_entry(trial, f"{trial.name}.mcap"))
+            if figures:
+                entries[-1]["reconstruction"] = figures
+    index = {
+        "task": task.task,
+        "source": str(task.dir),
+        "labels": kind,
+        "labels_path": str(task.labels_path) if task.labels_path else None,
+        "rate_hz": 30.0,
+        "trials": entries,
+        "totals": _totals(entries),
+        "warnings": [str(w.message) for w in caught],
+    }
+    write_json(out / "index.json", index)
+    write_json(args.json, index)
+    _print_import_summary(index, out, time.perf_counter() - t0)
+    return 0
+
+
+def _totals(entries: list[dict[str, Any]]) -> dict[str, int]:
+    return {
+        "trials": len(entries),
+        "transcribed": sum(e["transcribed"] for e in entries),
+        "frames": sum(e["n_frames"] for e in entries),
+        "gesture_segments": sum(sum(e["gestures"].values()) for e in entries),
+        "labelled_segments": sum(e["labelled_segments"] for e in entries),
+        "erroneous_segments": sum(e["erroneous_segments"] for e in entries),
+    }
+
+
+def _reconstruct(trial) -> tuple:
+    """A trial's joint streams (twin.reconstruct) and their per-arm figures for index.json."""
+    recon = reconstruct_trial(trial.kinematics, sweep=False)
+    traj = to_trajectory(trial.kinematics, recon, meta=log_meta(trial))
+    figures = {
+        arm: {
+            "position_residual_max_mm": float(r.position_residual.max() * 1e3),
+            "orientation_residual_max_deg": float(np.degrees(r.orientation_residual.max())),
+            "inside_limits": float(r.fraction_inside_limits),
+            "min_margin_fraction": float(r.min_margin_fraction),
+        }
+        for arm, r in recon.items()
+    }
+    return traj, figures
+
+
+def _print_import_summary(index: dict, out: Path, seconds: float) -> None:
+    tot, entries = index["totals"], index["trials"]
+    gestures: Counter = Counter()
+    for e in entries:
+        gestures.update(e["gestures"])
+    hours = tot["frames"] / index["rate_hz"] / 3600
+    print(
+        f"{index['task']}: {tot['trials']} trials ({tot['transcribed']} transcribed), "
+        f"{tot['frames']} frames ({hours:.2f} h at {index['rate_hz']:.0f} Hz)"
+    )
+    print(f"  users: {' '.join(sorted({e['user'] for e in entries}))}")
+    order = sorted(gestures, key=lambda g: int(g[1:]))
+    print(
+        f"  gesture segments: {tot['gesture_segments']} "
+        f"({', '.join(f'{g} {gestures[g]}' for g in order)})"
+    )
+    if index["labels"]:
+        print(
+            f"  error labels ({index['labels']}, {index['labels_path']}): "
+            f"{tot['labelled_segments']} segments labelled, "
+            f"{tot['erroneous_segments']} erroneous"
+        )
+    else:
+        print("  error labels: none read")
+    for w in index["warnings"][:5]:
+        print(f"  warning: {w}")
+    if len(index["warnings"]) > 5:
+        print(f"  ... {len(index['warnings']) - 5} more warnings in index.json")
+    print(f"  wrote {tot['trials']} MCAP logs and index.json to {out} in {seconds:.1f} s")

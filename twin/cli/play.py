@@ -1,0 +1,194 @@
+"""`twin replay` (a log through the twin and the monitor, paced; alarms to MCAP) and
+`twin view` (a log in the browser view)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from monitors.fusion import SETUPS
+from robots.errors import InputError
+from twin.cli.args import add_command, add_json, add_threads, write_json
+from viz.replay import (
+    LogSource,
+    Playback,
+    Replay,
+    ReplayWriter,
+    StatusLine,
+    envelope_monitor,
+    model_monitor,
+    summarize,
+    summary_lines,
+)
+from viz.view import View
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "replay", cmd_replay, "replay a log through the twin and the monitor (alarms, MCAP)"
+    )
+    _add_playback_args(p)
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
+    p.add_argument("--out", metavar="OUT.mcap", help="write the input + monitor topics here")
+    p.add_argument(
+        "--pose-rate",
+        type=pose_rate,
+        default=100.0,
+        metavar="HZ",
+        help="rate of /robot/<arm>/tool_pose in --out (default 100 Hz, a display rate; "
+        "0 or 'all': every sample)",
+    )
+    add_json(p)
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    add_threads(p)
+    p = add_command(
+        sub, "view", cmd_view, "play a log in the browser view (recorded labels and alarms)"
+    )
+    _add_playback_args(p)
+    p.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+
+
+def _add_playback_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG", help="an MCAP log (joint-level or kinematics-level)")
+    p.add_argument("--models", metavar="MODELS", help="a model folder (twin train)")
+    p.add_argument(
+        "--setup", choices=SETUPS, help="monitor setup of the model (default: the model's)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=("fast", "onnx", "torch"),
+        default="fast",
+        help="how the model's learned parts run (default fast: numpy TCN, onnxruntime "
+        "detectors where the folder has ONNX files; see docs/performance.md)",
+    )
+    p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
+    p.add_argument(
+        "--linger",
+        type=float,
+        metavar="S",
+        help="keep the view up S seconds after the end (default: until Ctrl-C)",
+    )
+
+
+def pose_rate(text: str) -> float:
+    """--pose-rate: Hz >= 0, or 'all' (= 0: a tool pose for every sample)."""
+    if text.strip().lower() == "all":
+        return 0.0
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = math.nan
+    if not (hz >= 0.0 and math.isfinite(hz)):
+        raise argparse.ArgumentTypeError(f"must be a rate in Hz >= 0 or 'all', not {text!r}")
+    return hz
+
+
+def _check_playback_args(args: argparse.Namespace) -> None:
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port must be in 0..65535, got {args.port}")
+    if not 0.01 <= args.speed <= 100.0:
+        raise InputError(f"--speed must be in 0.01..100, got {args.speed}")
+    if args.linger is not None and args.linger < 0:
+        raise InputError(f"--linger must be >= 0 s, got {args.linger}")
+
+
+def _open_view(source: LogSource, port: int, info: dict) -> View:
+    """The browser view of a log on 127.0.0.1:port; prints its URL."""
+    meta = dict(source.meta) | {"duration": float(source.t[-1] - source.t[0])}
+    info = {"log": source.path.name, "t0": float(source.t[0])} | info
+    try:
+        view = View(source.robots, meta, port=port, arms=source.arms, info=info)
+    except OSError as exc:
+        raise InputError(f"--port {port}: cannot serve the view there ({exc})") from None
+    print(f"view: {view.url}  (Ctrl-C to stop)", flush=True)
+    return view
+
+
+def _replay_monitor(source: LogSource, models, setup: str | None, backend: str):
+    """The model folder's monitor, or (no folder) the robot envelope rules only."""
+    if models:
+        return model_monitor(models, setup, source, backend)
+    if setup not in (None, "envelope"):
+        raise InputError(f"--setup {setup} needs --models (without it: envelope rules only)")
+    print(
+        "no --models: robot envelope rules only (no gesture estimate, no learned detector)",
+        flush=True,
+    )
+    return envelope_monitor(source)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """A log through the twin and Monitor.step, paced; alarms to MCAP, status, summary."""
+    _check_playback_args(args)
+    summary, complete = replay_log(
+        args.log, args.models, args.setup, args.backend, out=args.out, pose_rate=args.pose_rate,
+        speed=args.speed, fast=args.fast, port=args.port if args.view else None,
+        linger=args.linger, quiet=args.quiet,
+    )  # fmt: skip
+    write_json(args.json, summary)
+    return 0 if complete else 130
+
+
+def replay_log(
+    log: str | Path,
+    models: str | Path | None = None,
+    setup: str | None = None,
+    backend: str = "fast",
+    out: str | Path | None = None,
+    pose_rate: float = 100.0,
+    speed: float = 1.0,
+    fast: bool = False,
+    port: int | None = None,
+    linger: float | None = None,
+    quiet: bool = False,
+) -> tuple[dict, bool]:
+    """Replay `log` through a monitor (the model folder's, else envelope rules), with the
+    browser view on `port` when given; prints the summary. Returns (summary, complete)."""
+    if out and Path(out).resolve() == Path(log).resolve():
+        raise InputError(f"--out {out}: must differ from the input log")
+    source = LogSource.open(log)
+    monitor = _replay_monitor(source, models, setup, backend)
+    view = None if port is None else _open_view(source, port, {"monitor": monitor.describe()})
+    try:
+        writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
+        status = StatusLine(enabled=not quiet)
+        replay = Replay(
+            source, monitor, speed=speed, fast=fast, writer=writer, status=status, view=view
+        )
+        result = replay.run(linger=linger)
+    finally:
+        if view is not None:
+            view.close()
+    s = summarize(result)
+    print("\n".join(summary_lines(s)))
+    return s, result.complete
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """The browser view of a log: its recorded labels and alarms (or a monitor's, --models)."""
+    _check_playback_args(args)
+    source = LogSource.open(args.log)
+    for w in source.warnings:
+        print(f"twin view: warning: {w}", file=sys.stderr)
+    monitor = (
+        _replay_monitor(source, args.models, args.setup, args.backend) if args.models else None
+    )
+    what = monitor.describe() if monitor else source.meta.get("replay", {}).get("monitor", "")
+    view = _open_view(source, args.port, {"monitor": what or "recorded labels and alarms"})
+    try:
+        if monitor is None:
+            n = len(source.log.alarms)
+            print(f"playing {source.path.name}: recorded labels, {n} alarm messages")
+            Playback(source, view, speed=args.speed).run(linger=args.linger)
+        else:
+            Replay(source, monitor, speed=args.speed, view=view).run(linger=args.linger)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        view.close()
+    return 0
