@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/bench_monitor.py [--quick] [--models M] --json out.json
 
-The measurements live in `monitors/bench.py` (an installed console script cannot import
-benchmarks/); the simulated log and the replay function are wired in `twin/cli.py`. Results
+The measurements live in `twin/cli/bench_stages.py` (an installed console script cannot import
+benchmarks/); the simulated log and the replay function are wired in `twin/cli/bench.py`. Results
 and how to read them: docs/performance.md.
 """
 

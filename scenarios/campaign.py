@@ -12,7 +12,6 @@ the campaign seed and the run index), so the results do not depend on the worker
 from __future__ import annotations
 
 import itertools
-import json
 import multiprocessing as mp
 from collections import Counter
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from scenarios.schema import (
     parse_fault,
     read_yaml,
 )
+from twin.jsonio import write_json
 from twin.progress import progress as show_progress
 from twin.types import Trajectory
 
@@ -305,7 +305,7 @@ def run_campaign(
         "runs": records,
     }
     if out is not None:
-        Path(out, "campaign.json").write_text(json.dumps(result, indent=1) + "\n")
+        write_json(Path(out, "campaign.json"), result)
         Path(out, "summary.md").write_text(summary_markdown(result))
     return result
 

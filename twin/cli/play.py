@@ -51,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     _add_playback_args(p)
     p.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    add_threads(p)
 
 
 def _add_playback_args(p: argparse.ArgumentParser) -> None:
