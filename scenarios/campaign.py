@@ -336,7 +336,7 @@ def _rows(records: list[dict[str, Any]], key) -> dict[Any, list[dict[str, Any]]]
 
 def summary_markdown(result: dict[str, Any]) -> str:
     """Markdown tables: per block (the published table's shape), per block and first fault
-    alternative, and totals."""
+    alternative (only where a block has several: else it repeats the first), and totals."""
     blocks = result["blocks"]
     cols = list(dict.fromkeys(k for b in blocks for k in b["columns"]))
     kinds = [t for t in ERROR_TYPES if result["totals"][t]] or ["block-drop", "dropoff failure"]
@@ -354,23 +354,23 @@ def summary_markdown(result: dict[str, Any]) -> str:
             *(_pct(tot[k], len(rs)) for k in kinds),
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "| block | first fault | runs | errors | " + " | ".join(kinds) + " |",
-        "|" + "---|" * (4 + len(kinds)),
-    ]
-    for (blk, first), rs in _rows(
-        result["runs"], lambda r: (r["block"], r["scenario"].split("+")[0])
-    ).items():
-        tot = totals(rs)
-        cells = [
-            blk,
-            first,
-            str(len(rs)),
-            _pct(tot["errors"], len(rs)),
-            *(_pct(tot[k], len(rs)) for k in kinds),
+    by_first = _rows(result["runs"], lambda r: (r["block"], r["scenario"].split("+")[0]))
+    if len(by_first) > len(by_block):  # else it would repeat the first table row for row
+        lines += [
+            "",
+            "| block | first fault | runs | errors | " + " | ".join(kinds) + " |",
+            "|" + "---|" * (4 + len(kinds)),
         ]
-        lines.append("| " + " | ".join(cells) + " |")
+        for (blk, first), rs in by_first.items():
+            tot = totals(rs)
+            cells = [
+                blk,
+                first,
+                str(len(rs)),
+                _pct(tot["errors"], len(rs)),
+                *(_pct(tot[k], len(rs)) for k in kinds),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
     t = result["totals"]
     lines += [
         "",

@@ -134,4 +134,5 @@ def test_campaign_refuses_a_non_empty_folder_unless_overwrite(tmp_path, capsys):
     assert not (out / "runs" / "0099.mcap").exists() and (out / "mine.txt").read_text() == "keep"
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["0000.mcap"]
     assert printed.out.count("Total: 1 runs") == 1  # the summary, once
+    assert printed.out.count("| grasper |") == 1  # one fault alternative: no repeated table
     assert "campaign: 1/1 run" in printed.err
