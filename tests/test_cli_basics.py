@@ -176,3 +176,14 @@ def test_robots_and_fk_write_strict_json(tmp_path):
     assert main(argv) == 0
     pose = json.loads((tmp_path / "f.json").read_text())["pose"]
     assert len(pose) == 4 and any(abs(v + 0.1135) < 5e-4 for row in pose for v in row)
+
+
+def test_a_light_command_imports_only_its_group():
+    code = (
+        "import sys; from twin.cli import main; rc = main(['robots']); "
+        "heavy = [m for m in ('torch', 'matplotlib', 'viz', 'monitors', 'scenarios') "
+        "if m in sys.modules]; print('HEAVY', heavy); sys.exit(rc)"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr
+    assert "HEAVY []" in res.stdout

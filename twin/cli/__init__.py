@@ -10,32 +10,52 @@ import-jigsaws), scenarios (simulate, inject, campaign), learn (train, evaluate)
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+from collections.abc import Iterable
 
 from robots.errors import InputError
-from twin.cli import bench, demo, learn, logs, play, robots, scenarios
-from twin.cli.args import HelpFormatter, Parser, apply_common
+from twin.cli.args import COMMANDS, HelpFormatter, Parser, apply_common
 
-GROUPS = (robots, demo, logs, scenarios, learn, play, bench)
+# Command group module -> its commands. A run imports only the group of its command: all of
+# them together cost seconds (torch, scipy, matplotlib, meshcat), which `twin fk`, `twin
+# robots` or `twin info` should not pay. Each group module imports its needs at the top.
+GROUPS = {
+    "robots": ("robots", "fk"),
+    "demo": ("demo",),
+    "logs": ("import-jigsaws", "info"),
+    "scenarios": ("simulate", "inject", "campaign"),
+    "learn": ("train", "evaluate"),
+    "play": ("replay", "view"),
+    "bench": ("bench",),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole `twin` parser: every group's subcommands."""
+def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """The `twin` parser. `commands`: only the groups holding these are imported and fully
+    built (the others are listed with their help); None: every group."""
     parser = Parser(
         prog="twin",
         description="Kinematic twin of surgical robots with a context-aware safety monitor.",
         formatter_class=HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for group in GROUPS:
-        group.register(sub)
+    wanted = None if commands is None else set(commands)
+    for group, names in GROUPS.items():
+        if wanted is None or wanted & set(names):
+            importlib.import_module(f"twin.cli.{group}").register(sub)
+        else:
+            for name in names:
+                sub.add_parser(name, help=COMMANDS[name])
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command and return its exit code: user errors (bad flags included) print one
     line `twin CMD: error: ...` on stderr and return 2."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser([command] if command in COMMANDS else [])
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a bad flag (2, one line already printed)

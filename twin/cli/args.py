@@ -10,13 +10,27 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
-import torch
-
 from robots.errors import InputError
 from twin import jsonio
 from twin.progress import set_plain
 
 Command = Callable[[argparse.Namespace], int]
+
+COMMANDS = {  # name -> one-line help (the top-level help lists them without importing)
+    "robots": "list the arm models with dof and limits",
+    "fk": "print the tool pose of a robot for joint values",
+    "demo": "run the main job (what `make demo` runs)",
+    "import-jigsaws": "import a JIGSAWS task folder as MCAP logs",
+    "info": "print topics, duration, rate, gestures, faults, alarms of a log",
+    "simulate": "simulate task demonstrations as MCAP logs",
+    "inject": "inject a fault scenario into a log (faults + error labels)",
+    "campaign": "run a fault-injection campaign (one log per run)",
+    "train": "train a monitor on logs or a JIGSAWS folder",
+    "evaluate": "train per fold and evaluate every setup (report, plots)",
+    "replay": "replay a log through the twin and the monitor (alarms, MCAP)",
+    "view": "play a log in the browser view (recorded labels and alarms)",
+    "bench": "latency per sample and throughput of the monitor (one core)",
+}
 
 # One robot vocabulary: the names robots.load knows. A simulated set-up is two arms of one
 # robot, named by the robot: raven2 (raven2_left + raven2_right) or dvrk_psm (two PSMs).
@@ -50,10 +64,13 @@ class HelpFormatter(argparse.HelpFormatter):
 
 
 def add_command(
-    sub: argparse._SubParsersAction, name: str, func: Command, help: str
+    sub: argparse._SubParsersAction, name: str, func: Command
 ) -> argparse.ArgumentParser:
-    """A subcommand with the project's help formatter; `func(args) -> int` runs it."""
-    p = sub.add_parser(name, help=help, description=help, formatter_class=HelpFormatter)
+    """Subcommand `name` (help from COMMANDS) with the project's help formatter; `func(args)
+    -> int` runs it."""
+    p = sub.add_parser(
+        name, help=COMMANDS[name], description=COMMANDS[name], formatter_class=HelpFormatter
+    )
     p.set_defaults(func=func)
     return p
 
@@ -96,6 +113,10 @@ def apply_common(args: argparse.Namespace) -> None:
     set_plain(bool(getattr(args, "quiet", False)))
     threads = getattr(args, "threads", None)
     if threads is not None:
+        # Imported here: only commands that run models have --threads (and import torch
+        # anyway); at the top it would cost `twin fk` or `twin info` seconds.
+        import torch
+
         torch.set_num_threads(threads)  # oversubscribed cores make torch many times slower
 
 

@@ -27,9 +27,7 @@ GRASPER_FAULT = files("scenarios") / "library" / "grasper_g5.yaml"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "bench", cmd_bench, "latency per sample and throughput of the monitor (one core)"
-    )
+    p = add_command(sub, "bench", cmd_bench)
     p.add_argument(
         "--quick",
         action="store_true",

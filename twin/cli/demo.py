@@ -24,7 +24,7 @@ PAPER_BLOCK_TRANSFER = {"learned": (0.88, 0.86, -1693.0), "non-context": (0.73, 
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(sub, "demo", cmd_demo, "run the main job (what `make demo` runs)")
+    p = add_command(sub, "demo", cmd_demo)
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument(
         "--no-view", action="store_true", help="headless: replay --fast, no browser view"

@@ -33,16 +33,14 @@ from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(sub, "train", cmd_train, "train a monitor on logs or a JIGSAWS folder")
+    p = add_command(sub, "train", cmd_train)
     _add_data_args(p)
     _add_train_args(p)
     p.add_argument("--out", required=True, metavar="MODELS", help="model folder to write")
     p.add_argument("--setup", default="hybrid", choices=E.SETUPS, help="default setup of the model")
     p.add_argument("--onnx", action="store_true", help="also export ONNX models")
     add_json(p, "the training summary")
-    p = add_command(
-        sub, "evaluate", cmd_evaluate, "train per fold and evaluate every setup (report, plots)"
-    )
+    p = add_command(sub, "evaluate", cmd_evaluate)
     _add_data_args(p)
     _add_train_args(p)
     p.add_argument("--setups", default="all", help="all, or a comma list of setups")

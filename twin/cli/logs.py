@@ -21,9 +21,7 @@ from twin.reconstruct import reconstruct_trial, to_trajectory
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "import-jigsaws", cmd_import_jigsaws, "import a JIGSAWS task folder as MCAP logs"
-    )
+    p = add_command(sub, "import-jigsaws", cmd_import_jigsaws)
     p.add_argument(
         "task_dir", metavar="TASK_DIR", help="a JIGSAWS task folder, e.g. jigsaws/Needle_Passing"
     )
@@ -40,9 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_quiet(p)
     add_json(p, "index.json's content")
-    p = add_command(
-        sub, "info", cmd_info, "print topics, duration, rate, gestures, faults, alarms of a log"
-    )
+    p = add_command(sub, "info", cmd_info)
     p.add_argument("log", metavar="LOG", help="an MCAP log")
     add_json(p, "the same facts")
 

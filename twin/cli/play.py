@@ -26,9 +26,7 @@ from viz.view import View
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "replay", cmd_replay, "replay a log through the twin and the monitor (alarms, MCAP)"
-    )
+    p = add_command(sub, "replay", cmd_replay)
     _add_playback_args(p)
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
@@ -46,9 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json(p)
     p.add_argument("--quiet", action="store_true", help="no status line")
     add_threads(p)
-    p = add_command(
-        sub, "view", cmd_view, "play a log in the browser view (recorded labels and alarms)"
-    )
+    p = add_command(sub, "view", cmd_view)
     _add_playback_args(p)
     p.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
     add_threads(p)

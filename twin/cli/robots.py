@@ -13,9 +13,9 @@ from twin.cli.args import add_command, add_json, arm_name, finite_float, write_j
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    add_command(sub, "robots", cmd_robots, "list the arm models with dof and limits")
+    add_command(sub, "robots", cmd_robots)
     add_json(sub.choices["robots"], "the models, joints and limits")
-    p = add_command(sub, "fk", cmd_fk, "print the tool pose of a robot for joint values")
+    p = add_command(sub, "fk", cmd_fk)
     p.add_argument(
         "robot",
         type=arm_name,

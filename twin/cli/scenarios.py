@@ -34,7 +34,7 @@ CAMPAIGN_OWNS = ("demos", "runs", "campaign.json", "summary.md")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(sub, "simulate", cmd_simulate, "simulate task demonstrations as MCAP logs")
+    p = add_command(sub, "simulate", cmd_simulate)
     p.add_argument("--task", default="block_transfer", choices=TASKS, help="the surgical task")
     p.add_argument(
         "--robot",
@@ -60,17 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_overwrite(p)
     add_quiet(p)
     add_json(p)
-    p = add_command(
-        sub, "inject", cmd_inject, "inject a fault scenario into a log (faults + error labels)"
-    )
+    p = add_command(sub, "inject", cmd_inject)
     p.add_argument("scenario", metavar="SCENARIO.yaml", help="a scenario file")
     p.add_argument("log", metavar="LOG", help="a fault-free MCAP log")
     p.add_argument("--out", required=True, metavar="LOG", help="the faulty, labelled log")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (ranges, noise)")
     add_json(p, "the faults and errors")
-    p = add_command(
-        sub, "campaign", cmd_campaign, "run a fault-injection campaign (one log per run)"
-    )
+    p = add_command(sub, "campaign", cmd_campaign)
     p.add_argument("campaign", metavar="CAMPAIGN.yaml", help="a campaign file")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
