@@ -13,6 +13,7 @@ import pytest
 
 from robots.errors import InputError
 from twin.cli import build_parser, main
+from twin.cli.args import HelpFormatter
 
 
 def test_help_lists_the_commands(capsys):
@@ -149,9 +150,12 @@ def test_every_option_has_help_and_shows_its_default():
         where = f"{path} {'/'.join(action.option_strings) or action.dest}"
         assert action.help and action.help.strip(), f"{where}: no help text"
         shown = parser._get_formatter()._get_help_string(action)
-        if action.option_strings and action.default not in (None, False):
+        if action.option_strings and action.default is not None and action.default is not False:
             assert "default" in shown, f"{where}: help does not show the default"
     assert seen > 80
+    seed = next(a for a in build_parser()._subparsers._actions[1].choices["simulate"]._actions
+                if a.dest == "seed")  # fmt: skip
+    assert "(default: 0)" in HelpFormatter(prog="x")._get_help_string(seed) % {"default": 0}
 
 
 def test_reporting_commands_take_json_and_model_commands_threads():

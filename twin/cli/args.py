@@ -56,7 +56,7 @@ class HelpFormatter(argparse.HelpFormatter):
         if (
             "default" in text
             or not action.option_strings
-            or default in (None, False, argparse.SUPPRESS)
+            or any(default is v for v in (None, False, argparse.SUPPRESS))  # 0 is shown
             or isinstance(action, argparse._HelpAction | argparse._VersionAction)
         ):
             return text
