@@ -24,6 +24,14 @@ demonstration always gets the same thresholds, faulty or not. docs/campaign.md e
 the defaults were calibrated against the published table. As in the method, the gesture in
 which the error manifests is erroneous for its whole span; `error_onset` holds the error's
 time on those frames.
+
+Beside the method's label, `label` records the causal truth a causal monitor can meet
+(docs/alarms.md): `fault_active` per frame (an injected fault is active: `fault` != "") and
+`unsafe`, from the onset of the fault that leads to the error until the error's gesture ends.
+The fault is found by time, not by counterfactual: of the maximal runs of fault-active frames,
+the last one that begins at or before the error's time, else the first one that begins
+before the error's gesture ends; with none (an error no injected fault preceded) `unsafe`
+starts at the error's time. `unsafe` therefore never starts before a fault (or the error).
 """
 
 from __future__ import annotations
@@ -190,15 +198,73 @@ def consequences(traj: Trajectory, params: ConsequenceParams | None = None) -> O
     return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, float(traj.t[i]))
 
 
+def fault_active_labels(traj: Trajectory) -> np.ndarray:
+    """Per frame: an injected fault is active (the `fault_active` label, else `fault` != "")."""
+    if traj.fault_active is not None:
+        return np.asarray(traj.fault_active, dtype=bool)
+    if traj.fault is not None:
+        return np.asarray(traj.fault).astype(str) != ""
+    return np.zeros(len(traj), dtype=bool)
+
+
+def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end exclusive) of the maximal True runs of a flag array."""
+    d = np.diff(np.concatenate([[0], np.asarray(flag, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+def causal_onset(t: np.ndarray, active: np.ndarray, error_time: float, seg: slice) -> int | None:
+    """Index where the fault that leads to an error (at `error_time`, in gesture frames `seg`)
+    began: the last fault run beginning at or before the error, else the first one beginning
+    before the gesture ends; None when no fault run qualifies."""
+    starts = [a for a, _ in _runs(active)]
+    before = [a for a in starts if t[a] <= error_time]
+    if before:
+        return before[-1]
+    inside = [a for a in starts if a < seg.stop]
+    return inside[0] if inside else None
+
+
+def unsafe_labels(
+    t: np.ndarray, active: np.ndarray, erroneous: np.ndarray, error_onset: np.ndarray
+) -> tuple[np.ndarray, list[float | None]]:
+    """`unsafe` per frame and, per erroneous gesture, its causal fault onset (s, or None).
+
+    For each maximal run of erroneous frames (one error time: the first finite error_onset,
+    else the run's start) unsafe spans from the causal fault onset (`causal_onset`), else from
+    the error's time, to the run's end."""
+    unsafe = np.zeros(len(t), dtype=bool)
+    onsets: list[float | None] = []
+    for a, b in _runs(erroneous):
+        finite = error_onset[a:b][np.isfinite(error_onset[a:b])]
+        err_t = float(finite[0]) if len(finite) else float(t[a])
+        k = causal_onset(t, active, err_t, slice(a, b))
+        start = k if k is not None else int(np.searchsorted(t, err_t, side="left"))
+        unsafe[min(start, b - 1) : b] = True
+        onsets.append(None if k is None else float(t[k]))
+    return unsafe, onsets
+
+
 def label(traj: Trajectory, params: ConsequenceParams | None = None) -> Trajectory:
-    """The trajectory with `erroneous`, `error_onset` filled and meta["errors"] listing events."""
+    """The trajectory with `erroneous`, `error_onset`, `fault_active` and `unsafe` filled and
+    meta["errors"] listing the events (each with its causal `fault_onset`, s or None)."""
     out = consequences(traj, params)
+    active = fault_active_labels(traj)
+    unsafe, onsets = unsafe_labels(traj.t, active, out.erroneous, out.error_onset)
     meta = dict(traj.meta)
-    meta["errors"] = [e.as_dict() for e in out.events]
+    meta["errors"] = [
+        e.as_dict() | {"fault_onset": f} for e, f in zip(out.events, onsets, strict=True)
+    ]
     meta["consequence"] = {
         "drop_threshold": out.drop_threshold,
         "release_threshold": out.release_threshold,
         "grasp_time": out.grasp_time,
         "release_time": out.release_time,
     }
-    return traj.with_labels(erroneous=out.erroneous, error_onset=out.error_onset, meta=meta)
+    return traj.with_labels(
+        erroneous=out.erroneous,
+        error_onset=out.error_onset,
+        fault_active=active,
+        unsafe=unsafe,
+        meta=meta,
+    )

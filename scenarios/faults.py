@@ -21,7 +21,7 @@ import robots
 from scenarios.schema import Fault, Number, Scenario, ScenarioError, Value, Window
 from twin.fk import batch_poses
 from twin.ik import IK
-from twin.types import ArmJoints, Trajectory
+from twin.types import LABELS, ArmJoints, Trajectory
 
 REFERENCE_RATE_HZ = 1000.0  # ramp steps theta are per sample at the Raven's 1 kHz
 IK_RATE_HZ = 200.0  # Cartesian faults solve IK at most this often (see _cartesian)
@@ -233,8 +233,10 @@ def _clip(traj: Trajectory, qs: dict, jaws: dict) -> dict[str, int]:
 
 def inject(traj: Trajectory, scenario: Scenario, rng: np.random.Generator) -> Trajectory:
     """The faulty trajectory: joints changed by the scenario's faults, `fault` labels per frame
-    (active fault ids joined by "+", "" where none) and meta["scenario"] recording what was
-    drawn. All random draws come from `rng`, in fault order."""
+    (active fault ids joined by "+", "" where none), `fault_active` (fault != "") and
+    meta["scenario"] recording what was drawn. All random draws come from `rng`, in fault
+    order. The error labels (erroneous, error_onset, unsafe) are left to the consequence
+    model (`scenarios.consequence.label`)."""
     qs = {arm: a.q.astype(float, copy=True) for arm, a in traj.arms.items()}
     jaws = {arm: a.jaw.astype(float, copy=True) for arm, a in traj.arms.items()}
     n = len(traj)
@@ -282,7 +284,9 @@ def inject(traj: Trajectory, scenario: Scenario, rng: np.random.Generator) -> Tr
     }
     meta["fault_notes"] = notes
     arms = {arm: ArmJoints(a.robot, qs[arm], jaws[arm]) for arm, a in traj.arms.items()}
-    out = Trajectory(traj.t.copy(), arms, traj.gesture, None, fault, None, meta)
+    out = Trajectory(
+        traj.t.copy(), arms, traj.gesture, fault=fault, meta=meta, fault_active=fault != ""
+    )
     return out if keep.all() else _keep(out, keep)
 
 
@@ -299,8 +303,5 @@ def _fault_labels(traj: Trajectory, scn: Scenario, active: np.ndarray) -> np.nda
 def _keep(traj: Trajectory, keep: np.ndarray) -> Trajectory:
     """The trajectory with only the samples that arrived (drop faults)."""
     arms = {k: ArmJoints(a.robot, a.q[keep], a.jaw[keep]) for k, a in traj.arms.items()}
-    cut = {
-        n: (None if getattr(traj, n) is None else getattr(traj, n)[keep])
-        for n in ("gesture", "erroneous", "fault", "error_onset")
-    }
+    cut = {n: (None if getattr(traj, n) is None else getattr(traj, n)[keep]) for n in LABELS}
     return Trajectory(traj.t[keep], arms, meta=traj.meta, **cut)

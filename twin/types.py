@@ -27,6 +27,10 @@ KIN_NAMES = (
 )
 
 
+# The per-frame label arrays of a Trajectory (each optional, one row per sample).
+LABELS = ("gesture", "erroneous", "fault", "error_onset", "fault_active", "unsafe")
+
+
 class TwinInputError(ValueError):
     """Input the twin cannot use: wrong joint count, non-finite values, time not increasing.
 
@@ -48,7 +52,9 @@ class Trajectory:
     """One demonstration: timestamps, per-arm joint streams, per-frame labels, metadata.
 
     Labels are optional: `gesture` ("" = unlabelled), `erroneous`, `fault` (active fault id or
-    ""), `error_onset` (the time the error of the erroneous gesture occurs, NaN elsewhere).
+    ""), `error_onset` (the time the error of the erroneous gesture occurs, NaN elsewhere), and
+    the causal truth (docs/alarms.md): `fault_active` (an injected fault is active) and `unsafe`
+    (from the onset of the fault that leads to an error until the error's gesture ends).
     """
 
     t: np.ndarray
@@ -58,6 +64,8 @@ class Trajectory:
     fault: np.ndarray | None = None
     error_onset: np.ndarray | None = None
     meta: Mapping[str, Any] = field(default_factory=dict)
+    fault_active: np.ndarray | None = None  # after meta: positional construction keeps working
+    unsafe: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.t)
@@ -66,7 +74,7 @@ class Trajectory:
                 raise TwinInputError(
                     f"arm {arm!r}: q {a.q.shape} / jaw {a.jaw.shape} do not match {n} samples"
                 )
-        for name in ("gesture", "erroneous", "fault", "error_onset"):
+        for name in LABELS:
             v = getattr(self, name)
             if v is not None and len(v) != n:
                 raise TwinInputError(f"label {name!r} has {len(v)} rows for {n} samples")
@@ -97,10 +105,7 @@ class Trajectory:
         """Samples start..stop-1 as a new Trajectory (labels and meta kept)."""
         s = np.s_[start:stop]
         arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s]) for k, a in self.arms.items()}
-        cut = {
-            n: (None if getattr(self, n) is None else getattr(self, n)[s])
-            for n in ("gesture", "erroneous", "fault", "error_onset")
-        }
+        cut = {n: (None if getattr(self, n) is None else getattr(self, n)[s]) for n in LABELS}
         return Trajectory(self.t[s], arms, meta=dict(self.meta), **cut)
 
 
