@@ -152,12 +152,14 @@ def load_campaign(path: str | Path) -> Campaign:
         c.fail("seed", "an integer >= 0", seed)
     demos = _demo_source(c, data["demos"], path.parent)
     grid = data["grid"]
-    if not isinstance(grid, list) or not grid:
-        c.fail("grid", "a non-empty list of blocks", grid)
+    if not isinstance(grid, list):  # [] = the fault-free demonstrations only
+        c.fail("grid", "a list of blocks ([] for fault-free demonstrations only)", grid)
     blocks = tuple(_block(c, b, f"grid[{i}]", path.parent) for i, b in enumerate(grid))
     runs = data.get("runs")
     if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 1):
         c.fail("runs", "a positive integer", runs)
+    if runs is not None and not blocks:
+        c.fail("runs", "no runs with an empty grid (it writes the demonstrations only)", runs)
     return Campaign(cid, str(data.get("description", "")), seed, demos, blocks, runs, str(path))
 
 
