@@ -28,10 +28,8 @@ time on those frames.
 Beside the method's label, `label` records the causal truth a causal monitor can meet
 (docs/alarms.md): `fault_active` per frame (an injected fault is active: `fault` != "") and
 `unsafe`, from the onset of the fault that leads to the error until the error's gesture ends.
-The fault is found by time, not by counterfactual: of the maximal runs of fault-active frames,
-the last one that begins at or before the error's time, else the first one that begins
-before the error's gesture ends; with none (an error no injected fault preceded) `unsafe`
-starts at the error's time. `unsafe` therefore never starts before a fault (or the error).
+The rule that finds that fault (by time, not by counterfactual) is in twin/labels.py; `unsafe`
+never starts before a fault (or, with no fault before it, the error).
 """
 
 from __future__ import annotations
@@ -43,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from scenarios.block_transfer import world_tool_positions
+from twin.labels import fault_active_from, unsafe_labels
 from twin.types import Trajectory
 
 ERROR_TYPES = ("block-drop", "dropoff failure", "wrong-place drop", "grasp failure")
@@ -202,47 +201,7 @@ def fault_active_labels(traj: Trajectory) -> np.ndarray:
     """Per frame: an injected fault is active (the `fault_active` label, else `fault` != "")."""
     if traj.fault_active is not None:
         return np.asarray(traj.fault_active, dtype=bool)
-    if traj.fault is not None:
-        return np.asarray(traj.fault).astype(str) != ""
-    return np.zeros(len(traj), dtype=bool)
-
-
-def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
-    """(start, end exclusive) of the maximal True runs of a flag array."""
-    d = np.diff(np.concatenate([[0], np.asarray(flag, dtype=np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
-
-
-def causal_onset(t: np.ndarray, active: np.ndarray, error_time: float, seg: slice) -> int | None:
-    """Index where the fault that leads to an error (at `error_time`, in gesture frames `seg`)
-    began: the last fault run beginning at or before the error, else the first one beginning
-    before the gesture ends; None when no fault run qualifies."""
-    starts = [a for a, _ in _runs(active)]
-    before = [a for a in starts if t[a] <= error_time]
-    if before:
-        return before[-1]
-    inside = [a for a in starts if a < seg.stop]
-    return inside[0] if inside else None
-
-
-def unsafe_labels(
-    t: np.ndarray, active: np.ndarray, erroneous: np.ndarray, error_onset: np.ndarray
-) -> tuple[np.ndarray, list[float | None]]:
-    """`unsafe` per frame and, per erroneous gesture, its causal fault onset (s, or None).
-
-    For each maximal run of erroneous frames (one error time: the first finite error_onset,
-    else the run's start) unsafe spans from the causal fault onset (`causal_onset`), else from
-    the error's time, to the run's end."""
-    unsafe = np.zeros(len(t), dtype=bool)
-    onsets: list[float | None] = []
-    for a, b in _runs(erroneous):
-        finite = error_onset[a:b][np.isfinite(error_onset[a:b])]
-        err_t = float(finite[0]) if len(finite) else float(t[a])
-        k = causal_onset(t, active, err_t, slice(a, b))
-        start = k if k is not None else int(np.searchsorted(t, err_t, side="left"))
-        unsafe[min(start, b - 1) : b] = True
-        onsets.append(None if k is None else float(t[k]))
-    return unsafe, onsets
+    return fault_active_from(traj.fault, len(traj))
 
 
 def label(traj: Trajectory, params: ConsequenceParams | None = None) -> Trajectory:

@@ -1,4 +1,4 @@
-"""Causal labels of the consequence model: `fault_active` and `unsafe` beside `erroneous`."""
+"""Causal labels (twin.labels, the consequence model): fault_active and unsafe."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label, unsafe_labels
+from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import parse_scenario
+from twin.labels import unsafe_labels
 from twin.types import Trajectory
 
 
@@ -88,3 +89,12 @@ def test_error_without_a_preceding_fault_is_unsafe_from_the_error_time():
     unsafe, onsets = unsafe_labels(t, active, erroneous, onset)
     np.testing.assert_array_equal(np.flatnonzero(unsafe), [2, 3, 4, 5, 6])
     assert onsets == [2.0]
+
+
+def test_without_faults_or_error_times_unsafe_is_the_erroneous_gesture():
+    # JIGSAWS: whole-gesture labels, no injected faults, no error time inside a gesture
+    t = np.arange(8) / 30.0
+    err = np.array([0, 1, 1, 0, 0, 1, 1, 1], bool)
+    unsafe, onsets = unsafe_labels(t, np.zeros(8, bool), err, None)
+    np.testing.assert_array_equal(unsafe, err)
+    assert onsets == [None, None]
