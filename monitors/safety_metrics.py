@@ -8,9 +8,11 @@ error followed, *fault-free* otherwise. Definitions (docs/alarms.md):
   erroneous run: its first `unsafe` sample (the onset of the fault that led to the error).
 - an alarm is a rising edge of the alarm flag (a flag on at the first sample is one), or,
   when the caller passes `events` (the alarm policy's one-per-episode events), those.
-- detected: an alarm rising edge inside the unsafe span (causal onset .. end of the error's
-  gesture). lead = error time - first such alarm (positive = before the error manifests);
-  latency = first such alarm - causal onset. early = detected with lead > 0.
+- detected: an alarm interval raised at or after the first fault onset that overlaps the
+  unsafe span (causal onset .. end of the error's gesture); an alarm raised before the first
+  fault never counts, even if still on. lead = error time - its start (positive = before the
+  error manifests); latency = its start - causal onset (negative when an earlier fault of the
+  same run raised it). early = detected with lead > 0.
 - alarms before the fault onset are false alarms: `alarms_before_fault_rate` is the share of
   faulty runs (erroneous or benign) with an alarm before the fault onset.
 - `false_alarms_per_min`: alarms on fault-free runs / their minutes (N x median step each),
@@ -107,6 +109,12 @@ def rising_edges(flag: np.ndarray) -> np.ndarray:
     return np.flatnonzero(a & ~np.concatenate([[False], a[:-1]]))
 
 
+def _intervals(flag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends exclusive) of the alarm-on intervals."""
+    d = np.diff(np.concatenate([[0], np.asarray(flag, dtype=np.int8), [0]]))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
 def _first_time(t: np.ndarray, flag: np.ndarray) -> float | None:
     idx = np.flatnonzero(flag)
     return float(t[idx[0]]) if len(idx) else None
@@ -132,11 +140,13 @@ def run_result(run: RunView) -> RunResult:
     onset = _first_time(t, np.asarray(run.fault_active, bool))
     unsafe = np.flatnonzero(np.asarray(run.unsafe, bool))
     causal = float(t[unsafe[0]]) if len(unsafe) else None
+    before_ref = onset if onset is not None else causal
     first = None
     if len(unsafe) and run.kind == "erroneous":
-        inside = edges[(edges >= t[unsafe[0]]) & (edges <= t[unsafe[-1]])]
-        first = float(inside[0]) if len(inside) else None
-    before_ref = onset if onset is not None else causal
+        # alarm intervals raised at or after the first fault onset that overlap the unsafe span
+        starts, ends = _intervals(run.alarm)
+        ok = (t[starts] >= before_ref) & (starts <= unsafe[-1]) & (ends > unsafe[0])
+        first = float(t[starts[ok][0]]) if ok.any() else None
     before = 0 if before_ref is None else int(np.sum(events < before_ref))
     after = onset is not None and bool(np.any(edges >= onset))
     return RunResult(run.kind, onset, causal, _error_time(run), first, len(events), before, after)
@@ -233,28 +243,32 @@ def early_pct_all_gestures(runs: Sequence[RunView]) -> float | None:
     return float(100.0 * np.sum(np.nan_to_num(r, nan=-1.0) > 0) / len(r)) if len(r) else None
 
 
-def causal_bound(runs: Sequence[RunView]) -> dict[str, float | None]:
+def causal_bound(runs: Sequence[RunView]) -> dict[str, float | int | None]:
     """What a causal monitor can reach on the method's `erroneous` labels.
 
-    Before the causal fault onset a faulty run's samples are those of its fault-free
-    demonstration, so a causal monitor that alarms there alarms on the fault-free run too.
-    Without such alarms its per-sample TPR is at most b = |erroneous & unsafe| / |erroneous|
-    and its F1 at most 2b / (1 + b) (PPV = 1): it can exceed this bound only by alarming on
-    fault-free prefixes. `f1_weighted_trial_oracle` is the trial-averaged weighted F1 of the
-    best causal monitor (alarm exactly on erroneous & unsafe)."""
-    n_err = sum(int(np.sum(r.erroneous)) for r in runs)
-    n_ok = sum(
-        int(np.sum(np.asarray(r.erroneous, bool) & np.asarray(r.unsafe, bool))) for r in runs
-    )
+    Before a faulty run's first fault its samples are those of its fault-free demonstration,
+    so a causal monitor that alarms there alarms on the fault-free run too. Counting only
+    erroneous samples at or after the first fault onset (with no fault: the first unsafe
+    sample), its per-sample TPR is at most b = reachable / erroneous and its F1 at most
+    2b / (1 + b) (even with PPV = 1): it can exceed this bound only by alarming on fault-free
+    prefixes. `tpr_unsafe` is the stricter share of erroneous samples that are `unsafe`
+    (from the causal fault); `f1_weighted_trial_oracle` is the trial-averaged weighted F1 of
+    the best causal monitor (alarm exactly on the reachable erroneous samples)."""
+    n_err = n_ok = n_unsafe = 0
+    oracle = []
+    for r in runs:
+        err = np.asarray(r.erroneous, bool)
+        seen = np.maximum.accumulate(np.asarray(r.fault_active, bool) | np.asarray(r.unsafe, bool))
+        n_err += int(err.sum())
+        n_ok += int(np.sum(err & seen))
+        n_unsafe += int(np.sum(err & np.asarray(r.unsafe, bool)))
+        if len(r.t):
+            oracle.append(weighted_f1(err, err & seen))
     b = n_ok / n_err if n_err else None
-    oracle = [
-        weighted_f1(r.erroneous, np.asarray(r.erroneous, bool) & np.asarray(r.unsafe, bool))
-        for r in runs
-        if len(r.t)
-    ]
     return {
         "tpr_bound": b,
         "f1_bound": None if b is None else 2 * b / (1 + b),
+        "tpr_unsafe": n_unsafe / n_err if n_err else None,
         "f1_weighted_trial_oracle": float(np.mean(oracle)) if oracle else None,
         "erroneous_samples": n_err,
         "reachable_samples": n_ok,

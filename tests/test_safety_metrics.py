@@ -58,6 +58,13 @@ def test_detection_lead_latency_of_one_run():
     assert r.detected and r.lead == pytest.approx(-0.5)
     # after the error's gesture ended: missed
     assert not run_result(erroneous_run(_flag((85, 90)))).detected
+    # an earlier, separate fault raised the alarm and it is still on when the causal one
+    # starts: detected, with negative latency; counted from the first fault, not a false alarm
+    two = erroneous_run(_flag((32, 60)))
+    two = RunView(two.t, two.alarm, two.erroneous, _flag((30, 35), (55, 70)), two.unsafe)
+    r = run_result(two)
+    assert r.detected and r.alarms_before_fault == 0
+    assert r.latency == pytest.approx(3.2 - 5.5) and r.fault_onset == pytest.approx(3.0)
 
 
 def test_summary_hand_computed():
@@ -128,7 +135,13 @@ def test_method_early_counts_prefix_alarms_and_all_gestures():
 def test_causal_bound():
     runs = [erroneous_run(np.zeros(100, bool)), clean_run(np.zeros(100, bool))]
     b = causal_bound(runs)
-    assert b["tpr_bound"] == pytest.approx(25 / 40)
+    assert b["tpr_bound"] == pytest.approx(25 / 40) == b["tpr_unsafe"]
     assert b["f1_bound"] == pytest.approx(2 * 0.625 / 1.625)
     oracle = weighted_f1(_flag((40, 80)), _flag((55, 80)))
     assert b["f1_weighted_trial_oracle"] == pytest.approx((oracle + 1.0) / 2)
+    # an earlier, benign fault inside the erroneous gesture: reachable from there on, but
+    # unsafe only from the causal one
+    r = runs[0]
+    early = RunView(r.t, r.alarm, r.erroneous, _flag((45, 48), (55, 70)), r.unsafe)
+    b = causal_bound([early])
+    assert b["tpr_bound"] == pytest.approx(35 / 40) and b["tpr_unsafe"] == pytest.approx(25 / 40)
