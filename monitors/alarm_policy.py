@@ -73,7 +73,7 @@ class AlarmPolicy:
         by_gesture: dict[str, list[tuple[float, float]]] = {}
         for a, b in episodes(gestures, recording_ids):
             level = sustained_level(t[a:b], s[a:b], self.min_duration_s)
-            by_gesture.setdefault(gestures[a], []).append((level, float(dt[a:b].sum())))
+            by_gesture.setdefault(str(gestures[a]), []).append((level, float(dt[a:b].sum())))
         pooled = [x for v in by_gesture.values() for x in v]
         self.thresholds_, self.report_ = {}, {}
         for g, items in [*sorted(by_gesture.items()), (POOLED, pooled)]:

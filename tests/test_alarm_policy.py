@@ -55,6 +55,7 @@ def test_budget_is_per_gesture_minutes_and_unseen_gestures_use_the_pooled_level(
         rep["*"]["allowed_events"]
     )
     assert policy.threshold("G2") == policy.thresholds_["*"]
+    assert all(type(g) is str for g in policy.thresholds_)  # JSON-ready keys
 
 
 def test_hysteresis_holds_the_alarm_until_the_off_level():
