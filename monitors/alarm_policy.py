@@ -43,8 +43,8 @@ class AlarmPolicy:
     fa_per_min: float = 0.2
     off_ratio: float = 0.8
     min_duration_s: float = 0.1
-    thresholds_: dict[str, float] = field(default_factory=dict)
-    report_: dict[str, dict] = field(default_factory=dict)
+    thresholds_: dict[str, float] = field(default_factory=dict, init=False)  # learned by fit
+    report_: dict[str, dict] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
         if not self.fa_per_min > 0:
