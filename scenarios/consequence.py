@@ -24,6 +24,12 @@ demonstration always gets the same thresholds, faulty or not. docs/campaign.md e
 the defaults were calibrated against the published table. As in the method, the gesture in
 which the error manifests is erroneous for its whole span; `error_onset` holds the error's
 time on those frames.
+
+Beside the method's label, `label` records the causal truth a causal monitor can meet
+(docs/alarms.md): `fault_active` per frame (an injected fault is active: `fault` != "") and
+`unsafe`, from the onset of the fault that leads to the error until the error's gesture ends.
+The rule that finds that fault (by time, not by counterfactual) is in twin/labels.py; `unsafe`
+never starts before a fault (or, with no fault before it, the error).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from scenarios.block_transfer import world_tool_positions
+from twin.labels import fault_active_from, unsafe_labels
 from twin.types import Trajectory
 
 ERROR_TYPES = ("block-drop", "dropoff failure", "wrong-place drop", "grasp failure")
@@ -190,15 +197,33 @@ def consequences(traj: Trajectory, params: ConsequenceParams | None = None) -> O
     return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, float(traj.t[i]))
 
 
+def fault_active_labels(traj: Trajectory) -> np.ndarray:
+    """Per frame: an injected fault is active (the `fault_active` label, else `fault` != "")."""
+    if traj.fault_active is not None:
+        return np.asarray(traj.fault_active, dtype=bool)
+    return fault_active_from(traj.fault, len(traj))
+
+
 def label(traj: Trajectory, params: ConsequenceParams | None = None) -> Trajectory:
-    """The trajectory with `erroneous`, `error_onset` filled and meta["errors"] listing events."""
+    """The trajectory with `erroneous`, `error_onset`, `fault_active` and `unsafe` filled and
+    meta["errors"] listing the events (each with its causal `fault_onset`, s or None)."""
     out = consequences(traj, params)
+    active = fault_active_labels(traj)
+    unsafe, onsets = unsafe_labels(traj.t, active, out.erroneous, out.error_onset)
     meta = dict(traj.meta)
-    meta["errors"] = [e.as_dict() for e in out.events]
+    meta["errors"] = [
+        e.as_dict() | {"fault_onset": f} for e, f in zip(out.events, onsets, strict=True)
+    ]
     meta["consequence"] = {
         "drop_threshold": out.drop_threshold,
         "release_threshold": out.release_threshold,
         "grasp_time": out.grasp_time,
         "release_time": out.release_time,
     }
-    return traj.with_labels(erroneous=out.erroneous, error_onset=out.error_onset, meta=meta)
+    return traj.with_labels(
+        erroneous=out.erroneous,
+        error_onset=out.error_onset,
+        fault_active=active,
+        unsafe=unsafe,
+        meta=meta,
+    )
