@@ -36,11 +36,16 @@ class TwinInputError(ValueError):
 
 @dataclass(frozen=True)
 class ArmJoints:
-    """One arm's joint stream: `q` [N, nq] in the robot's own convention, `jaw` [N] (rad)."""
+    """One arm's joint stream: `q` [N, nq] in the robot's own convention, `jaw` [N] (rad).
+
+    `jaw_known` False: the recording has no jaw measurement (e.g. a dVRK bag without a jaw
+    topic); `jaw` then holds a placeholder (0.0) and jaw rules and jaw features must skip it.
+    """
 
     robot: str
     q: np.ndarray
     jaw: np.ndarray
+    jaw_known: bool = True
 
 
 @dataclass(frozen=True)
@@ -96,7 +101,7 @@ class Trajectory:
     def slice(self, start: int, stop: int) -> Trajectory:
         """Samples start..stop-1 as a new Trajectory (labels and meta kept)."""
         s = np.s_[start:stop]
-        arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s]) for k, a in self.arms.items()}
+        arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s], a.jaw_known) for k, a in self.arms.items()}
         cut = {
             n: (None if getattr(self, n) is None else getattr(self, n)[s])
             for n in ("gesture", "erroneous", "fault", "error_onset")

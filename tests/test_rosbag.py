@@ -1,0 +1,419 @@
+"""ROS-bag import and the twin checking the robot, on small bags written here with rosbags.
+
+The bags carry a known joint trajectory (inside the robot's limits) with header-stamp jitter;
+the robot's own Cartesian pose is base . FK(q) for a known base transform, so the fitted base
+and the residuals have exact expectations.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+
+import robots
+from monitors.robot_checks import (
+    PoseConsistency,
+    TrackingError,
+    fit_base_transform,
+    pose_residuals,
+)
+from twin import cli_rosbag
+from twin import rosbag_msgs as M
+from twin.fk import batch_poses
+from twin.mcap_io import read_log
+from twin.rosbag import BagError, read_bag
+
+PSM = robots.load("dvrk_psm")
+NS = 1_000_000_000
+T0 = 1_700_000_000 * NS  # absolute stamps, as on a real robot
+
+
+def _base() -> np.ndarray:
+    """A known base transform (robot frame <- twin base)."""
+    a = 0.4
+    B = np.eye(4)
+    B[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    B[:3, 3] = [0.1, -0.05, 0.2]
+    return B
+
+
+def known_q(robot: robots.Robot, t: np.ndarray) -> np.ndarray:
+    """Smooth joint motion inside the robot's limits (a third of each range around the middle)."""
+    mid, half = 0.5 * (robot.lower + robot.upper), 0.5 * (robot.upper - robot.lower)
+    phase = np.arange(robot.nq)
+    return mid + 0.3 * half * np.sin(2 * np.pi * 0.4 * t[:, None] + phase)
+
+
+def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
+    w = np.sqrt(max(1e-12, 1 + np.trace(R))) / 2
+    x = (R[2, 1] - R[1, 2]) / (4 * w)
+    y = (R[0, 2] - R[2, 0]) / (4 * w)
+    z = (R[1, 0] - R[0, 1]) / (4 * w)
+    return x, y, z, w
+
+
+class Bag:
+    """Write one bag: ROS 1 (.bag), ROS 2 sqlite3 or ROS 2 mcap, with the shipped types."""
+
+    def __init__(self, path: Path, kind: str, raven_variant: str = "uw") -> None:
+        self.kind = kind
+        self.ros = 1 if kind == "ros1" else 2
+        self.store = M.typestore(self.ros, raven_variant)
+        if kind == "ros1":
+            self.path = path.with_suffix(".bag")
+            self.w = Writer1(self.path)
+        else:
+            self.path = path
+            plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+            self.w = Writer2(path, version=9, storage_plugin=plugin)
+        self.w.open()
+        self.conns: dict[str, object] = {}
+        self.T = self.store.types
+
+    def header(self, ns: int):
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=ns // NS, nanosec=ns % NS)
+        if self.ros == 1:
+            return self.T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="")
+        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id="")
+
+    def write(self, topic: str, msgtype: str, ns: int, msg) -> None:
+        if topic not in self.conns:
+            self.conns[topic] = self.w.add_connection(topic, msgtype, typestore=self.store)
+        ser = self.store.serialize_ros1 if self.ros == 1 else self.store.serialize_cdr
+        self.w.write(self.conns[topic], ns, ser(msg, msgtype))
+
+    def joint_state(self, topic: str, ns: int, names, pos) -> None:
+        msg = self.T["sensor_msgs/msg/JointState"](
+            header=self.header(ns),
+            name=list(names),
+            position=np.asarray(pos, dtype=np.float64),
+            velocity=np.zeros(len(pos)),
+            effort=np.zeros(0),
+        )
+        self.write(topic, "sensor_msgs/msg/JointState", ns, msg)
+
+    def pose(self, topic: str, ns: int, T: np.ndarray, transform: bool = False) -> None:
+        x, y, z, w = _quat(T[:3, :3])
+        q = self.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
+        if transform:
+            v = self.T["geometry_msgs/msg/Vector3"](*T[:3, 3])
+            body = self.T["geometry_msgs/msg/Transform"](translation=v, rotation=q)
+            msg = self.T["geometry_msgs/msg/TransformStamped"](
+                header=self.header(ns), child_frame_id="tool", transform=body
+            )
+            self.write(topic, "geometry_msgs/msg/TransformStamped", ns, msg)
+            return
+        p = self.T["geometry_msgs/msg/Point"](*T[:3, 3])
+        body = self.T["geometry_msgs/msg/Pose"](position=p, orientation=q)
+        msg = self.T["geometry_msgs/msg/PoseStamped"](header=self.header(ns), pose=body)
+        self.write(topic, "geometry_msgs/msg/PoseStamped", ns, msg)
+
+    def close(self) -> Path:
+        self.w.close()
+        return self.path
+
+
+def dvrk_bag(
+    path: Path,
+    kind: str = "ros1",
+    *,
+    seconds: float = 3.0,
+    jaw: bool = False,
+    offset: tuple[int, float, float] | None = None,  # joint, rad, from time
+    diverge: tuple[int, float, float] | None = None,  # joint, rad, from time (measured only)
+    arms: tuple[str, ...] = ("PSM2",),
+    names: tuple[str, ...] = PSM.joint_names,
+    transform: bool = False,
+    seed: int = 0,
+) -> tuple[Path, np.ndarray, np.ndarray]:
+    """A dVRK bag at ~100 Hz with +-1 ms jitter; measured_cp stamped 3 ms after measured_js.
+
+    Returns the bag, the nominal times and the true joints (before offset / divergence).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(seconds * 100)
+    t = np.arange(n) * 0.01
+    q = known_q(PSM, t)
+    T = _base() @ batch_poses(PSM, q)
+    bag = Bag(path, kind)
+    for ns_arm in arms:
+        stamps = T0 + np.round((t + rng.uniform(-1e-3, 1e-3, n)) * NS).astype(np.int64)
+        cp_stamps = stamps + int(3e-3 * NS) + rng.integers(-500_000, 500_000, n)
+        for i in range(n):
+            meas = q[i].copy()
+            if offset is not None and t[i] >= offset[2]:
+                meas[offset[0]] += offset[1]
+            if diverge is not None and t[i] >= diverge[2]:
+                meas[diverge[0]] += diverge[1]
+            bag.joint_state(f"/{ns_arm}/measured_js", int(stamps[i]), names, meas)
+            bag.joint_state(f"/{ns_arm}/setpoint_js", int(stamps[i]) + 200_000, names, q[i])
+            bag.pose(f"/{ns_arm}/measured_cp", int(cp_stamps[i]), T[i], transform)
+            if jaw:
+                bag.joint_state(f"/{ns_arm}/jaw/measured_js", int(stamps[i]), ["jaw"], [0.3])
+        state = bag.T["crtk_msgs/msg/OperatingState"](
+            header=bag.header(int(T0)), state="ENABLED", is_homed=True, is_busy=False
+        )
+        bag.write(f"/{ns_arm}/operating_state", "crtk_msgs/msg/OperatingState", int(T0), state)
+    return bag.close(), t, q
+
+
+def raven_bag(path: Path, kind: str, variant: str, seconds: float = 0.4) -> tuple[Path, dict]:
+    """A Raven II `ravenstate` bag at 1 kHz: jpos in degrees, pos in micrometres."""
+    n = int(seconds * 1000)
+    t = np.arange(n) * 1e-3
+    bag = Bag(path, kind, variant)
+    truth = {}
+    fields = dict(bag.store.fielddefs[M.RAVEN_TYPE][1])
+    jpos = np.zeros((n, 16))
+    pos = np.zeros((n, 6))
+    ori = np.zeros((n, 18))
+    for a, name in enumerate(("raven2_left", "raven2_right")):
+        r = robots.load(name)
+        q = known_q(r, t)
+        g1 = np.full(n, 0.2)
+        g2 = g1 + 2 * q[:, 5]  # grasper yaw = (g2 - g1) / 2, opening g1 + g2
+        jpos[:, 8 * a + np.array([0, 1, 2, 4, 5])] = np.degrees(q[:, :5])
+        jpos[:, 8 * a + 6], jpos[:, 8 * a + 7] = np.degrees(g1), np.degrees(g2)
+        T = _base() @ batch_poses(r, q)
+        pos[:, 3 * a : 3 * a + 3] = np.round(T[:, :3, 3] * 1e6)
+        ori[:, 9 * a : 9 * a + 9] = T[:, :3, :3].reshape(n, 9)
+        truth[a] = (q, g1 + g2)
+    Msg = bag.T[M.RAVEN_TYPE]
+    for i in range(n):
+        kw = {}
+        for fname, (_nt, spec) in fields.items():
+            if fname == "hdr":
+                kw[fname] = bag.header(T0 + int(t[i] * NS))
+            elif fname == "dt":
+                kw[fname] = bag.T["builtin_interfaces/msg/Duration"](sec=0, nanosec=1_000_000)
+            elif isinstance(spec[1], int) and isinstance(spec[0], tuple):  # fixed array
+                base = spec[0][1][0]
+                kw[fname] = np.zeros(spec[1], dtype={"char": "uint8"}.get(base, base))
+            else:
+                kw[fname] = 0
+        kw.update(
+            runlevel=3,
+            sublevel=0,
+            jpos=jpos[i].astype(np.float32),
+            jpos_d=jpos[i].astype(np.float32),
+            pos=pos[i].astype(np.int32),
+            ori=ori[i].astype(np.float32),
+        )
+        bag.write("/ravenstate", M.RAVEN_TYPE, T0 + int(t[i] * NS), Msg(**kw))
+    return bag.close(), truth
+
+
+# ---------------------------------------------------------------- dVRK
+
+
+@pytest.mark.parametrize("kind", ["ros1", "sqlite3", "mcap"])
+def test_dvrk_bag_imports_with_jitter_and_the_pose_check_finds_the_base(tmp_path, kind):
+    path, t, q = dvrk_bag(tmp_path / "psm", kind, jaw=(kind != "ros1"), transform=kind == "ros1")
+    rec = read_bag(path)
+    traj = rec.trajectory
+    assert list(traj.arms) == ["right"]  # PSM2 -> right by default
+    np.testing.assert_allclose(traj.arms["right"].q, q, atol=1e-12)
+    np.testing.assert_allclose(traj.t, t, atol=2.5e-3)  # header stamps, jitter kept
+    assert rec.start_ns > T0 - NS // 100
+    assert traj.arms["right"].jaw_known is (kind != "ros1")
+    out = tmp_path / "log.mcap"
+    result = cli_rosbag.import_rosbag(path, out, fit_seconds=None)
+    pc = result["arms"]["right"]["pose_check"]
+    assert pc["max_mm"] < 1e-6 and pc["max_deg"] < 1e-6
+    np.testing.assert_allclose(np.array(pc["base_transform"]), _base(), atol=1e-9)
+    assert result["arms"]["right"]["pose_consistency"]["fired_samples"] == 0
+    assert all(r["fired_samples"] == 0 for r in result["arms"]["right"]["tracking_error"].values())
+    log = read_log(out)
+    np.testing.assert_allclose(log.trajectory.arms["right"].q, q, atol=1e-12)
+    if kind == "ros1":
+        assert result["arms"]["right"]["jaw"] == "unknown"
+        assert any("jaw rules and jaw features are skipped" in s for s in result["skipped"])
+        assert log.meta["jaw_known"] == {"right": False}
+    else:
+        np.testing.assert_allclose(log.trajectory.arms["right"].jaw, 0.3)
+
+
+def test_encoder_offset_raises_the_residual_by_its_effect(tmp_path):
+    delta, onset = 0.05, 1.5
+    path, t, q = dvrk_bag(tmp_path / "psm", "ros1", offset=(0, delta, onset))
+    result = cli_rosbag.import_rosbag(path, tmp_path / "log.mcap", fit_seconds=1.0)
+    arm = result["arms"]["right"]
+    # expected effect: the twin's tool point moves by |FK(q + delta e0) - FK(q)|
+    shifted = q.copy()
+    shifted[:, 0] += delta
+    effect = np.linalg.norm(
+        batch_poses(PSM, shifted)[:, :3, 3] - batch_poses(PSM, q)[:, :3, 3], axis=1
+    )
+    rec = read_bag(path)
+    twin_T = batch_poses(PSM, rec.trajectory.arms["right"].q)
+    B = np.array(arm["pose_check"]["base_transform"])
+    dp, da = pose_residuals(B, twin_T, rec.arms["right"].measured_pose)
+    after = rec.trajectory.t >= onset + 0.02
+    before = rec.trajectory.t < onset - 0.02
+    assert dp[before].max() < 1e-6
+    np.testing.assert_allclose(
+        dp[after], effect[np.searchsorted(t, rec.trajectory.t[after] - 2e-3)], atol=2e-3
+    )
+    np.testing.assert_allclose(np.median(dp[after]), np.median(effect[t >= onset]), rtol=0.05)
+    assert np.degrees(da[after]).min() > np.degrees(delta) * 0.5
+    pcr = arm["pose_consistency"]
+    assert pcr["fired_samples"] > 0 and onset <= pcr["first_fired_t"] < onset + 0.1
+    assert arm["pose_check"]["max_mm"] == pytest.approx(dp.max() * 1e3)
+
+
+def test_tracking_error_fires_on_the_diverging_joint_only(tmp_path):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "mcap", diverge=(4, 0.2, 2.0))
+    result = cli_rosbag.import_rosbag(path, tmp_path / "log.mcap")
+    te = result["arms"]["right"]["tracking_error"]
+    fired = {j for j, r in te.items() if r["fired_samples"]}
+    assert fired == {"outer_wrist_pitch"}
+    assert 2.0 <= te["outer_wrist_pitch"]["first_fired_t"] < 2.1
+    assert te["outer_wrist_pitch"]["max"] == pytest.approx(0.2, abs=1e-9)
+    assert te["outer_insertion"]["bound"] == 0.005 and te["outer_yaw"]["bound"] == 0.1
+
+
+def test_two_arms_are_paired_onto_one_timeline(tmp_path):
+    path, _t, q = dvrk_bag(tmp_path / "psm", "sqlite3", arms=("PSM1", "PSM2"), seconds=1.0)
+    rec = read_bag(path, arms="PSM1=right,PSM2=left")
+    assert set(rec.trajectory.arms) == {"left", "right"}
+    assert rec.arms["left"].source == "PSM2"
+    assert len(rec.trajectory) + rec.dropped == len(q)
+    np.testing.assert_allclose(rec.trajectory.arms["left"].q, q[: len(rec.trajectory)], atol=1e-12)
+
+
+# ---------------------------------------------------------------- Raven II
+
+
+@pytest.mark.parametrize(
+    ("kind", "variant"), [("ros1", "uw"), ("mcap", "sim"), ("sqlite3", "base")]
+)
+def test_raven_bag_converts_degrees_and_micrometres(tmp_path, kind, variant):
+    path, truth = raven_bag(tmp_path / "raven", kind, variant)
+    rec = read_bag(path, robot="raven2")
+    traj = rec.trajectory
+    assert traj.robots() == {"left": "raven2_left", "right": "raven2_right"}
+    for a, arm in enumerate(("left", "right")):
+        q, jaw = truth[a]
+        np.testing.assert_allclose(traj.arms[arm].q, q, atol=1e-6)  # float32 degrees
+        np.testing.assert_allclose(traj.arms[arm].jaw, jaw, atol=1e-6)
+    assert traj.rate_hz == pytest.approx(1000.0)
+    result = cli_rosbag.import_rosbag(path, tmp_path / "log.mcap", fit_seconds=None)
+    for arm in ("left", "right"):
+        pc = result["arms"][arm]["pose_check"]
+        assert pc["max_mm"] < 0.01 and pc["max_deg"] < 1e-3  # micrometre rounding, float32
+        np.testing.assert_allclose(np.array(pc["base_transform"]), _base(), atol=1e-5)
+
+
+def _strip_definitions(path: Path) -> None:
+    """Make a ROS 2 sqlite3 bag look like one recorded without message definitions."""
+    import re
+    import sqlite3
+
+    db = sqlite3.connect(next(path.glob("*.db3")))
+    db.execute("DELETE FROM message_definitions")
+    db.execute("UPDATE topics SET type_description_hash = ''")
+    db.commit()
+    db.close()
+    meta = path / "metadata.yaml"
+    text = re.sub(
+        r"type_description_hash: RIHS01_\w+", "type_description_hash: ''", meta.read_text()
+    )
+    meta.write_text(text)
+
+
+@pytest.mark.parametrize("variant", ["sim", "sim_nodac", "base"])
+def test_raven_variant_is_found_when_the_bag_has_no_definitions(tmp_path, variant):
+    path, truth = raven_bag(tmp_path / "raven", "sqlite3", variant, seconds=0.05)
+    _strip_definitions(path)
+    rec = read_bag(path)
+    np.testing.assert_allclose(rec.trajectory.arms["left"].q, truth[0][0], atol=1e-6)
+    # jpos_d sits after the variant-specific fields: only the right layout reads it back
+    np.testing.assert_allclose(rec.arms["right"].setpoint_q, truth[1][0], atol=1e-6)
+
+
+# ---------------------------------------------------------------- rules, pure
+
+
+def test_base_fit_recovers_a_transform_from_orientation_alone():
+    t = np.linspace(0, 1, 5)
+    twin_T = batch_poses(PSM, known_q(PSM, t))
+    twin_T[:, :3, 3] = 0.0  # no position spread: only orientations constrain R
+    robot_T = _base() @ twin_T
+    np.testing.assert_allclose(fit_base_transform(twin_T, robot_T), _base(), atol=1e-9)
+
+
+def test_rules_need_consecutive_violations():
+    rule = TrackingError(hold=3).fit(("a",), np.array([False]))
+    s = rule.stream("left")
+    fired = [s.step(np.zeros(1), np.array([e]))[0].violated for e in (0.2, 0.0, 0.2, 0.2, 0.2)]
+    assert fired == [False, False, False, False, True]
+    pose = PoseConsistency(fit_seconds=None, hold=1)
+    T = batch_poses(PSM, known_q(PSM, np.linspace(0, 1, 10)))
+    pose.fit(np.linspace(0, 1, 10), T, T)
+    moved = T[0].copy()
+    moved[:3, 3] += [0.004, 0, 0]
+    assert pose.stream("left").step(T[0], moved)[0].violated
+    assert not pose.stream("left").step(T[0], T[0])[0].violated
+
+
+# ---------------------------------------------------------------- bad bags: exit 2
+
+
+def _run(capsys, *argv) -> tuple[int, str]:
+    code = cli_rosbag.main(["import-rosbag", *map(str, argv)])
+    return code, capsys.readouterr().err
+
+
+def test_cli_writes_the_log_and_the_json(tmp_path, capsys):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=1.0)
+    out, js = tmp_path / "out.mcap", tmp_path / "s.json"
+    code = cli_rosbag.main(["import-rosbag", str(path), "--out", str(out), "--json", str(js)])
+    assert code == 0 and out.is_file()
+    summary = json.loads(js.read_text())
+    assert set(summary["arms"]["right"]["pose_check"]) >= {
+        "median_mm", "p99_mm", "max_mm", "median_deg", "max_deg", "base_transform"
+    }  # fmt: skip
+    assert "pose_check" in capsys.readouterr().out
+
+
+def test_wrong_joint_names_exit_2_naming_the_topic(tmp_path, capsys):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=0.2, names=tuple("abcdef"))
+    code, err = _run(capsys, path, "--out", tmp_path / "o.mcap")
+    assert code == 2 and "/PSM2/measured_js" in err and "do not match robot dvrk_psm" in err
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_no_joint_topic_exits_2(tmp_path, capsys):
+    bag = Bag(tmp_path / "cp", "mcap")
+    bag.pose("/PSM1/measured_cp", T0, np.eye(4))
+    code, err = _run(capsys, bag.close(), "--out", tmp_path / "o.mcap")
+    assert code == 2 and "no joint topic" in err and "/PSM1/measured_cp" in err
+
+
+def test_unknown_type_on_the_joint_topic_exits_2(tmp_path, capsys):
+    bag = Bag(tmp_path / "odd", "mcap")
+    msg = bag.T["std_msgs/msg/String"](data="hello")
+    bag.write("/PSM1/measured_js", "std_msgs/msg/String", T0, msg)
+    code, err = _run(capsys, bag.close(), "--out", tmp_path / "o.mcap")
+    assert code == 2 and "topic /PSM1/measured_js has type std_msgs/msg/String" in err
+
+
+def test_truncated_bag_exits_2(tmp_path, capsys):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=0.5)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    code, err = _run(capsys, cut, "--out", tmp_path / "o.mcap")
+    assert code == 2 and str(cut) in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_robot_that_does_not_fit_the_bag_is_refused(tmp_path):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=0.2)
+    with pytest.raises(BagError, match="--robot raven2"):
+        read_bag(path, robot="raven2")

@@ -1,0 +1,230 @@
+"""`twin import-rosbag`: a ROS bag of a real arm -> a project MCAP log, with the twin checking
+the robot (pose_check, pose_consistency, tracking_error) in the summary.
+
+A command module of the CLI (composition root): `register(sub)` adds the subcommand;
+`import_rosbag(...)` is the work, usable by `twin replay`/`twin info` to import a bag on the
+fly. Exit code 2 on a bad bag or flag (BagError, an InputError).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import robots
+from monitors.robot_checks import PoseConsistency, TrackingError, pose_check, tracking_summary
+from robots.errors import InputError
+from twin.fk import batch_poses
+from twin.mcap_io import LogWriter
+from twin.rosbag import BagError, BagRecording, read_bag
+
+
+def check_robot(rec: BagRecording, fit_seconds: float | None = 2.0) -> dict[str, Any]:
+    """Per arm: pose_check + pose_consistency (where the bag has the robot's pose) and
+    tracking_error (where it has setpoints)."""
+    traj = rec.trajectory
+    out: dict[str, Any] = {}
+    for arm, record in rec.arms.items():
+        robot = robots.load(record.robot)
+        q = traj.arms[arm].q
+        res: dict[str, Any] = {}
+        if record.measured_pose is not None:
+            twin_T = batch_poses(robot, q)
+            rule = PoseConsistency(fit_seconds=fit_seconds).fit(
+                traj.t, twin_T, record.measured_pose
+            )
+            res["pose_check"] = pose_check(rule.base_transform_, twin_T, record.measured_pose)
+            fired = rule.run(arm, twin_T, record.measured_pose)
+            res["pose_consistency"] = _fired(fired, traj.t, rule.jump_mm, "mm over baseline")
+            res["pose_consistency"]["baseline_mm"] = rule.baseline_mm_
+            res["pose_consistency"]["bound_deg"] = rule.jump_deg
+        if record.setpoint_q is not None:
+            prismatic = np.array([_prismatic(robot, j) for j in robot.joint_names])
+            rule = TrackingError().fit(robot.joint_names, prismatic)
+            res["tracking_error"] = tracking_summary(rule, arm, q, record.setpoint_q, traj.t)
+        out[arm] = res
+    return out
+
+
+def _prismatic(robot: robots.Robot, joint: str) -> bool:
+    return robot.model.joints[robot.model.getJointId(joint)].shortname().startswith("JointModelP")
+
+
+def _fired(fired: np.ndarray, t: np.ndarray, bound: float, unit: str) -> dict[str, Any]:
+    first = np.flatnonzero(fired)
+    return {
+        "fired_samples": int(fired.sum()),
+        "first_fired_t": float(t[first[0]]) if first.size else None,
+        "bound": bound,
+        "unit": unit,
+    }
+
+
+def summary(rec: BagRecording, checks: dict[str, Any]) -> dict[str, Any]:
+    """The machine-readable result of an import (written by --json)."""
+    traj = rec.trajectory
+    arms = {}
+    for arm, record in rec.arms.items():
+        known = traj.arms[arm].jaw_known
+        arms[arm] = {
+            "source": record.source,
+            "robot": record.robot,
+            "topics": record.topics,
+            "jaw": "measured" if known else "unknown",
+            **checks.get(arm, {}),
+        }
+    skipped = [n for n in rec.notes if "jaw" in n]
+    return {
+        "bag": str(rec.path),
+        "format": rec.format,
+        "samples": len(traj),
+        "duration_s": traj.duration,
+        "rate_hz": traj.rate_hz,
+        "start_ns": rec.start_ns,
+        "dropped_samples": rec.dropped,
+        "arms": arms,
+        "skipped": skipped,
+        "notes": rec.notes,
+        "events": len(rec.events),
+    }
+
+
+def write_log(path: Path, rec: BagRecording, result: dict[str, Any]) -> Path:
+    """The project log: /robot/joint_states, plus the bag's state/error texts and rule
+    firings on /monitor/log (the writer has no topic for the robot's own poses)."""
+    traj = rec.trajectory
+    meta = dict(traj.meta)
+    meta["robot_checks"] = {a: result["arms"][a] for a in rec.arms}
+    robots_by_arm = traj.robots()
+    logs = list(rec.events)
+    for arm, res in result["arms"].items():
+        for rule in ("pose_consistency",):
+            if res.get(rule, {}).get("first_fired_t") is not None:
+                logs.append(
+                    (res[rule]["first_fired_t"], "warning", "twin", f"{rule} fired on {arm}")
+                )
+        for joint, r in res.get("tracking_error", {}).items():
+            if r["first_fired_t"] is not None:
+                text = f"tracking_error fired on {arm} {joint}"
+                logs.append((r["first_fired_t"], "warning", "twin", text))
+    with LogWriter(path, meta, labels=[], info={"robot": meta["robot"]}) as w:
+        for t, level, name, text in sorted(logs):
+            w.log(t, level, text, name=name)
+        for i, t in enumerate(traj.t.tolist()):
+            w.joint_states(
+                t,
+                {a: j.q[i] for a, j in traj.arms.items()},
+                {a: float(j.jaw[i]) for a, j in traj.arms.items()},
+                robots_by_arm,
+            )
+    return path
+
+
+def import_rosbag(
+    bag: str | Path,
+    out: str | Path,
+    robot: str | None = None,
+    arms: str | None = None,
+    fit_seconds: float | None = 2.0,
+) -> dict[str, Any]:
+    """Read, check and write one bag; returns the summary."""
+    rec = read_bag(bag, robot=robot, arms=arms)
+    result = summary(rec, check_robot(rec, fit_seconds))
+    write_log(Path(out), rec, result)
+    result["out"] = str(out)
+    return result
+
+
+def _fit_seconds(text: str) -> float | None:
+    if text == "all":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not seconds or 'all'") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be > 0 (or 'all')")
+    return value
+
+
+def print_summary(result: dict[str, Any], file: Any = None) -> None:
+    """One screen: samples, rate, per arm the jaw, pose check and tracking."""
+    file = file or sys.stdout
+    print(
+        f"{result['bag']} ({result['format']}): {result['samples']} samples, "
+        f"{result['duration_s']:.2f} s at {result['rate_hz']:.1f} Hz, "
+        f"{result['dropped_samples']} dropped",
+        file=file,
+    )
+    for arm, a in result["arms"].items():
+        print(f"  {arm} <- {a['source']} ({a['robot']}), jaw {a['jaw']}", file=file)
+        if pc := a.get("pose_check"):
+            pcr = a["pose_consistency"]
+            print(
+                f"    pose_check: median {pc['median_mm']:.3f} mm, p99 {pc['p99_mm']:.3f} mm, "
+                f"max {pc['max_mm']:.3f} mm, median {pc['median_deg']:.3f} deg, "
+                f"max {pc['max_deg']:.3f} deg; pose_consistency fired "
+                f"{pcr['fired_samples']} samples",
+                file=file,
+            )
+        for joint, r in a.get("tracking_error", {}).items():
+            if r["max"] is not None:
+                print(
+                    f"    tracking_error {joint}: max {r['max']:.4g} (bound {r['bound']:.4g}), "
+                    f"fired {r['fired_samples']} samples",
+                    file=file,
+                )
+    for note in result["notes"]:
+        print(f"  note: {note}", file=file)
+
+
+def cmd_import_rosbag(args: argparse.Namespace) -> int:
+    """Import a ROS bag (dVRK CRTK topics or Raven II ravenstate) into a project log."""
+    result = import_rosbag(args.bag, args.out, args.robot, args.arms, args.fit_seconds)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    print_summary(result)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `import-rosbag` to the CLI."""
+    p = sub.add_parser(
+        "import-rosbag",
+        help="import a ROS bag (ROS 1 .bag, ROS 2 .db3/.mcap) of dVRK PSMs or a Raven II",
+    )
+    p.add_argument("bag", help="the bag: a .bag file, a ROS 2 bag folder, .db3 or .mcap")
+    p.add_argument("--out", required=True, metavar="LOG.mcap", help="the project log to write")
+    p.add_argument("--robot", choices=("dvrk_psm", "raven2"), help="default: from the topics")
+    p.add_argument(
+        "--arms",
+        metavar="SRC=ARM,...",
+        help="which bag arm is which twin arm (default PSM1=left,PSM2=right; Raven "
+        "gold=left,green=right)",
+    )
+    p.add_argument(
+        "--fit-seconds",
+        type=_fit_seconds,
+        default=2.0,
+        metavar="S",
+        help="fit the base transform over the first S seconds (default 2; 'all': all of it)",
+    )
+    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.set_defaults(func=cmd_import_rosbag)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command on its own (until the CLI package wires it): exit 2 on bad input."""
+    parser = argparse.ArgumentParser(prog="twin")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (InputError, BagError) as exc:
+        print(f"twin {args.command}: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,27 @@
+# raven_2/raven_state, simulator fork without dac_val and seg_label
+std_msgs/Header hdr
+int32 runlevel
+int32 sublevel
+int32 last_seq
+int32[2] type
+int32[6] pos
+float32[18] ori
+float32[18] ori_d
+int32[6] pos_d
+duration dt
+int32[16] encVals
+float32[16] tau
+float32[16] mpos
+float32[16] jpos
+float32[16] mvel
+float32[16] mvel_d
+float32[16] jvel
+float32[16] mpos_d
+float32[16] jpos_d
+float32[2] grasp_d
+float32[16] encoffsets
+int32[16] current_cmd
+char[1024] err_msg
+float32[3] sim_mpos
+float32[3] sim_mvel
+float32[3] sim_jpos
