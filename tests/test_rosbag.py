@@ -27,7 +27,7 @@ from twin import cli_rosbag
 from twin import rosbag_msgs as M
 from twin.fk import batch_poses
 from twin.mcap_io import read_log
-from twin.rosbag import BagError, read_bag
+from twin.rosbag import BagError, is_rosbag, read_bag
 
 PSM = robots.load("dvrk_psm")
 NS = 1_000_000_000
@@ -409,7 +409,7 @@ def test_truncated_bag_exits_2(tmp_path, capsys):
     cut = tmp_path / "cut.bag"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     code, err = _run(capsys, cut, "--out", tmp_path / "o.mcap")
-    assert code == 2 and str(cut) in err
+    assert code == 2 and str(cut) in err and "truncated or damaged" in err
     assert len(err.strip().splitlines()) == 1
 
 
@@ -417,3 +417,11 @@ def test_robot_that_does_not_fit_the_bag_is_refused(tmp_path):
     path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=0.2)
     with pytest.raises(BagError, match="--robot raven2"):
         read_bag(path, robot="raven2")
+
+
+def test_is_rosbag_tells_bags_from_project_logs(tmp_path):
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "mcap", seconds=0.2)
+    assert is_rosbag(path) and is_rosbag(next(path.glob("*.mcap")))
+    log = tmp_path / "log.mcap"
+    cli_rosbag.import_rosbag(path, log)
+    assert not is_rosbag(log)

@@ -172,13 +172,10 @@ def print_summary(result: dict[str, Any], file: Any = None) -> None:
                 f"{pcr['fired_samples']} samples",
                 file=file,
             )
-        for joint, r in a.get("tracking_error", {}).items():
-            if r["max"] is not None:
-                print(
-                    f"    tracking_error {joint}: max {r['max']:.4g} (bound {r['bound']:.4g}), "
-                    f"fired {r['fired_samples']} samples",
-                    file=file,
-                )
+        if te := a.get("tracking_error"):
+            worst = ", ".join(f"{j} {r['max']:.3g}" for j, r in te.items() if r["max"] is not None)
+            fired = [j for j, r in te.items() if r["fired_samples"]] or ["none"]
+            print(f"    tracking_error max: {worst}; fired: {', '.join(fired)}", file=file)
     for note in result["notes"]:
         print(f"  note: {note}", file=file)
 

@@ -38,7 +38,15 @@ from twin.rosbag_io import (
 )
 from twin.types import ArmJoints, Trajectory
 
-__all__ = ["ArmRecord", "BagError", "BagRecording", "detect_robot", "parse_arms", "read_bag"]
+__all__ = [
+    "ArmRecord",
+    "BagError",
+    "BagRecording",
+    "detect_robot",
+    "is_rosbag",
+    "parse_arms",
+    "read_bag",
+]
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped")
@@ -93,6 +101,22 @@ def parse_arms(spec: str | None) -> dict[str, str]:
             raise BagError(f"--arms: {part!r} is not SOURCE=ARM (e.g. PSM1=left,PSM2=right)")
         out[src.strip()] = arm.strip()
     return out
+
+
+def is_rosbag(path: str | Path) -> bool:
+    """True for a ROS bag (a .bag, .db3, a ROS 2 bag folder, or an MCAP with a ROS profile);
+    False for the project's own MCAP logs (empty profile) and anything else."""
+    path = Path(path)
+    if path.suffix in (".bag", ".db3") or (path.is_dir() and (path / "metadata.yaml").exists()):
+        return True
+    if path.suffix != ".mcap" or not path.is_file():
+        return False
+    with path.open("rb") as f:
+        head = f.read(8 + 1 + 8 + 4 + 16)
+    if len(head) < 21 or head[8] != 0x01:  # magic, then the Header record (opcode 1)
+        return False
+    n = int.from_bytes(head[17:21], "little")
+    return head[21 : 21 + n].decode(errors="replace").startswith(("ros1", "ros2"))
 
 
 def detect_robot(topics: set[str]) -> str | None:

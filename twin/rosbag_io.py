@@ -47,7 +47,10 @@ class Bag:
         except FileNotFoundError as exc:
             raise BagError(f"{path}: no such bag") from exc
         except Exception as exc:  # rosbags raises several types for damaged files
-            raise BagError(f"{path}: not a readable ROS bag ({_why(exc)})") from exc
+            raise BagError(
+                f"{path}: not a readable ROS bag, truncated or damaged ({_why(exc)}); "
+                "a ROS 1 bag cut short can be repaired with `rosbag reindex`"
+            ) from exc
         self.types = {c.topic: c.msgtype for c in self.reader.connections}
         self._raven = ""  # the raven_state variant found in a bag without definitions
 
