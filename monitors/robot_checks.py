@@ -87,6 +87,14 @@ def pose_check(base: np.ndarray, twin_T: np.ndarray, robot_T: np.ndarray) -> dic
     }
 
 
+def held(over: np.ndarray, hold: int) -> np.ndarray:
+    """Batch form of `_Hold`: True where `over` has been True for `hold` samples in a row."""
+    over = np.asarray(over, dtype=bool)
+    idx = np.arange(len(over)).reshape((-1,) + (1,) * (over.ndim - 1))
+    last_false = np.maximum.accumulate(np.where(over, -1, idx), axis=0)
+    return (idx - last_false) >= hold
+
+
 class _Hold:
     """Counts consecutive violations: a rule fires after `hold` in a row (one glitch is not)."""
 
@@ -122,10 +130,16 @@ class PoseConsistency:
     def stream(self, arm: str) -> _PoseStream:
         return _PoseStream(self, arm)
 
+    def over(self, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
+        """Per sample: is the residual above its baseline by more than a jump bound."""
+        dp, da = pose_residuals(self.base_transform_, twin_T, robot_T)
+        rise_mm, rise_deg = dp * 1e3 - self.baseline_mm_, np.degrees(da) - self.baseline_deg_
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(rise_mm) & ((rise_mm > self.jump_mm) | (rise_deg > self.jump_deg))
+
     def run(self, arm: str, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
-        """Fired flag per sample (the batch path; the same numbers as stepping)."""
-        s = self.stream(arm)
-        return np.array([s.step(a, b)[0].violated for a, b in zip(twin_T, robot_T, strict=True)])
+        """Fired flag per sample (the batch path; the same flags as stepping)."""
+        return held(self.over(twin_T, robot_T), self.hold)
 
 
 class _PoseStream:
@@ -139,8 +153,7 @@ class _PoseStream:
         dp, da = pose_residuals(r.base_transform_, twin_T[None], robot_T[None])
         rise_mm = float(dp[0] * 1e3 - r.baseline_mm_)
         rise_deg = float(np.degrees(da[0]) - r.baseline_deg_)
-        over = np.isfinite(rise_mm) and (rise_mm > r.jump_mm or rise_deg > r.jump_deg)
-        fired = bool(self._hold.update(np.array([over]))[0])
+        fired = bool(self._hold.update(r.over(twin_T[None], robot_T[None]))[0])
         why = f"pose residual +{rise_mm:.2f} mm / +{rise_deg:.2f} deg over the fitted baseline"
         return [Verdict("pose_consistency", self.arm, rise_mm, r.jump_mm, fired, why)]
 
@@ -170,12 +183,14 @@ class TrackingError:
     def stream(self, arm: str) -> _TrackingStream:
         return _TrackingStream(self, arm)
 
+    def over(self, measured: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
+        """[..., nq] |setpoint - measured| above the bound (no setpoint: False)."""
+        err = np.abs(np.asarray(setpoint, float) - np.asarray(measured, float))
+        return np.nan_to_num(err, nan=0.0) > self.bounds_
+
     def run(self, arm: str, measured: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
-        """[N, nq] fired flags (the batch path)."""
-        s = self.stream(arm)
-        return np.array(
-            [[v.violated for v in s.step(m, d)] for m, d in zip(measured, setpoint, strict=True)]
-        )
+        """[N, nq] fired flags (the batch path; the same flags as stepping)."""
+        return held(self.over(measured, setpoint), self.hold)
 
 
 class _TrackingStream:
@@ -186,8 +201,7 @@ class _TrackingStream:
     def step(self, measured: np.ndarray, setpoint: np.ndarray) -> list[Verdict]:
         """One sample: a verdict per joint (no setpoint: NaN value, never fires)."""
         err = np.abs(np.asarray(setpoint, float) - np.asarray(measured, float))
-        over = np.nan_to_num(err, nan=0.0) > self.rule.bounds_
-        fired = self._hold.update(over)
+        fired = self._hold.update(self.rule.over(measured, setpoint))
         return [
             Verdict(
                 "tracking_error",

@@ -362,6 +362,27 @@ def test_rules_need_consecutive_violations():
     assert not pose.stream("left").step(T[0], T[0])[0].violated
 
 
+def test_streaming_and_batch_rules_agree():
+    rng = np.random.default_rng(3)
+    n = 200
+    t = np.arange(n) * 0.01
+    q = known_q(PSM, t)
+    twin_T = batch_poses(PSM, q)
+    robot_T = _base() @ twin_T
+    robot_T[:, :3, 3] += (rng.random((n, 1)) < 0.2) * rng.normal(0, 0.004, (n, 3))
+    robot_T[50:60] = np.nan  # no pose paired: never fires, breaks a run
+    pose = PoseConsistency(fit_seconds=0.3, hold=2).fit(t, twin_T, robot_T)
+    s = pose.stream("left")
+    stepped = [s.step(a, b)[0].violated for a, b in zip(twin_T, robot_T, strict=True)]
+    assert stepped == pose.run("left", twin_T, robot_T).tolist() and any(stepped)
+    setpoint = q + (rng.random(q.shape) < 0.5) * rng.normal(0, 0.1, q.shape)
+    setpoint[20:30] = np.nan
+    rule = TrackingError(hold=2).fit(PSM.joint_names, np.array([0, 0, 1, 0, 0, 0], bool))
+    s = rule.stream("left")
+    stepped = [[v.violated for v in s.step(m, d)] for m, d in zip(q, setpoint, strict=True)]
+    assert stepped == rule.run("left", q, setpoint).tolist() and np.any(stepped)
+
+
 # ---------------------------------------------------------------- bad bags: exit 2
 
 
