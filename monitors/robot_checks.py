@@ -40,8 +40,8 @@ def fit_base_transform(
     trace(R_B^T H) with H the position cross-covariance plus w^2 sum R_robot R_twin^T.
     """
     ok = np.isfinite(twin_T).all(axis=(1, 2)) & np.isfinite(robot_T).all(axis=(1, 2))
-    if ok.sum() < 1:
-        raise ValueError("no sample with both a twin and a robot pose")
+    if not ok.any():
+        return np.eye(4)  # nothing to fit: pose_check then reports 0 samples
     A, Bp = twin_T[ok], robot_T[ok]
     x, y = A[:, :3, 3], Bp[:, :3, 3]
     xm, ym = x.mean(axis=0), y.mean(axis=0)
@@ -87,6 +87,12 @@ def pose_check(base: np.ndarray, twin_T: np.ndarray, robot_T: np.ndarray) -> dic
     }
 
 
+def _median(x: np.ndarray) -> float:
+    """Median of the finite values (NaN when there are none, without numpy's warning)."""
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else float("nan")
+
+
 def held(over: np.ndarray, hold: int) -> np.ndarray:
     """Batch form of `_Hold`: True where `over` has been True for `hold` samples in a row."""
     over = np.asarray(over, dtype=bool)
@@ -123,8 +129,8 @@ class PoseConsistency:
         win = np.ones(len(t), bool) if self.fit_seconds is None else t - t[0] <= self.fit_seconds
         self.base_transform_ = fit_base_transform(twin_T[win], robot_T[win], self.weight_m)
         dp, da = pose_residuals(self.base_transform_, twin_T[win], robot_T[win])
-        self.baseline_mm_ = float(np.nanmedian(dp) * 1e3)
-        self.baseline_deg_ = float(np.degrees(np.nanmedian(da)))
+        self.baseline_mm_ = _median(dp) * 1e3
+        self.baseline_deg_ = float(np.degrees(_median(da)))
         return self
 
     def stream(self, arm: str) -> _PoseStream:

@@ -21,6 +21,7 @@ from monitors.robot_checks import (
     PoseConsistency,
     TrackingError,
     fit_base_transform,
+    pose_check,
     pose_residuals,
 )
 from twin import cli_rosbag
@@ -360,6 +361,10 @@ def test_rules_need_consecutive_violations():
     moved[:3, 3] += [0.004, 0, 0]
     assert pose.stream("left").step(T[0], moved)[0].violated
     assert not pose.stream("left").step(T[0], T[0])[0].violated
+    none = np.full_like(T, np.nan)  # a bag whose poses pair with no joint sample
+    empty = PoseConsistency(fit_seconds=None).fit(np.linspace(0, 1, 10), T, none)
+    assert not empty.run("left", T, none).any()
+    assert pose_check(empty.base_transform_, T, none)["samples"] == 0
 
 
 def test_streaming_and_batch_rules_agree():
@@ -418,11 +423,16 @@ def test_no_joint_topic_exits_2(tmp_path, capsys):
 
 
 def test_unknown_type_on_the_joint_topic_exits_2(tmp_path, capsys):
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg("float64[] q", "acme_msgs/msg/Joints"))
     bag = Bag(tmp_path / "odd", "mcap")
-    msg = bag.T["std_msgs/msg/String"](data="hello")
-    bag.write("/PSM1/measured_js", "std_msgs/msg/String", T0, msg)
+    bag.store = store  # write with a type the importer does not know
+    msg = store.types["acme_msgs/msg/Joints"](q=np.zeros(6))
+    bag.write("/PSM1/measured_js", "acme_msgs/msg/Joints", T0, msg)
     code, err = _run(capsys, bag.close(), "--out", tmp_path / "o.mcap")
-    assert code == 2 and "topic /PSM1/measured_js has type std_msgs/msg/String" in err
+    assert code == 2 and "topic /PSM1/measured_js has type acme_msgs/msg/Joints" in err
 
 
 def test_truncated_bag_exits_2(tmp_path, capsys):

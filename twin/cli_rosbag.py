@@ -152,32 +152,40 @@ def _fit_seconds(text: str) -> float | None:
     return value
 
 
+def check_lines(arm: str, a: dict[str, Any]) -> list[str]:
+    """Text lines of one arm's robot checks (the summary's arm entry, or a log's
+    `twin.meta` `robot_checks` entry: what `twin info` prints)."""
+    lines = [f"  {arm} <- {a['source']} ({a['robot']}), jaw {a['jaw']}"]
+    pc = a.get("pose_check")
+    if pc and pc.get("samples"):
+        fired = a["pose_consistency"]["fired_samples"]
+        lines.append(
+            f"    pose_check: median {pc['median_mm']:.3f} mm, p99 {pc['p99_mm']:.3f} mm, "
+            f"max {pc['max_mm']:.3f} mm, median {pc['median_deg']:.3f} deg, "
+            f"max {pc['max_deg']:.3f} deg; pose_consistency fired {fired} samples"
+        )
+    elif pc is not None:
+        lines.append("    pose_check: no sample with both a joint state and a robot pose")
+    if te := a.get("tracking_error"):
+        worst = ", ".join(f"{j} {r['max']:.3g}" for j, r in te.items() if r["max"] is not None)
+        fired = [j for j, r in te.items() if r["fired_samples"]] or ["none"]
+        lines.append(
+            f"    tracking_error max: {worst or 'no setpoints'}; fired: {', '.join(fired)}"
+        )
+    return lines
+
+
 def print_summary(result: dict[str, Any], file: Any = None) -> None:
     """One screen: samples, rate, per arm the jaw, pose check and tracking."""
-    file = file or sys.stdout
-    print(
+    lines = [
         f"{result['bag']} ({result['format']}): {result['samples']} samples, "
         f"{result['duration_s']:.2f} s at {result['rate_hz']:.1f} Hz, "
-        f"{result['dropped_samples']} dropped",
-        file=file,
-    )
+        f"{result['dropped_samples']} dropped"
+    ]
     for arm, a in result["arms"].items():
-        print(f"  {arm} <- {a['source']} ({a['robot']}), jaw {a['jaw']}", file=file)
-        if pc := a.get("pose_check"):
-            pcr = a["pose_consistency"]
-            print(
-                f"    pose_check: median {pc['median_mm']:.3f} mm, p99 {pc['p99_mm']:.3f} mm, "
-                f"max {pc['max_mm']:.3f} mm, median {pc['median_deg']:.3f} deg, "
-                f"max {pc['max_deg']:.3f} deg; pose_consistency fired "
-                f"{pcr['fired_samples']} samples",
-                file=file,
-            )
-        if te := a.get("tracking_error"):
-            worst = ", ".join(f"{j} {r['max']:.3g}" for j, r in te.items() if r["max"] is not None)
-            fired = [j for j, r in te.items() if r["fired_samples"]] or ["none"]
-            print(f"    tracking_error max: {worst}; fired: {', '.join(fired)}", file=file)
-    for note in result["notes"]:
-        print(f"  note: {note}", file=file)
+        lines += check_lines(arm, a)
+    lines += [f"  note: {note}" for note in result["notes"]]
+    print("\n".join(lines), file=file or sys.stdout)
 
 
 def cmd_import_rosbag(args: argparse.Namespace) -> int:
