@@ -232,6 +232,8 @@ def test_dvrk_bag_imports_with_jitter_and_the_pose_check_finds_the_base(tmp_path
     assert all(r["fired_samples"] == 0 for r in result["arms"]["right"]["tracking_error"].values())
     log = read_log(out)
     np.testing.assert_allclose(log.trajectory.arms["right"].q, q, atol=1e-12)
+    states = [m["message"] for m in log.messages if m["name"] == "/PSM2/operating_state"]
+    assert states == ["ENABLED (homed True, busy False)"]
     if kind == "ros1":
         assert result["arms"]["right"]["jaw"] == "unknown"
         assert any("jaw rules and jaw features are skipped" in s for s in result["skipped"])
@@ -286,6 +288,37 @@ def test_two_arms_are_paired_onto_one_timeline(tmp_path):
     assert rec.arms["left"].source == "PSM2"
     assert len(rec.trajectory) + rec.dropped == len(q)
     np.testing.assert_allclose(rec.trajectory.arms["left"].q, q[: len(rec.trajectory)], atol=1e-12)
+
+
+def test_dvrk_1x_names_through_the_alias_table(tmp_path):
+    """dVRK 1.x: /dvrk/PSM1/state_joint_current with the jaw inside, TransformStamped poses."""
+    rng = np.random.default_rng(1)
+    n = 60
+    t = np.arange(n) * 0.01
+    q = known_q(PSM, t)
+    T = _base() @ batch_poses(PSM, q)
+    bag = Bag(tmp_path / "old", "ros1")
+    names = [*PSM.joint_names, "jaw"]
+    for i in range(n):
+        ns = T0 + int((t[i] + rng.uniform(-1e-3, 1e-3)) * NS)
+        bag.joint_state("/dvrk/PSM1/state_joint_current", ns, names, [*q[i], 0.25])
+        bag.joint_state("/dvrk/PSM1/state_joint_desired", ns, names, [*q[i], 0.25])
+        bag.pose("/dvrk/PSM1/position_cartesian_current", ns + 2_000_000, T[i], transform=True)
+    bag.write(
+        "/dvrk/PSM1/error",
+        "std_msgs/msg/String",
+        T0 + NS // 4,
+        bag.T["std_msgs/msg/String"](data="PSM1: tracking error"),
+    )
+    path = bag.close()
+    result = cli_rosbag.import_rosbag(path, tmp_path / "log.mcap", fit_seconds=None)
+    arm = result["arms"]["left"]  # PSM1 -> left
+    assert arm["topics"]["measured_js"] == "/dvrk/PSM1/state_joint_current"
+    assert arm["jaw"] == "measured" and arm["pose_check"]["max_mm"] < 1e-6
+    log = read_log(tmp_path / "log.mcap")
+    np.testing.assert_allclose(log.trajectory.arms["left"].jaw, 0.25)
+    texts = [(m["level"], m["message"]) for m in log.messages]
+    assert (4, "PSM1: tracking error") in texts
 
 
 # ---------------------------------------------------------------- Raven II
