@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monitors.envelope import Verdict
+from twin.rosbag_io import pair_nearest, take
 
 ORIENTATION_WEIGHT_M = 0.05  # orientation counts like positions spread over 5 cm
 POSE_JUMP_MM = 3.0
@@ -67,6 +68,40 @@ def pose_residuals(
         [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], 1
     )
     return dp, np.arctan2(0.5 * np.linalg.norm(vee, axis=1), cos)  # exact near 0, unlike arccos
+
+
+def best_pose_lag(
+    t: np.ndarray,
+    twin_T: np.ndarray,
+    pose_t: np.ndarray,
+    pose_T: np.ndarray,
+    fit_seconds: float | None = None,
+    lags: tuple[int, ...] = (-1, 0, 1),
+) -> tuple[float, np.ndarray]:
+    """The stamp offset between a pose topic and the joints, in whole periods, that makes the
+    robot's poses fit the twin best; returns (lag in s, the poses paired at that lag).
+
+    dVRK bags stamp joints and Cartesian poses in different cycles (about one period apart
+    on a real PSM2 bag): pairing by the nearest stamp then compares a pose with the joints of
+    the neighbouring cycle. Each lag is paired (nearest within one period), a base fitted on
+    the pairs of the fit window (the first `fit_seconds`, None: all), and the lag with the
+    smallest median position residual there wins (ties: no lag).
+    """
+    period = float(np.median(np.diff(t)))
+    win = np.ones(len(t), bool) if fit_seconds is None else t - t[0] <= fit_seconds
+    best = (np.inf, 0.0, None)
+    for k in lags:
+        paired = take(pose_T, pair_nearest(t + k * period, pose_t, period))
+        if not np.isfinite(paired[win]).all(axis=(1, 2)).any():
+            continue
+        base = fit_base_transform(twin_T[win], paired[win])
+        dp, _ = pose_residuals(base, twin_T[win], paired[win])
+        score = _median(dp)
+        if score < best[0] - 1e-12 or (score <= best[0] + 1e-12 and k == 0):
+            best = (score, k * period, paired)
+    if best[2] is None:
+        return 0.0, take(pose_T, pair_nearest(t, pose_t, period))
+    return best[1], best[2]
 
 
 def pose_check(base: np.ndarray, twin_T: np.ndarray, robot_T: np.ndarray) -> dict:

@@ -132,8 +132,9 @@ def dvrk_bag(
     names: tuple[str, ...] = PSM.joint_names,
     transform: bool = False,
     seed: int = 0,
+    cp_delay: float = 3e-3,
 ) -> tuple[Path, np.ndarray, np.ndarray]:
-    """A dVRK bag at ~100 Hz with +-1 ms jitter; measured_cp stamped 3 ms after measured_js.
+    """A dVRK bag at ~100 Hz with +-1 ms jitter; measured_cp stamped cp_delay after measured_js.
 
     Returns the bag, the nominal times and the true joints (before offset / divergence).
     """
@@ -145,7 +146,7 @@ def dvrk_bag(
     bag = Bag(path, kind)
     for ns_arm in arms:
         stamps = T0 + np.round((t + rng.uniform(-1e-3, 1e-3, n)) * NS).astype(np.int64)
-        cp_stamps = stamps + int(3e-3 * NS) + rng.integers(-500_000, 500_000, n)
+        cp_stamps = stamps + int(cp_delay * NS) + rng.integers(-500_000, 500_000, n)
         for i in range(n):
             meas = q[i].copy()
             if offset is not None and t[i] >= offset[2]:
@@ -279,6 +280,23 @@ def test_tracking_error_fires_on_the_diverging_joint_only(tmp_path):
     assert 2.0 <= te["outer_wrist_pitch"]["first_fired_t"] < 2.1
     assert te["outer_wrist_pitch"]["max"] == pytest.approx(0.2, abs=1e-9)
     assert te["outer_insertion"]["bound"] == 0.005 and te["outer_yaw"]["bound"] == 0.1
+
+
+def test_poses_stamped_one_cycle_late_are_paired_with_their_own_joints(tmp_path):
+    """As on a real PSM2 bag: measured_cp stamped about one period after measured_js."""
+    path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", cp_delay=10e-3, seconds=2.0)
+    rec = read_bag(path)
+    twin_T = batch_poses(PSM, rec.trajectory.arms["right"].q)
+    naive = pose_residuals(
+        fit_base_transform(twin_T, rec.arms["right"].measured_pose),
+        twin_T,
+        rec.arms["right"].measured_pose,
+    )[0]
+    assert np.nanmedian(naive) > 1e-4  # the nearest stamp is the previous cycle's pose
+    result = cli_rosbag.import_rosbag(path, tmp_path / "log.mcap", fit_seconds=None)
+    pc = result["arms"]["right"]["pose_check"]
+    assert pc["pair_lag_s"] == pytest.approx(0.01, abs=1e-3)
+    assert pc["max_mm"] < 1e-6
 
 
 def test_two_arms_are_paired_onto_one_timeline(tmp_path):

@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 import robots
-from monitors.robot_checks import PoseConsistency, TrackingError, pose_check, tracking_summary
+from monitors.robot_checks import (
+    PoseConsistency,
+    TrackingError,
+    best_pose_lag,
+    pose_check,
+    tracking_summary,
+)
 from robots.errors import InputError
 from twin.fk import batch_poses
 from twin.mcap_io import LogWriter
@@ -35,11 +41,13 @@ def check_robot(rec: BagRecording, fit_seconds: float | None = 2.0) -> dict[str,
         res: dict[str, Any] = {}
         if record.measured_pose is not None:
             twin_T = batch_poses(robot, q)
-            rule = PoseConsistency(fit_seconds=fit_seconds).fit(
-                traj.t, twin_T, record.measured_pose
-            )
-            res["pose_check"] = pose_check(rule.base_transform_, twin_T, record.measured_pose)
-            fired = rule.run(arm, twin_T, record.measured_pose)
+            lag, pose = 0.0, record.measured_pose
+            if record.measured_cp is not None:  # own stamps: find the cycle offset
+                lag, pose = best_pose_lag(traj.t, twin_T, *record.measured_cp, fit_seconds)
+            rule = PoseConsistency(fit_seconds=fit_seconds).fit(traj.t, twin_T, pose)
+            res["pose_check"] = pose_check(rule.base_transform_, twin_T, pose)
+            res["pose_check"]["pair_lag_s"] = lag
+            fired = rule.run(arm, twin_T, pose)
             res["pose_consistency"] = _fired(fired, traj.t, rule.jump_mm, "mm over baseline")
             res["pose_consistency"]["baseline_mm"] = rule.baseline_mm_
             res["pose_consistency"]["bound_deg"] = rule.jump_deg

@@ -70,6 +70,7 @@ class ArmRecord:
     topics: dict[str, str]
     setpoint_q: np.ndarray | None = None
     measured_pose: np.ndarray | None = None
+    measured_cp: tuple[np.ndarray, np.ndarray] | None = None  # dVRK: own stamps (s), poses
     setpoint_pose: np.ndarray | None = None
 
 
@@ -226,7 +227,8 @@ def _paired_joints(bag: Bag, topic: str, robot, ref: np.ndarray, gap: float) -> 
     return take(q[order], pair_nearest(ref, t[order], gap))
 
 
-def _paired_poses(bag: Bag, topic: str, ref: np.ndarray, gap: float) -> np.ndarray | None:
+def _pose_stream(bag: Bag, topic: str, t0: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps in s from t0, [M, 4, 4] poses) of a pose topic, strictly increasing."""
     msgs = bag.messages(topic, POSE_TYPES)
     if not msgs:
         return None
@@ -234,7 +236,7 @@ def _paired_poses(bag: Bag, topic: str, ref: np.ndarray, gap: float) -> np.ndarr
     T = np.stack([pose_matrix(m) for _, m in msgs])
     check_finite(T, f"{bag.path}: topic {topic}")
     order = increasing(t)
-    return take(T[order], pair_nearest(ref, t[order], gap))
+    return (t[order] - t0) * 1e-9, T[order]
 
 
 def _period(t: np.ndarray, where: str) -> float:
@@ -266,14 +268,17 @@ def _read_dvrk(bag: Bag, mapping: dict[str, str]) -> BagRecording:
         arms[arm] = ArmJoints("dvrk_psm", s.q[i], jaw, jaw_known=s.jaw is not None)
         topics = dict(s.topics)
         extra: dict[str, Any] = {}
-        for key, crtk, fn in (
-            ("setpoint_q", "setpoint_js", lambda tp: _paired_joints(bag, tp, robot, ref, gap)),
-            ("measured_pose", "measured_cp", lambda tp: _paired_poses(bag, tp, ref, gap)),
-            ("setpoint_pose", "setpoint_cp", lambda tp: _paired_poses(bag, tp, ref, gap)),
-        ):
+        tp = M.crtk_topic(s.ns, "setpoint_js", names)
+        if tp is not None and (sp := _paired_joints(bag, tp, robot, ref, gap)) is not None:
+            extra["setpoint_q"], topics["setpoint_js"] = sp, tp
+        t_s, gap_s = (ref - ref[0]) * 1e-9, gap * 1e-9
+        for key, crtk in (("measured_pose", "measured_cp"), ("setpoint_pose", "setpoint_cp")):
             tp = M.crtk_topic(s.ns, crtk, names)
-            if tp is not None and (val := fn(tp)) is not None:
-                extra[key], topics[crtk] = val, tp
+            if tp is not None and (stream := _pose_stream(bag, tp, int(ref[0]))) is not None:
+                extra[key] = take(stream[1], pair_nearest(t_s, stream[0], gap_s))
+                topics[crtk] = tp
+                if crtk == "measured_cp":
+                    extra["measured_cp"] = stream
         records[arm] = ArmRecord(s.ns, "dvrk_psm", topics, **extra)
     events = _dvrk_events(bag, {s.ns for s in streams.values()}, int(ref[0]))
     return _recording(bag, ref, arms, records, events, int((~keep).sum()), notes)
