@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import test_rosbag as T  # noqa: E402
 
-from twin import cli_rosbag  # noqa: E402
+from twin.cli import rosbag as cli_rosbag  # noqa: E402
 
 
 def main() -> None:

@@ -24,8 +24,9 @@ from monitors.robot_checks import (
     pose_check,
     pose_residuals,
 )
-from twin import cli_rosbag
 from twin import rosbag_msgs as M
+from twin.cli import main as twin_main
+from twin.cli import rosbag as cli_rosbag
 from twin.fk import batch_poses
 from twin.mcap_io import read_log
 from twin.rosbag import BagError, is_rosbag, read_bag
@@ -443,14 +444,14 @@ def test_streaming_and_batch_rules_agree():
 
 
 def _run(capsys, *argv) -> tuple[int, str]:
-    code = cli_rosbag.main(["import-rosbag", *map(str, argv)])
+    code = twin_main(["import-rosbag", *map(str, argv)])
     return code, capsys.readouterr().err
 
 
 def test_cli_writes_the_log_and_the_json(tmp_path, capsys):
     path, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=1.0)
     out, js = tmp_path / "out.mcap", tmp_path / "s.json"
-    code = cli_rosbag.main(["import-rosbag", str(path), "--out", str(out), "--json", str(js)])
+    code = twin_main(["import-rosbag", str(path), "--out", str(out), "--json", str(js)])
     assert code == 0 and out.is_file()
     summary = json.loads(js.read_text())
     assert set(summary["arms"]["right"]["pose_check"]) >= {

@@ -3,7 +3,7 @@ layer (robots, twin, scenarios, monitors, viz) and wires them into commands.
 
 One module per command group, each with `register(sub)`: robots (robots, fk), logs (info,
 import-jigsaws), scenarios (simulate, inject, campaign), learn (train, evaluate), play
-(replay, view), bench, demo. Every error a user can cause derives from
+(replay, view), rosbag (import-rosbag), bench, demo. Every error a user can cause derives from
 `robots.errors.InputError`; `main` turns it into one line on stderr and exit code 2.
 """
 
@@ -24,6 +24,7 @@ GROUPS = {
     "robots": ("robots", "fk"),
     "demo": ("demo",),
     "logs": ("import-jigsaws", "info"),
+    "rosbag": ("import-rosbag",),
     "scenarios": ("simulate", "inject", "campaign"),
     "learn": ("train", "evaluate"),
     "play": ("replay", "view"),

@@ -21,6 +21,7 @@ COMMANDS = {  # name -> one-line help (the top-level help lists them without imp
     "fk": "print the tool pose of a robot for joint values",
     "demo": "run the main job (what `make demo` runs)",
     "import-jigsaws": "import a JIGSAWS task folder as MCAP logs",
+    "import-rosbag": "import a ROS bag (ROS 1 .bag, ROS 2 .db3/.mcap) of dVRK PSMs or a Raven II",
     "info": "print topics, duration, rate, gestures, faults, alarms of a log",
     "simulate": "simulate task demonstrations as MCAP logs",
     "inject": "inject a fault scenario into a log (faults + error labels)",

@@ -9,7 +9,6 @@ fly. Exit code 2 on a bad bag or flag (BagError, an InputError).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,10 +23,11 @@ from monitors.robot_checks import (
     pose_check,
     tracking_summary,
 )
-from robots.errors import InputError
+from twin.cli.args import COMMANDS, HelpFormatter, add_json
 from twin.fk import batch_poses
+from twin.jsonio import write_json
 from twin.mcap_io import LogWriter
-from twin.rosbag import BagError, BagRecording, read_bag
+from twin.rosbag import BagRecording, read_bag
 
 
 def check_robot(rec: BagRecording, fit_seconds: float | None = 2.0) -> dict[str, Any]:
@@ -200,7 +200,7 @@ def cmd_import_rosbag(args: argparse.Namespace) -> int:
     """Import a ROS bag (dVRK CRTK topics or Raven II ravenstate) into a project log."""
     result = import_rosbag(args.bag, args.out, args.robot, args.arms, args.fit_seconds)
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
     print_summary(result)
     return 0
 
@@ -209,11 +209,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add `import-rosbag` to the CLI."""
     p = sub.add_parser(
         "import-rosbag",
-        help="import a ROS bag (ROS 1 .bag, ROS 2 .db3/.mcap) of dVRK PSMs or a Raven II",
+        help=COMMANDS["import-rosbag"],
+        description=COMMANDS["import-rosbag"],
+        formatter_class=HelpFormatter,
     )
     p.add_argument("bag", help="the bag: a .bag file, a ROS 2 bag folder, .db3 or .mcap")
     p.add_argument("--out", required=True, metavar="LOG.mcap", help="the project log to write")
-    p.add_argument("--robot", choices=("dvrk_psm", "raven2"), help="default: from the topics")
+    p.add_argument(
+        "--robot",
+        choices=("dvrk_psm", "raven2"),
+        help="which robot the bag holds (default: from the topics)",
+    )
     p.add_argument(
         "--arms",
         metavar="SRC=ARM,...",
@@ -227,17 +233,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="fit the base transform over the first S seconds (default 2; 'all': all of it)",
     )
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    add_json(p)
     p.set_defaults(func=cmd_import_rosbag)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the command on its own (until the CLI package wires it): exit 2 on bad input."""
-    parser = argparse.ArgumentParser(prog="twin")
-    register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except (InputError, BagError) as exc:
-        print(f"twin {args.command}: error: {exc}", file=sys.stderr)
-        return 2
