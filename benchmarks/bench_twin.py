@@ -34,7 +34,7 @@ def demo_trajectory(n: int, rate: float = 1000.0) -> Trajectory:
 
 
 def bench_step(traj: Trajectory) -> np.ndarray:
-    twin = Twin.for_trajectory(traj)
+    twin = Twin.for_trajectory(traj).stream()
     qs = {a: j.q for a, j in traj.arms.items()}
     jaws = {a: j.jaw for a, j in traj.arms.items()}
     lat = np.empty(len(traj))

@@ -141,10 +141,10 @@ def bench_twin(rec: Recording, n: int, warmup: int) -> tuple[np.ndarray, np.ndar
     twin = Twin(rec.robots)
     ss = samples_of(rec, n)
     args = [(s.t, s.q, s.jaw) for s in ss]
+    warm = twin.stream()
     for a in args[:warmup]:
-        twin.step(*a)
-    twin.reset()
-    return time_calls(twin.step, args)
+        warm.step(*a)
+    return time_calls(twin.stream().step, args)
 
 
 def bench_envelope(m: Monitor, rec: Recording, n: int, warmup: int):
@@ -153,10 +153,10 @@ def bench_envelope(m: Monitor, rec: Recording, n: int, warmup: int):
     K = {a: np.asarray(rec.kin.arms[a]) for a in rec.kin.arms}
     args = [(s.t, {a: K[a][i] for a in K}, s.q, s.jaw, s.gesture_truth or None) for i, s in
             enumerate(ss)]  # fmt: skip
+    warm = env.stream()
     for a in args[:warmup]:
-        env.step(*a)
-    env.reset()
-    return time_calls(env.step, args)
+        warm.step(*a)
+    return time_calls(env.stream().step, args)
 
 
 def bench_context_tick(m: Monitor, rec: Recording, n: int, warmup: int):
@@ -166,11 +166,10 @@ def bench_context_tick(m: Monitor, rec: Recording, n: int, warmup: int):
     K = {a: np.asarray(rec.kin.arms[a]) for a in rec.kin.arms}
     N = len(rec.t)
     args = [(s, {a: K[a][i % N] for a in K}) for i, s in enumerate(ss)]
-    m.reset()
+    warm = m.stream()
     for a in args[:warmup]:
-        m._context_tick(*a)
-    m.reset()
-    return time_calls(m._context_tick, args)
+        warm.context_tick(*a)
+    return time_calls(m.stream().context_tick, args)
 
 
 def bench_detector_tick(bundle: MonitorBundle, rec: Recording, n: int, warmup: int):
@@ -188,25 +187,24 @@ def bench_detector_tick(bundle: MonitorBundle, rec: Recording, n: int, warmup: i
         (Sample(s.t, s.q, s.jaw, gesture_truth=gesture), {a: K[a][i % N] for a in K})
         for i, s in enumerate(ss)
     ]
-    m.reset()
+    warm = m.stream()
     for a in args[:warmup]:
-        m._detector_tick(*a)
-    m.reset()
-    return time_calls(m._detector_tick, args)
+        warm.detector_tick(*a)
+    return time_calls(m.stream().detector_tick, args)
 
 
 def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -> dict[str, Any]:
     """`Monitor.step` over the recording (n samples, None = all) at its input rate."""
     ss = samples_of(rec, n)
-    m.reset()
+    warm = m.stream()
     for s in ss[:warmup]:
-        m.step(s)
-    m.reset()
+        warm.step(s)
+    ms = m.stream()
     ticks: list[bool] = []
     gestures: list[str] = []
 
     def step(s: Sample) -> None:
-        out = m.step(s)
+        out = ms.step(s)
         ticks.append(out.tick)
         gestures.append(out.gesture)
 
@@ -253,11 +251,11 @@ def replay_own(m: Monitor, log_in: Path, log_out: Path) -> int:
     from twin.mcap_io import LogWriter, iter_frames
 
     classes = [str(c) for c in m.classifier.classes_] if m.uses_context else []
-    m.reset()
+    ms = m.stream()
     n, last_g = 0, None
     with LogWriter(log_out, {"source": str(log_in)}, labels=["gesture"]) as w:
         for f in iter_frames(log_in):
-            out = m.step(Sample(f.t, f.q, f.jaw, gesture_truth=f.gesture))
+            out = ms.step(Sample(f.t, f.q, f.jaw, gesture_truth=f.gesture))
             w.joint_states(f.t, f.q, f.jaw, f.robots)
             if f.gesture != last_g:
                 w.gesture(f.t, f.gesture)
@@ -503,7 +501,7 @@ def run_bench(
 
             fusion = Fusion("hybrid", ours_b.thresholds.get("non-context", {}))
             worst = Monitor(ours.config, ours.envelope, ours.classifier, ours.prior,
-                            ours_b.non_context, fusion)  # fmt: skip
+                            ours_b.non_context, fusion, ours.backend)  # fmt: skip
             wm = bench_monitor_step(worst, rec, None, w)
             result["monitor_step_worst_us"] = wm["step_us"]
             result["monitor_step_worst_cpu_us"] = wm["step_cpu_us"]

@@ -12,9 +12,12 @@ labels, "" frames ignored; `predict_proba(X) -> [N, C]`; learned state in `class
   padded on the left only, so output t sees inputs <= t; receptive field 1 + (k-1)(2^L - 1)
   samples (2047 = 68 s at 30 Hz with the defaults).
 
-`model.stream()` gives a `.step(x_t) -> probs` object (recurrent state, or one ring buffer
-per TCN layer) that matches `predict_proba` to float precision; `export_onnx()` writes the
-same step as an ONNX graph with explicit state inputs/outputs, run by `OnnxStream`.
+`model.stream(backend)` gives per-stream state with `.step(x_t) -> probs` (recurrent state,
+or one ring buffer per TCN layer) that matches `predict_proba` to float precision; the fitted
+model never holds stream state. Backends: "torch" (eager), "onnx" (the step graph
+`export_onnx()` wrote, loaded by `attach_onnx`, run by `OnnxStream`) and "fast" (the TCN's
+step in numpy, else ONNX when attached, else torch). Networks and streams live in
+`monitors.context_nets`.
 `save(prefix)` writes `prefix.json` (configuration, classes) + `prefix.pt` (tensors only);
 `load_classifier(prefix)` reads them back with `torch.load(weights_only=True)`.
 """
@@ -35,287 +38,24 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from monitors.markov import gesture_key
+from monitors.context_nets import (
+    ContextError,
+    NumpyTCNStream,
+    OnnxStream,
+    TorchStream,
+    _LSTMNet,
+    _LSTMStep,
+    _TCNNet,
+    _TCNStep,
+)
+from twin.types import gesture_key
 
+__all__ = [
+    "BACKENDS", "ContextError", "GestureEnsemble", "LSTMGestureClassifier", "NumpyTCNStream",
+    "OnnxStream", "TCNGestureClassifier", "TorchStream", "load_classifier",
+]  # fmt: skip
 
-class ContextError(ValueError):
-    """Bad input to a gesture classifier (feature count, non-finite values, labels) or a bad
-    model file; the message names the trial / sample / file."""
-
-
-# ---------------------------------------------------------------------------- networks
-class _LSTMNet(nn.Module):
-    """Stacked LSTM -> BatchNorm -> dense ReLU -> logits."""
-
-    def __init__(
-        self, n_in: int, hidden: Sequence[int], dense: int, n_out: int, dropout: float
-    ) -> None:
-        super().__init__()
-        sizes = [n_in, *hidden]
-        self.lstms = nn.ModuleList(
-            nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(hidden))
-        )
-        self.drop = nn.Dropout(dropout)
-        self.bn = nn.BatchNorm1d(hidden[-1])
-        self.dense = nn.Linear(hidden[-1], dense)
-        self.out = nn.Linear(dense, n_out)
-
-    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
-        new = []
-        for i, lstm in enumerate(self.lstms):
-            x, s = lstm(x, None if state is None else state[i])
-            x = self.drop(x)
-            new.append(s)
-        return x, new
-
-    def head(self, h: torch.Tensor) -> torch.Tensor:
-        """Logits [M, C] from encodings [M, H]."""
-        return self.out(self.drop(F.relu(self.dense(self.bn(h)))))
-
-
-class _TCNStage(nn.Module):
-    """Input 1x1 conv, L residual layers (causal dilated conv, ReLU, 1x1, dropout), output."""
-
-    def __init__(
-        self, n_in: int, channels: int, layers: int, kernel: int, n_out: int, dropout: float
-    ) -> None:
-        super().__init__()
-        self.kernel = kernel
-        self.dilations = [2**i for i in range(layers)]
-        self.inp = nn.Conv1d(n_in, channels, 1)
-        self.dil = nn.ModuleList(
-            nn.Conv1d(channels, channels, kernel, dilation=d) for d in self.dilations
-        )
-        self.pw = nn.ModuleList(nn.Conv1d(channels, channels, 1) for _ in self.dilations)
-        self.drop = nn.Dropout(dropout)
-        self.out = nn.Linear(channels, n_out)
-
-    def encode(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, T, n_in] -> [B, T, C]."""
-        z = self.inp(x.transpose(1, 2))
-        for d, conv, pw in zip(self.dilations, self.dil, self.pw, strict=True):
-            y = F.relu(conv(F.pad(z, ((self.kernel - 1) * d, 0))))  # left pad only: causal
-            z = z + self.drop(pw(y))
-        return z.transpose(1, 2)
-
-    def step(self, x: torch.Tensor, state: list[torch.Tensor]):
-        """One tick: x [1, n_in] -> (logits [1, n_out], new layer buffers)."""
-        z = self.inp(x[:, :, None])  # [1, C, 1]
-        new: list[torch.Tensor] = []
-        for buf, d, conv, pw in zip(state, self.dilations, self.dil, self.pw, strict=True):
-            taps = torch.cat([buf[:, :, ::d], z], dim=2)  # inputs at t-(k-1)d, ..., t-d, t
-            y = F.relu(F.conv1d(taps, conv.weight, conv.bias))
-            new.append(torch.cat([buf[:, :, 1:], z], dim=2))
-            z = z + pw(y)
-        return self.out(z[:, :, 0]), new
-
-
-class _TCNNet(nn.Module):
-    """MS-TCN style stages: stage 1 reads the features, each later stage refines the
-    previous stage's probabilities. `aux_logits` keeps the earlier stages' outputs of the
-    last `encode` for the training loss."""
-
-    def __init__(
-        self,
-        n_in: int,
-        channels: int,
-        layers: int,
-        kernel: int,
-        n_out: int,
-        dropout: float,
-        stages: int = 1,
-    ) -> None:
-        super().__init__()
-        self.stages = nn.ModuleList(
-            _TCNStage(n_in if k == 0 else n_out, channels, layers, kernel, n_out, dropout)
-            for k in range(stages)
-        )
-        self.aux_logits: list[torch.Tensor] = []
-
-    def encode(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
-        h = self.stages[0].encode(x)
-        self.aux_logits = []
-        for st, prev in zip(self.stages[1:], self.stages[:-1], strict=True):
-            logits = prev.out(h)
-            self.aux_logits.append(logits)
-            h = st.encode(torch.softmax(logits, dim=-1))
-        return h, []
-
-    def head(self, h: torch.Tensor) -> torch.Tensor:
-        return self.stages[-1].out(h)
-
-
-# ---------------------------------------------------------------------------- one step
-class _LSTMStep(nn.Module):
-    """One tick: (x [1, F], h0, c0, h1, c1, ...) -> (probs [1, C], new states...)."""
-
-    def __init__(self, net: _LSTMNet, mean: np.ndarray, scale: np.ndarray) -> None:
-        super().__init__()
-        self.net = net
-        self.register_buffer("mean", torch.as_tensor(mean))
-        self.register_buffer("scale", torch.as_tensor(scale))
-
-    def initial_state(self) -> list[torch.Tensor]:
-        return [torch.zeros(1, 1, lstm.hidden_size) for lstm in self.net.lstms for _ in range(2)]
-
-    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        h = ((x - self.mean) / self.scale)[:, None, :]
-        new: list[torch.Tensor] = []
-        for i, lstm in enumerate(self.net.lstms):
-            h, (hn, cn) = lstm(h, (state[2 * i], state[2 * i + 1]))
-            new += [hn, cn]
-        return (torch.softmax(self.net.head(h[:, 0]), dim=-1), *new)
-
-
-class _TCNStep(nn.Module):
-    """One tick with one buffer per layer (stage by stage) holding that layer's last
-    (k-1)*d inputs [1, C, (k-1)d]."""
-
-    def __init__(self, net: _TCNNet, mean: np.ndarray, scale: np.ndarray) -> None:
-        super().__init__()
-        self.net = net
-        self.register_buffer("mean", torch.as_tensor(mean))
-        self.register_buffer("scale", torch.as_tensor(scale))
-
-    def initial_state(self) -> list[torch.Tensor]:
-        return [
-            torch.zeros(1, st.inp.out_channels, (st.kernel - 1) * d)
-            for st in self.net.stages
-            for d in st.dilations
-        ]
-
-    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        inp = (x - self.mean) / self.scale
-        new: list[torch.Tensor] = []
-        k = 0
-        for st in self.net.stages:
-            n = len(st.dilations)
-            logits, bufs = st.step(inp, list(state[k : k + n]))
-            new += bufs
-            k += n
-            inp = torch.softmax(logits, dim=-1)  # the next stage refines these
-        return (inp, *new)
-
-
-class TorchStream:
-    """Streaming inference in eager torch: `step(x_t [F]) -> probs [C]`; `reset()`."""
-
-    def __init__(self, step: nn.Module, n_features: int) -> None:
-        self._step = step.eval()
-        self.n_features = n_features
-        self.reset()
-
-    def reset(self) -> None:
-        self._state = self._step.initial_state()
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        x = _check_sample(x, self.n_features)
-        with torch.inference_mode():
-            out = self._step(torch.from_numpy(x)[None], *self._state)
-        self._state = list(out[1:])
-        return out[0][0].numpy().astype(np.float64)
-
-
-class OnnxStream:
-    """Streaming inference of an exported step graph with onnxruntime (1 thread default)."""
-
-    def __init__(self, path: str | Path, n_threads: int = 1) -> None:
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = n_threads
-        opts.inter_op_num_threads = 1
-        self._sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        ins = self._sess.get_inputs()
-        self._names = [i.name for i in ins]
-        self._shapes = [tuple(i.shape) for i in ins[1:]]
-        self.n_features = int(ins[0].shape[1])
-        self.reset()
-
-    def reset(self) -> None:
-        self._state = [np.zeros(s, dtype=np.float32) for s in self._shapes]
-
-    def fork(self) -> OnnxStream:
-        """A new stream (fresh state) sharing this one's session (sessions are costly)."""
-        other = copy.copy(self)
-        other.reset()
-        return other
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        x = _check_sample(x, self.n_features)[None]
-        out = self._sess.run(None, dict(zip(self._names, [x, *self._state], strict=True)))
-        self._state = out[1:]
-        return out[0][0].astype(np.float64)
-
-
-class NumpyTCNStream:
-    """The TCN's streaming step in numpy float32 (`TCNGestureClassifier.use_numpy`): per layer
-    one ring buffer of its last (k-1)d inputs and one matmul over the k taps x C inputs. The
-    same numbers as the torch step to float32 rounding; on one core about twice as fast as
-    onnxruntime on the exported step graph, whose ~85 small nodes each cost a dispatch
-    (docs/performance.md)."""
-
-    def __init__(self, model: TCNGestureClassifier) -> None:
-        self.n_features = int(model.n_features_in_)
-        self._mean = np.asarray(model.mean_, dtype=np.float32)
-        self._scale = np.asarray(model.scale_, dtype=np.float32)
-        self._stages = [self._weights(st) for st in model.model_.stages]
-        self.reset()
-
-    @staticmethod
-    def _weights(st: _TCNStage) -> tuple:
-        def arr(t: torch.Tensor) -> np.ndarray:
-            return t.detach().numpy().astype(np.float32)
-
-        layers = []
-        for d, conv, pw in zip(st.dilations, st.dil, st.pw, strict=True):
-            w = arr(conv.weight)  # [C_out, C_in, k] -> [(tap, C_in), C_out]
-            w2 = w.transpose(2, 1, 0).reshape(-1, w.shape[0]).copy()
-            layers.append((d, w2, arr(conv.bias), arr(pw.weight)[:, :, 0].T.copy(), arr(pw.bias)))
-        w_in, w_out = arr(st.inp.weight)[:, :, 0].T.copy(), arr(st.out.weight).T.copy()
-        return st.kernel, w_in, arr(st.inp.bias), layers, w_out, arr(st.out.bias)
-
-    def reset(self) -> None:
-        self._rings = [
-            [np.zeros(((k - 1) * d, w_in.shape[1]), np.float32) for d, *_ in layers]
-            for k, w_in, _, layers, _, _ in self._stages
-        ]
-        self._pos = [[0] * len(r) for r in self._rings]  # per ring: index of the oldest input
-
-    def fork(self) -> NumpyTCNStream:
-        """A new stream (fresh state) sharing the weights."""
-        other = copy.copy(self)
-        other.reset()
-        return other
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        h = (_check_sample(x, self.n_features) - self._mean) / self._scale
-        for (k, w_in, b_in, layers, w_out, b_out), rings, pos in zip(
-            self._stages, self._rings, self._pos, strict=True
-        ):
-            z = h @ w_in + b_in
-            for i, (d, w, b, wp, bp) in enumerate(layers):
-                ring, p = rings[i], pos[i]
-                n = len(ring)
-                taps = z
-                if n:  # inputs at t-(k-1)d, ..., t-d from the ring, then t
-                    taps = np.concatenate([*(ring[(p + m * d) % n] for m in range(k - 1)), z])
-                    ring[p] = z
-                    pos[i] = (p + 1) % n
-                z = z + (np.maximum(taps @ w + b, 0.0) @ wp + bp)
-            logits = z @ w_out + b_out
-            e = np.exp(logits - logits.max())
-            h = e / e.sum()  # the next stage refines these probabilities
-        return h.astype(np.float64)
-
-
-def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float32).reshape(-1)
-    if x.shape[0] != n_features:
-        raise ContextError(f"sample has {x.shape[0]} features, model expects {n_features}")
-    if not np.isfinite(x).all():
-        raise ContextError(f"non-finite feature(s) at index {np.flatnonzero(~np.isfinite(x))}")
-    return x
+BACKENDS = ("torch", "onnx", "fast")  # inference backends a stream can run on
 
 
 # ---------------------------------------------------------------------------- estimator
@@ -582,17 +322,29 @@ class _CausalGestureClassifier:
         """Most probable gesture per frame [N] (str)."""
         return self.classes_[self.predict_proba(X).argmax(axis=1)]
 
-    def stream(self) -> TorchStream | OnnxStream:
-        """Streaming form of `predict_proba` (same numbers, one sample per `step`); an
-        onnxruntime stream after `use_onnx`."""
+    def stream(self, backend: str = "torch") -> TorchStream | OnnxStream | NumpyTCNStream:
+        """Streaming form of `predict_proba` (same numbers, one sample per `step`) on an
+        inference backend: "torch", "onnx" (needs `attach_onnx`) or "fast"."""
         self._fitted()
-        proto = getattr(self, "_stream_proto", None)  # set by use_onnx / use_numpy
-        if proto is not None:
-            return proto.fork()
+        if backend not in BACKENDS:
+            raise ContextError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+        onnx = getattr(self, "onnx_", None)
+        if backend == "fast":
+            fast = self._fast_stream()
+            if fast is not None:
+                return fast
+            backend = "onnx" if onnx is not None else "torch"
+        if backend == "onnx":
+            if onnx is None:
+                raise ContextError("backend 'onnx': no step graph attached (attach_onnx)")
+            return onnx.fork()
         return TorchStream(self._step_module(), self.n_features_in_)
 
-    def use_onnx(self, path: str | Path, n_threads: int = 1) -> None:
-        """Make `stream()` run the step graph `export_onnx` wrote under onnxruntime."""
+    def _fast_stream(self) -> NumpyTCNStream | None:
+        return None
+
+    def attach_onnx(self, path: str | Path, n_threads: int = 1) -> None:
+        """Load the step graph `export_onnx` wrote (onnxruntime) for `stream("onnx")`."""
         self._fitted()
         path = Path(path)
         if not path.is_file():
@@ -602,7 +354,7 @@ class _CausalGestureClassifier:
             raise ContextError(
                 f"{path}: graph takes {onnx.n_features} features, model {self.n_features_in_}"
             )
-        self._stream_proto = onnx
+        self.onnx_ = onnx
 
     def export_onnx(self, path: str | Path) -> Path:
         """Write the streaming step as ONNX (inputs x, state...; outputs probs, state...)."""
@@ -699,10 +451,9 @@ class TCNGestureClassifier(_CausalGestureClassifier):
     def _step_module(self) -> nn.Module:
         return _TCNStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
 
-    def use_numpy(self) -> None:
-        """Make `stream()` run the step in numpy (`NumpyTCNStream`, the fastest on one core)."""
-        self._fitted()
-        self._stream_proto = NumpyTCNStream(self)
+    def _fast_stream(self) -> NumpyTCNStream:
+        """The step in numpy (`NumpyTCNStream`, the fastest on one core)."""
+        return NumpyTCNStream(self)
 
 
 class _EnsembleStream:
@@ -753,8 +504,11 @@ class GestureEnsemble:
     def predict(self, X: np.ndarray) -> np.ndarray:
         return self.classes_[self.predict_proba(X).argmax(axis=1)]
 
-    def stream(self) -> _EnsembleStream:
-        return _EnsembleStream([m.stream() for m in self.members])
+    def stream(self, backend: str = "torch") -> _EnsembleStream:
+        """The members' streams ("onnx": members have no graphs, they run as "fast")."""
+        return _EnsembleStream(
+            [m.stream("fast" if backend == "onnx" else backend) for m in self.members]
+        )
 
     def save(self, prefix: str | Path) -> tuple[Path, Path]:
         """`prefix.json` lists the members, each saved as `prefix.m<i>.json/.pt`."""

@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import InputError
 from twin.kinematics import Twin
-from twin.types import Kinematics, Trajectory
+from twin.types import Kinematics, Trajectory, gesture_array
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A data folder the monitor cannot train or evaluate on."""
 
 
@@ -40,6 +41,7 @@ class Recording:
     faulty: bool = False  # a fault was injected (some sample has an active fault)
     meta: dict[str, Any] = field(default_factory=dict)
     path: str = ""  # the log it was read from, if any
+    kin_is_twin: bool = True  # `kin` is the twin's output for `traj` (or there is no traj)
 
     @property
     def t(self) -> np.ndarray:
@@ -55,7 +57,7 @@ class Recording:
 
 
 def _labels(n: int, gesture, erroneous, onset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    g = np.full(n, "", dtype="<U8") if gesture is None else np.asarray(gesture).astype("<U8")
+    g = gesture_array(gesture, n)
     e = np.zeros(n, dtype=bool) if erroneous is None else np.asarray(erroneous, dtype=bool)
     o = np.full(n, np.nan) if onset is None else np.asarray(onset, dtype=float)
     return g, e, o
@@ -69,8 +71,10 @@ def _source(meta: dict) -> str:
 
 
 def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = None) -> Recording:
-    """A Recording of a joint-level trajectory (the twin computes its kinematics)."""
-    kin = kin if kin is not None else Twin.for_trajectory(traj).run(traj)
+    """A Recording of a joint-level trajectory (the twin computes its kinematics unless `kin`
+    is given; then the monitor's offline path recomputes them from the joints)."""
+    given = kin is not None
+    kin = kin if given else Twin.for_trajectory(traj).run(traj)
     g, e, o = _labels(len(traj), traj.gesture, traj.erroneous, traj.error_onset)
     meta = dict(traj.meta)
     faulty = traj.fault is not None and bool(np.any(np.asarray(traj.fault) != ""))
@@ -86,6 +90,7 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
         source=_source(meta),
         faulty=faulty,
         meta=meta,
+        kin_is_twin=not given,
     )
 
 
@@ -121,7 +126,7 @@ def from_jigsaws_trial(trial) -> Recording:
         name=trial.name,
         kin=trial.kinematics,
         traj=None,
-        gesture=np.asarray(trial.gesture).astype("<U8"),
+        gesture=gesture_array(trial.gesture),
         erroneous=np.asarray(trial.erroneous, dtype=bool),
         error_onset=np.asarray(trial.error_onset, dtype=float),
         subject=trial.user,

@@ -14,15 +14,16 @@ A gesture with no erroneous example in training gets no detector and always repo
 only erroneous examples gets the constant 1.) `context=False` gives the method's non-context
 baseline: one classifier of the same kind over all gestures.
 
-Feature groups (`select_features`): C tool position, R rotation matrix, G grasper angle,
-V linear + angular velocity (all from `twin.types.Kinematics`), J joint positions (from the
-Trajectory's joint stream; JIGSAWS has none).
+Feature groups (`select_features`, in `monitors.detector_features`): C tool position,
+R rotation matrix, G grasper angle, V linear + angular velocity, J joint positions.
 
 scikit-learn contract: configuration in the constructor, `fit`, `predict_proba`, learned
-state in attributes ending in `_`. Streaming `step(x_t, gesture)` keeps a ring buffer of the
-last w samples and agrees with the batch path (tested). Weights save as a flat state dict
+state in attributes ending in `_`. The fitted library holds no stream state: `stream(backend)`
+gives a `DetectorStream` whose `step(x_t, gesture)` keeps the ring buffer of the last w
+samples and agrees with the batch path (tested). Weights save as a flat state dict
 (`torch.save`, loaded with `torch.load(weights_only=True)`) next to a JSON config; optional
-ONNX export runs under onnxruntime with one thread.
+ONNX graphs (`export_onnx`, loaded by `attach_onnx`) run under onnxruntime with one thread
+when a stream or `predict_proba` asks for backend "onnx".
 """
 
 from __future__ import annotations
@@ -38,149 +39,25 @@ import numpy as np
 import torch
 from torch import nn
 
-from twin.types import GRIP, OMEGA, POS, ROT, VEL, Kinematics, Trajectory
+from monitors.detector_features import (
+    CNN,
+    GROUPS,
+    DetectorError,
+    _Proba,
+    causal_windows,
+    feature_names,
+    select_features,
+    select_sample,
+)
+from twin.types import gesture_key
 
-GROUPS = "CRGVJ"
-_KIN_COLUMNS = {
-    "C": list(range(POS.start, POS.stop)),
-    "R": list(range(ROT.start, ROT.stop)),
-    "G": [GRIP],
-    "V": list(range(VEL.start, VEL.stop)) + list(range(OMEGA.start, OMEGA.stop)),
-}
-_KIN_NAMES = {
-    "C": ["x", "y", "z"],
-    "R": [f"R{i}{j}" for i in range(1, 4) for j in range(1, 4)],
-    "G": ["grasper"],
-    "V": ["vx", "vy", "vz", "wx", "wy", "wz"],
-}
+__all__ = [
+    "ALL", "GROUPS", "CNN", "DetectorError", "DetectorStream", "ErrorDetectors",
+    "causal_windows", "feature_names", "select_features", "select_sample",
+]  # fmt: skip
+
 ALL = "*"  # key of the non-context classifier
 FORMAT = "twin.detectors/1"
-
-
-class DetectorError(ValueError):
-    """Input or a model file the detectors cannot use; the message says which and where."""
-
-
-# ---- feature groups ------------------------------------------------------------------------
-
-
-def _check_groups(groups: str) -> str:
-    bad = sorted(set(groups) - set(GROUPS))
-    if bad or not groups:
-        raise DetectorError(f"feature groups {groups!r}: use letters of {GROUPS!r} (bad: {bad})")
-    return "".join(g for g in GROUPS if g in groups)  # canonical order
-
-
-def feature_names(groups: str, arms: Sequence[str], n_joints: int = 0) -> list[str]:
-    """Column names of `select_features(..., groups, arms)`, e.g. 'left.x', 'right.q3'."""
-    groups = _check_groups(groups)
-    names = []
-    for arm in arms:
-        for g in groups:
-            cols = [f"q{j + 1}" for j in range(n_joints)] if g == "J" else _KIN_NAMES[g]
-            names += [f"{arm}.{c}" for c in cols]
-    return names
-
-
-def select_features(
-    kin: Kinematics,
-    groups: str = "CRGV",
-    arms: Sequence[str] | None = None,
-    traj: Trajectory | None = None,
-) -> np.ndarray:
-    """[N, F] float32 features of the chosen groups, arm by arm (names: `feature_names`).
-
-    Group J takes the joint positions from `traj` (required then: JIGSAWS logs have none).
-    """
-    groups = _check_groups(groups)
-    arms = list(arms or sorted(kin.arms))
-    cols = []
-    for arm in arms:
-        if arm not in kin.arms:
-            raise DetectorError(f"kinematics lack arm {arm!r} (have {sorted(kin.arms)})")
-        for g in groups:
-            if g == "J":
-                if traj is None or arm not in traj.arms:
-                    raise DetectorError(
-                        f"feature group J needs the joint stream of arm {arm!r} "
-                        "(JIGSAWS logs have no joints: drop J)"
-                    )
-                cols.append(np.asarray(traj.arms[arm].q, dtype=float))
-            else:
-                cols.append(np.asarray(kin.arms[arm])[:, _KIN_COLUMNS[g]])
-    return np.concatenate(cols, axis=1).astype(np.float32)
-
-
-def select_sample(
-    kin_by_arm: Mapping[str, np.ndarray],
-    groups: str,
-    arms: Sequence[str],
-    q_by_arm: Mapping[str, np.ndarray] | None = None,
-) -> np.ndarray:
-    """Streaming twin of `select_features`: one sample's [F] features."""
-    groups = _check_groups(groups)
-    parts = []
-    for arm in arms:
-        for g in groups:
-            if g == "J":
-                if q_by_arm is None or arm not in q_by_arm:
-                    raise DetectorError(f"feature group J needs joints of arm {arm!r}")
-                parts.append(np.asarray(q_by_arm[arm], dtype=float))
-            else:
-                parts.append(np.asarray(kin_by_arm[arm])[_KIN_COLUMNS[g]])
-    return np.concatenate(parts).astype(np.float32)
-
-
-def causal_windows(x: np.ndarray, window: int) -> np.ndarray:
-    """[N, w, F] windows ending at each sample (stride 1); the first sample pads the start."""
-    x = np.asarray(x)
-    pad = np.concatenate([np.repeat(x[:1], window - 1, axis=0), x], axis=0)
-    return np.lib.stride_tricks.sliding_window_view(pad, window, axis=0).transpose(0, 2, 1)
-
-
-# ---- the network ---------------------------------------------------------------------------
-
-
-class CNN(nn.Module):
-    """The method's 1D-CNN: two convolutions over time, two dense layers, one logit."""
-
-    def __init__(
-        self,
-        n_features: int,
-        window: int,
-        conv: Sequence[int] = (512, 128),
-        dense: Sequence[int] = (32, 16),
-        kernel_size: int = 3,
-        dropout: float = 0.2,
-    ) -> None:
-        super().__init__()
-        layers: list[nn.Module] = []
-        c_in, length = n_features, window
-        for c in conv:
-            k = min(kernel_size, length)  # a short window keeps a usable output length
-            layers += [nn.Conv1d(c_in, c, k), nn.ReLU()]
-            c_in, length = c, length - k + 1
-        self.features = nn.Sequential(*layers, nn.Dropout(dropout), nn.Flatten())
-        d_in, head = c_in * length, []
-        for d in dense:
-            head += [nn.Linear(d_in, d), nn.ReLU()]
-            d_in = d
-        self.head = nn.Sequential(*head, nn.Linear(d_in, 1))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x [B, w, F] -> logits [B]."""
-        return self.head(self.features(x.transpose(1, 2))).squeeze(-1)
-
-
-class _Proba(nn.Module):
-    """Wrapper exported to ONNX: windows -> p_unsafe."""
-
-    def __init__(self, net: CNN) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.net(x))
 
 
 # ---- the detector library ------------------------------------------------------------------
@@ -222,7 +99,7 @@ class ErrorDetectors:
         self.min_errors = min_errors
         self.seed = seed
         self.progress = progress
-        self._session: dict[str, Any] | None = None  # ONNX sessions when loaded that way
+        self.onnx_: dict[str, Any] | None = None  # ONNX sessions (attach_onnx), per gesture
 
     _PARAMS = (
         "window", "conv", "dense", "kernel_size", "dropout", "context", "epochs", "batch_size",
@@ -338,7 +215,7 @@ class ErrorDetectors:
         G = np.concatenate(gs)
         T = np.concatenate([np.full(len(x), val_trial[i]) for i, x in enumerate(Xw)])
         W = self._standardise(W)
-        names = sorted({str(g) for g in G}, key=_gesture_key)
+        names = sorted({str(g) for g in G}, key=gesture_key)
         self.gestures_ = names
         self.models_: dict[str, CNN] = {}
         self.constant_: dict[str, float] = {}
@@ -352,7 +229,7 @@ class ErrorDetectors:
         for g in it:
             m = G == g
             self._fit_one(g, W[m], Y[m], T[m], rng)
-        self.reset()
+        self.onnx_ = None  # graphs of earlier weights never score these
         return self
 
     def _val_trials(self, n_trials: int, rng: np.random.Generator) -> np.ndarray:
@@ -459,30 +336,43 @@ class ErrorDetectors:
         self,
         X: np.ndarray | Sequence[np.ndarray],
         gestures: np.ndarray | Sequence[np.ndarray] | None = None,
+        backend: str = "torch",
     ) -> np.ndarray | list[np.ndarray]:
         """p_unsafe per window / sample: [M] for windows or one trial, a list for trials.
 
-        Gestures without a detector (no errors in training, or unseen) score 0.
+        Gestures without a detector (no errors in training, or unseen) score 0. `backend`:
+        "torch", or "onnx" (the graphs `attach_onnx` loaded).
         """
         self._fitted()
+        onnx = self._sessions(backend)
         Xw, _, gs, windowed = self._as_trials(X, None, gestures)
-        out = [self._score(self._standardise(x), g) for x, g in zip(Xw, gs, strict=True)]
+        out = [self._score(self._standardise(x), g, onnx) for x, g in zip(Xw, gs, strict=True)]
         single = isinstance(X, np.ndarray)
         return out[0] if single else out
 
-    def _score(self, W: np.ndarray, G: np.ndarray) -> np.ndarray:
+    def _sessions(self, backend: str) -> dict[str, Any] | None:
+        """The ONNX sessions for backend "onnx", None for "torch"; DetectorError otherwise."""
+        if backend == "torch":
+            return None
+        if backend != "onnx":
+            raise DetectorError(f"backend must be 'torch' or 'onnx', not {backend!r}")
+        if self.onnx_ is None:
+            raise DetectorError("backend 'onnx': no ONNX graphs attached (attach_onnx)")
+        return self.onnx_
+
+    def _score(self, W: np.ndarray, G: np.ndarray, onnx=None) -> np.ndarray:
         p = np.zeros(len(W))
         for g in np.unique(G):
             m = G == g
             if g in self.constant_:
                 p[m] = self.constant_[g]
             elif g in self.models_:
-                p[m] = self._forward(g, W[m])
+                p[m] = self._forward(g, W[m], onnx)
         return p
 
-    def _forward(self, g: str, W: np.ndarray) -> np.ndarray:
-        if self._session is not None:
-            return self._session[g].run(None, {"window": np.ascontiguousarray(W)})[0].astype(float)
+    def _forward(self, g: str, W: np.ndarray, onnx=None) -> np.ndarray:
+        if onnx is not None:
+            return onnx[g].run(None, {"window": np.ascontiguousarray(W)})[0].astype(float)
         net = self.models_[g]
         out = []
         with torch.inference_mode():
@@ -492,37 +382,10 @@ class ErrorDetectors:
 
     # ---- streaming -------------------------------------------------------------------------
 
-    def reset(self) -> None:
-        """Forget the stream's past (the next sample fills the whole window)."""
-        self._ring = None
-        self._pos = 0
-
-    def step(self, x_t: np.ndarray, gesture: str | None = None) -> float:
-        """One model-rate sample's features [F] and the current gesture -> p_unsafe."""
+    def stream(self, backend: str = "torch") -> DetectorStream:
+        """Fresh per-stream state (the window ring); `backend` "torch" or "onnx"."""
         self._fitted()
-        x = np.asarray(x_t, dtype=np.float32)
-        if x.shape != (self.n_features_in_,):
-            raise DetectorError(f"step: {x.shape} features, expected ({self.n_features_in_},)")
-        if not np.isfinite(x).all():
-            raise DetectorError("step: non-finite feature value")
-        xs = ((x - self.mean_) / self.scale_).astype(np.float32)
-        w = self.window
-        if getattr(self, "_ring", None) is None:
-            self._ring = np.repeat(xs[None], 2 * w, axis=0)  # doubled: the window is one slice
-            self._pos = 0
-        # Write each sample twice so that ring[pos+1 : pos+1+w] is always the ordered window.
-        p = self._pos = (self._pos + 1) % w
-        self._ring[p + w - 1] = xs
-        if p >= 1:
-            self._ring[p - 1] = xs
-        else:
-            self._ring[2 * w - 1] = xs
-        g = ALL if not self.context else str(gesture or "")
-        if g in self.constant_:
-            return self.constant_[g]
-        if g not in self.models_:
-            return 0.0
-        return float(self._forward(g, self._ring[None, p : p + w])[0])
+        return DetectorStream(self, self._sessions(backend))
 
     # ---- persistence -----------------------------------------------------------------------
 
@@ -535,7 +398,7 @@ class ErrorDetectors:
             "n_features_in_": self.n_features_in_,
             "feature_names_": self.feature_names_,
             "gestures_": list(self.gestures_),
-            "detectors": sorted(self.models_, key=_gesture_key),
+            "detectors": sorted(self.models_, key=gesture_key),
             "constant_": dict(self.constant_),
             "class_weights_": dict(self.class_weights_),
             "mean_": self.mean_.tolist(),
@@ -578,7 +441,6 @@ class ErrorDetectors:
                 first = str(e).splitlines()[0]
                 raise DetectorError(f"weights of detector {g!r} do not fit: {first}") from None
             det.models_[g] = net.eval()
-        det.reset()
         return det
 
     def save(self, folder: str | Path, name: str = "detectors") -> tuple[Path, Path]:
@@ -594,7 +456,8 @@ class ErrorDetectors:
     def load(cls, folder: str | Path, name: str = "detectors", backend: str = "torch"):
         """Read what `save` wrote (`torch.load(weights_only=True)`; nothing is unpickled).
 
-        backend="onnx" runs the models exported by `export_onnx` under onnxruntime.
+        backend="onnx" also attaches the graphs `export_onnx` wrote (`attach_onnx`), so
+        that streams and `predict_proba` can run them under onnxruntime.
         """
         folder = Path(folder)
         js, pt = folder / f"{name}.json", folder / f"{name}.pt"
@@ -611,7 +474,7 @@ class ErrorDetectors:
             raise DetectorError(f"{pt}: cannot load weights ({type(e).__name__}: {e})") from None
         det = cls.from_state(d, state)
         if backend == "onnx":
-            det.use_onnx(folder, name)
+            det.attach_onnx(folder, name)
         elif backend != "torch":
             raise DetectorError(f"backend must be 'torch' or 'onnx', not {backend!r}")
         return det
@@ -639,8 +502,9 @@ class ErrorDetectors:
         )  # fmt: skip
         return path
 
-    def use_onnx(self, folder: str | Path, name: str = "detectors") -> None:
-        """Run inference through onnxruntime (1 thread) from files `export_onnx` wrote."""
+    def attach_onnx(self, folder: str | Path, name: str = "detectors") -> None:
+        """Load the graphs `export_onnx` wrote (onnxruntime, 1 thread) for backend "onnx";
+        which backend runs is chosen per call (`stream`, `predict_proba`)."""
         import onnxruntime as ort
 
         opts = ort.SessionOptions()
@@ -652,12 +516,49 @@ class ErrorDetectors:
             if not path.is_file():
                 raise DetectorError(f"{path}: no such file (run export_onnx first)")
             sessions[g] = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        self._session = sessions
+        self.onnx_ = sessions
+
+
+class DetectorStream:
+    """One stream through a fitted detector library: `step(x_t, gesture) -> p_unsafe`."""
+
+    def __init__(self, det: ErrorDetectors, onnx: dict[str, Any] | None = None) -> None:
+        self.det, self._onnx = det, onnx
+        self._mean, self._scale = det.mean_, det.scale_
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream's past (the next sample fills the whole window)."""
+        self._ring: np.ndarray | None = None
+        self._pos = 0
+
+    def step(self, x_t: np.ndarray, gesture: str | None = None) -> float:
+        """One model-rate sample's features [F] and the current gesture -> p_unsafe."""
+        det = self.det
+        x = np.asarray(x_t, dtype=np.float32)
+        if x.shape != (det.n_features_in_,):
+            raise DetectorError(f"step: {x.shape} features, expected ({det.n_features_in_},)")
+        if not np.isfinite(x).all():
+            raise DetectorError("step: non-finite feature value")
+        xs = ((x - self._mean) / self._scale).astype(np.float32)
+        w = det.window
+        if self._ring is None:
+            self._ring = np.repeat(xs[None], 2 * w, axis=0)  # doubled: the window is one slice
+            self._pos = 0
+        # Write each sample twice so that ring[pos+1 : pos+1+w] is always the ordered window.
+        p = self._pos = (self._pos + 1) % w
+        self._ring[p + w - 1] = xs
+        if p >= 1:
+            self._ring[p - 1] = xs
+        else:
+            self._ring[2 * w - 1] = xs
+        g = ALL if not det.context else str(gesture or "")
+        if g in det.constant_:
+            return det.constant_[g]
+        if g not in det.models_:
+            return 0.0
+        return float(det._forward(g, self._ring[None, p : p + w], self._onnx)[0])
 
 
 def _file_key(g: str) -> str:
     return "all" if g == ALL else "".join(c if c.isalnum() else "_" for c in g)
-
-
-def _gesture_key(g: str) -> tuple[int, str]:
-    return (int(g[1:]), g) if g[:1] == "G" and g[1:].isdigit() else (10**6, g)

@@ -2,11 +2,12 @@
 
 `run_protocol(recs, split, cfg)` does, for each fold of `monitors.splits.folds`: a validation
 split of the training part (`validation_split`: early stopping and alarm thresholds never see
-the held-out fold), `monitors.train.train`, then for every setup `bundle.monitor(setup).run`
-on each held-out recording. `evaluate_bundle` does the same for one fixed, already trained
-model. `summarize` turns the pooled per-sample outputs into the numbers of results.json with
-`monitors.metrics`; `aggregate` averages several seeds (mean and std). `report_markdown`
-writes report.md; the plots are drawn by the CLI (monitors never imports viz) from
+the held-out fold), `monitors.train.train`, then one `bundle.trace` per held-out recording
+(every stage computed once) fused per setup (`monitors.trace.fuse`). `evaluate_bundle` does
+the same for one fixed, already trained model. `summarize` turns the pooled per-sample
+outputs into the numbers of results.json with `monitors.metrics`; `aggregate` averages
+several seeds (mean and std). `report_markdown` writes report.md; the plots are drawn by
+the CLI (monitors never imports viz) from
 `plot_data`.
 
 Definitions used here (report.md repeats them):
@@ -45,19 +46,13 @@ import numpy as np
 
 from monitors import metrics as M
 from monitors.data import DataError, Recording, from_log, from_trajectory, iter_progress
-from monitors.markov import gesture_key
+from monitors.envelope import EnvelopeResult
+from monitors.fusion import SETUP_TITLES, SETUPS
 from monitors.splits import folds, validation_split
+from monitors.trace import Trace, fuse, gesture_source
 from monitors.train import MonitorBundle, TrainConfig, train
-from twin.types import ArmJoints, Kinematics, Trajectory
+from twin.types import ArmJoints, Kinematics, Trajectory, gesture_key
 
-SETUPS = ("non-context", "learned", "perfect-boundaries", "envelope", "hybrid")
-SETUP_TITLES = {
-    "non-context": "(1) non-context",
-    "learned": "(2) learned, estimated gestures",
-    "perfect-boundaries": "(3) perfect boundaries",
-    "envelope": "(4) envelope only",
-    "hybrid": "(5) hybrid",
-}
 SETUP_KEYS = (
     "auc",
     "f1",
@@ -223,10 +218,9 @@ def _identity(gesture: np.ndarray, rates: dict[str, float]) -> np.ndarray:
     return np.array([rates.get(str(g), 0.0) for g in gesture], dtype=float)
 
 
-def envelope_margin(bundle: MonitorBundle, rec: Recording, gesture: np.ndarray) -> np.ndarray:
+def envelope_margin(res: EnvelopeResult) -> np.ndarray:
     """Per sample: max over rules of (value beyond the bound) / (the bound's range); > 0 =
     violated. Where no rule has a value the score is SCORE_FLOOR."""
-    res = bundle.envelope.run(rec.kin, rec.traj, gestures=gesture)
     v, lo, hi = res.values, res.lower, res.upper
     width = hi - lo
     ref = np.where(np.isfinite(hi), np.abs(hi), np.abs(lo))
@@ -237,8 +231,14 @@ def envelope_margin(bundle: MonitorBundle, rec: Recording, gesture: np.ndarray) 
     return np.clip(m.max(axis=1), SCORE_FLOOR, -SCORE_FLOOR) if m.shape[1] else np.zeros(len(v))
 
 
-def _no_prior(bundle: MonitorBundle) -> MonitorBundle:
-    return dataclasses.replace(bundle, config=dataclasses.replace(bundle.config, use_prior=False))
+def _score(setup: str, run, tr: Trace) -> np.ndarray:
+    """The ROC score of a setup's run (see the module docstring)."""
+    if setup == "envelope":
+        res = tr.envelope.get(gesture_source(setup))
+        return envelope_margin(res) if res is not None else np.zeros(len(tr.t))
+    if setup in ("hybrid", "perfect-boundaries"):
+        return np.maximum(run.p_unsafe, run.envelope.astype(float))
+    return run.p_unsafe
 
 
 def evaluate_fold(
@@ -250,31 +250,22 @@ def evaluate_fold(
     ev: Evaluation,
     progress: bool = False,
 ) -> None:
-    """Every setup of a trained bundle on the held-out recordings, appended to `ev`."""
-    monitors = {s: bundle.monitor(s) for s in setups}
-    raw = _no_prior(bundle).monitor("envelope") if bundle.classifier is not None else None
+    """Every setup of a trained bundle on the held-out recordings, appended to `ev`: one
+    trace per recording, fused once per setup."""
     for rec in iter_progress(test, f"{fold}: held-out", progress):
-        first = None
-        for setup, mon in monitors.items():
-            run = mon.run(rec)
-            first = first or run
-            if setup == "envelope":
-                score = envelope_margin(bundle, rec, run.gesture)
-            elif setup in ("hybrid", "perfect-boundaries"):
-                score = np.maximum(run.p_unsafe, run.envelope.astype(float))
-            else:
-                score = run.p_unsafe
+        tr = bundle.trace(rec, setups)
+        for setup in setups:
+            run = fuse(tr, setup, bundle.thresholds.get(setup, {}))
             ev.outputs.setdefault(setup, []).append(
                 Output(
                     run.gesture.copy(),
                     run.p_unsafe.astype(np.float32),
-                    np.asarray(score, dtype=float),
+                    np.asarray(_score(setup, run, tr), dtype=float),
                     run.alarm.copy(),
                     _identity(run.gesture, rates),
                     run.compute_s,
                 )
             )
-        est_raw = raw.run(rec).gesture_estimated if raw is not None else first.gesture_estimated
         ev.truths.append(
             Truth(
                 rec.name,
@@ -284,8 +275,8 @@ def evaluate_fold(
                 rec.erroneous,
                 rec.error_onset,
                 rec.faulty,
-                first.gesture_estimated,
-                est_raw,
+                tr.estimated,
+                tr.estimated_raw,
                 _identity(rec.gesture, rates),
             )
         )

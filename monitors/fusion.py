@@ -10,6 +10,10 @@ rising edge and closes on the falling edge. Thresholds are chosen on validation 
 Setups select which sources count: `envelope`, `learned`, `hybrid` (both), `non-context`
 (learned, one detector for all gestures) and `perfect-boundaries` (learned + envelope with the
 true gestures instead of the estimated ones); the last two differ upstream, not here.
+`SETUPS` (the method's order, (1)..(5)) and `SETUP_TITLES` are the one list of setup names.
+
+`Fusion` is configuration only (setup, thresholds, debouncing); `Fusion.stream()` gives the
+per-stream `FusionStream` (debouncers, open alarms, events) and `Fusion.run` the batch form.
 """
 
 from __future__ import annotations
@@ -19,9 +23,31 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-SETUPS = ("envelope", "learned", "hybrid", "non-context", "perfect-boundaries")
+from robots.errors import InputError
+from twin.types import true_runs
+
+SETUPS = ("non-context", "learned", "perfect-boundaries", "envelope", "hybrid")
+SETUP_TITLES = {
+    "non-context": "(1) non-context",
+    "learned": "(2) learned, estimated gestures",
+    "perfect-boundaries": "(3) perfect boundaries",
+    "envelope": "(4) envelope only",
+    "hybrid": "(5) hybrid",
+}
 USES_ENVELOPE = {"envelope", "hybrid", "perfect-boundaries"}
 USES_LEARNED = {"learned", "hybrid", "non-context", "perfect-boundaries"}
+USES_TRUTH = {"perfect-boundaries"}  # setups that act on the true gestures
+
+
+class SetupError(InputError):
+    """A setup name that is not one of SETUPS."""
+
+
+def check_setup(setup: str) -> str:
+    """`setup` when it is one of SETUPS, else SetupError naming them."""
+    if setup not in SETUPS:
+        raise SetupError(f"unknown setup {setup!r} (one of {', '.join(SETUPS)})")
+    return setup
 
 
 @dataclass
@@ -120,8 +146,16 @@ def _best_threshold(p, y, mode, target_tpr, default) -> float:
     return best
 
 
+@dataclass
+class FusedRun:
+    """The batch fusion of a stream: the fused alarm flag per sample and the alarm events."""
+
+    alarm: np.ndarray
+    events: list[Alarm]
+
+
 class Fusion:
-    """Streaming fusion; `run` is the batch twin of `step` (the tests check they agree)."""
+    """Fusion configuration; `stream()` streams, `run` is its batch twin (tested to agree)."""
 
     def __init__(
         self,
@@ -131,54 +165,19 @@ class Fusion:
         envelope_debounce: tuple[int, int] = (3, 5),
         learned_debounce: tuple[int, int] = (2, 3),
     ) -> None:
-        if setup not in SETUPS:
-            raise ValueError(f"unknown setup {setup!r} (one of {', '.join(SETUPS)})")
-        self.setup = setup
+        self.setup = check_setup(setup)
         self.thresholds = dict(thresholds or {})
         self.default_threshold = default_threshold
         self.envelope_debounce = tuple(envelope_debounce)
         self.learned_debounce = tuple(learned_debounce)
-        self.reset()
-
-    def reset(self) -> None:
-        self._env = Debounce(*self.envelope_debounce)
-        self._learned = Debounce(*self.learned_debounce)
-        self._env_on = self._learned_on = False
-        self._open: dict[str, Alarm] = {}
-        self.events: list[Alarm] = []
 
     def threshold(self, gesture: str) -> float:
         """The gesture's threshold, else the all-gestures one ("*"), else the default."""
         return self.thresholds.get(gesture, self.thresholds.get("*", self.default_threshold))
 
-    def step(
-        self,
-        t: float,
-        gesture: str,
-        p_unsafe: float,
-        violation: str | None,
-        tick: bool,
-        arm: str = "",
-    ) -> bool:
-        """One input sample. `violation` is the first violated rule's explanation (or None);
-        `tick` says whether the learned model produced a new output at this sample."""
-        if self.setup in USES_ENVELOPE:
-            self._env_on = self._env.step(violation is not None)
-            self._edge("envelope", self._env_on, t, gesture, violation or "", 1.0, arm)
-        if self.setup in USES_LEARNED and tick:
-            thr = self.threshold(gesture)
-            self._learned_on = self._learned.step(p_unsafe >= thr)
-            reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
-            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
-        return self._env_on or self._learned_on
-
-    def _edge(self, source, on, t, gesture, reason, score, arm) -> None:
-        if on and source not in self._open:
-            alarm = Alarm(float(t), gesture, source, reason, float(score), arm)
-            self._open[source] = alarm
-            self.events.append(alarm)
-        elif not on and source in self._open:
-            self._open.pop(source).end = float(t)
+    def stream(self) -> FusionStream:
+        """Fresh per-stream state (debouncers, open alarms, events)."""
+        return FusionStream(self)
 
     def run(
         self,
@@ -188,12 +187,9 @@ class Fusion:
         violation: list[str | None],
         tick: np.ndarray,
         arm: str = "",
-    ) -> np.ndarray:
-        """The whole stream at once (vectorised); returns the fused alarm flag per sample.
-
-        Leaves `events` as `step` would have left them after the last sample.
-        """
-        self.reset()
+    ) -> FusedRun:
+        """The whole stream at once (vectorised): the fused alarm flag per sample and the
+        events `stream().step` would have produced by the last sample."""
         n = len(t)
         env_on = np.zeros(n, dtype=bool)
         learned_on = np.zeros(n, dtype=bool)
@@ -208,7 +204,7 @@ class Fusion:
             learned_on = np.where(last >= 0, on_ticks[np.maximum(last, 0)], False)
         opened = []
         for order, (source, on) in enumerate((("envelope", env_on), ("learned", learned_on))):
-            for start, end in _runs(on):
+            for start, end in true_runs(on):
                 if source == "envelope":
                     reason, score = violation[start] or "", 1.0
                 else:
@@ -218,12 +214,52 @@ class Fusion:
                 alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, arm)
                 alarm.end = float(t[end]) if end < n else None
                 opened.append((start, order, alarm))
-        self.events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
-        self._env_on, self._learned_on = bool(env_on[-1:].any()), bool(learned_on[-1:].any())
-        return env_on | learned_on
+        events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
+        return FusedRun(env_on | learned_on, events)
 
 
-def _runs(on: np.ndarray) -> list[tuple[int, int]]:
-    """(start, end) index pairs of the True runs of a flag array (end exclusive)."""
-    d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+class FusionStream:
+    """One stream through a fusion: `step(...) -> fused alarm flag`; `events` so far."""
+
+    def __init__(self, fusion: Fusion) -> None:
+        self.fusion = fusion
+        self.setup = fusion.setup
+        self._use_env = fusion.setup in USES_ENVELOPE
+        self._use_learned = fusion.setup in USES_LEARNED
+        self.reset()
+
+    def reset(self) -> None:
+        self._env = Debounce(*self.fusion.envelope_debounce)
+        self._learned = Debounce(*self.fusion.learned_debounce)
+        self._env_on = self._learned_on = False
+        self._open: dict[str, Alarm] = {}
+        self.events: list[Alarm] = []
+
+    def step(
+        self,
+        t: float,
+        gesture: str,
+        p_unsafe: float,
+        violation: str | None,
+        tick: bool,
+        arm: str = "",
+    ) -> bool:
+        """One input sample. `violation` is the first violated rule's explanation (or None);
+        `tick` says whether the learned model produced a new output at this sample."""
+        if self._use_env:
+            self._env_on = self._env.step(violation is not None)
+            self._edge("envelope", self._env_on, t, gesture, violation or "", 1.0, arm)
+        if self._use_learned and tick:
+            thr = self.fusion.threshold(gesture)
+            self._learned_on = self._learned.step(p_unsafe >= thr)
+            reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
+            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
+        return self._env_on or self._learned_on
+
+    def _edge(self, source, on, t, gesture, reason, score, arm) -> None:
+        if on and source not in self._open:
+            alarm = Alarm(float(t), gesture, source, reason, float(score), arm)
+            self._open[source] = alarm
+            self.events.append(alarm)
+        elif not on and source in self._open:
+            self._open.pop(source).end = float(t)

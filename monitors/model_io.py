@@ -28,12 +28,13 @@ from monitors.envelope import Envelope, EnvelopeError
 from monitors.markov import MarkovError, MarkovPrior
 from monitors.monitor import MonitorConfig
 from monitors.train import MonitorBundle
+from robots.errors import InputError
 
 FORMAT = "surgical-twin monitor"
 VERSION = 1
 
 
-class ModelError(ValueError):
+class ModelError(InputError):
     """A model folder that cannot be used (missing, damaged, or mismatched with the data)."""
 
 
@@ -80,7 +81,7 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
     return path
 
 
-BACKENDS = ("torch", "onnx", "fast")
+BACKENDS = ("torch", "onnx", "fast")  # (the same names as monitors.context.BACKENDS)
 
 
 def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
@@ -113,12 +114,11 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         prior = MarkovPrior.from_dict(doc["prior"]) if doc.get("prior") else None
         envelope = Envelope.from_dict(doc["envelope"]) if doc.get("envelope") else None
         classifier = load_classifier(folder / "classifier")
-        # "fast" takes what the folder has: ONNX files only when save_bundle(onnx=True) wrote them
+        # "fast" takes what the folder has: ONNX files only when save_bundle(onnx=True) wrote
+        # them. The graphs are loaded here; which backend runs is the streams' choice.
         onnx = backend == "onnx" or (backend == "fast" and bool(doc.get("onnx")))
-        if backend == "fast" and hasattr(classifier, "use_numpy"):
-            classifier.use_numpy()
-        elif onnx and hasattr(classifier, "use_onnx"):  # (ensembles stay in torch)
-            classifier.use_onnx(folder / "classifier.onnx")
+        if onnx and hasattr(classifier, "attach_onnx"):  # (ensembles stay in torch)
+            classifier.attach_onnx(folder / "classifier.onnx")
         parts = doc.get("parts", {})
         dbe = "onnx" if onnx else "torch"  # the detectors' backend
         det = ErrorDetectors.load(folder, "detectors", dbe) if "detectors" in parts else None
@@ -133,9 +133,8 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         # torch.load(weights_only=True) on a damaged or foreign .pt file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
-    return MonitorBundle(
-        config, envelope, classifier, prior, det, nc, doc.get("thresholds", {}), doc.get("info", {})
-    )
+    thresholds, info = doc.get("thresholds", {}), doc.get("info", {})
+    return MonitorBundle(config, envelope, classifier, prior, det, nc, thresholds, info, backend)
 
 
 def check_compatible(config: MonitorConfig, rec: Recording, model: str = "model") -> None:

@@ -27,9 +27,12 @@ from monitors.data import Recording, iter_progress
 from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, features
-from monitors.fusion import SETUPS, Fusion, choose_thresholds
-from monitors.markov import MarkovPrior, gesture_key
+from monitors.fusion import SETUPS, Fusion, check_setup, choose_thresholds
+from monitors.markov import MarkovPrior
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
+from monitors.trace import Trace, detector_key, gesture_source, trace
+from robots.errors import InputError
+from twin.types import gesture_key
 
 SIZES = {  # classifier and detector sizes by name: tests use "tiny", evaluations "full"
     "tiny": {"lstm": (16, 8), "dense": 8, "tcn": (8, 4), "conv": (8, 4), "det_dense": (8, 4)},
@@ -50,7 +53,7 @@ SIZES = {  # classifier and detector sizes by name: tests use "tiny", evaluation
 }
 
 
-class TrainError(ValueError):
+class TrainError(InputError):
     """Training data the monitor cannot learn from."""
 
 
@@ -85,16 +88,28 @@ class MonitorBundle:
     non_context: ErrorDetectors | None
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    backend: str = "torch"  # default inference backend of the monitors' streams
 
     def monitor(self, setup: str | None = None) -> Monitor:
-        """A Monitor of one setup sharing these parts (each Monitor has its own stream state)."""
-        setup = setup or self.config.setup
-        if setup not in SETUPS:
-            raise ValueError(f"unknown setup {setup!r} (one of {', '.join(SETUPS)})")
+        """A Monitor of one setup sharing these fitted parts (its streams hold the state)."""
+        setup = check_setup(setup or self.config.setup)
         cfg = MonitorConfig(**{**self.config.to_dict(), "setup": setup})
         det = self.non_context if setup == "non-context" else self.detectors
         fusion = Fusion(setup, self.thresholds.get(setup, {}))
-        return Monitor(cfg, self.envelope, self.classifier, self.prior, det, fusion)
+        return Monitor(cfg, self.envelope, self.classifier, self.prior, det, fusion, self.backend)
+
+    def trace(self, rec: Recording, setups: Sequence[str] = SETUPS) -> Trace:
+        """Every stage the setups need on one recording, computed once (`monitors.trace`)."""
+        return trace(
+            rec,
+            self.config,
+            envelope=self.envelope,
+            classifier=self.classifier,
+            prior=self.prior,
+            detectors=self.detectors,
+            non_context=self.non_context,
+            setups=setups,
+        )
 
 
 def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, int]:
@@ -248,15 +263,18 @@ def choose_setup_thresholds(
     out: dict[str, dict[str, float]] = {}
     if bundle.detectors is None:
         return out
-    for setup in ("learned", "non-context", "perfect-boundaries"):
-        m = bundle.monitor(setup)
+    setups = ("learned", "non-context", "perfect-boundaries")
+    traces = [bundle.trace(rec, setups) for rec in val]  # one computation per recording
+    debounce = Fusion().learned_debounce
+    for setup in setups:
         ps, ys, gs = [], [], []
-        for rec in val:
-            run = m.run(rec)
-            p, y, g = run.p_unsafe[run.tick], rec.erroneous[run.tick], run.gesture[run.tick]
+        for rec, tr in zip(val, traces, strict=True):
+            tick = tr.tick
+            p, y = tr.p[detector_key(setup)][tick], rec.erroneous[tick]
+            g = tr.gestures(gesture_source(setup))[tick]
             g = np.full(len(g), "*") if setup == "non-context" else g
             if mode == "segment":
-                p, y, g = segment_scores(p, y, g, *m.fusion.learned_debounce)
+                p, y, g = segment_scores(p, y, g, *debounce)
             ps.append(p)
             ys.append(y)
             gs.append(g)

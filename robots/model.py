@@ -1,8 +1,9 @@
 """`Robot`: one arm's Pinocchio model, its joint convention and its named frames.
 
-A `Robot` is the immutable description (Pinocchio's `Model` side). Per-stream scratch space
-is a `pinocchio.Data` from `Robot.new_data()`; the convenience methods `tool_pose` and
-`jacobian` use a private one and are not thread-safe.
+A `Robot` is the immutable description (Pinocchio's `Model` side) and holds no scratch space.
+Per-stream scratch space is a `pinocchio.Data` from `Robot.new_data()`; the convenience methods
+`frame_pose`, `tool_pose` and `jacobian` take one (`data=`) or make a fresh one per call, so
+they are safe to call from any thread.
 
 The configuration `q` a user passes is the arm's own joint vector (6 values for the PSM and
 Raven); the jaw (grasper opening, rad) is a separate value. Inside, both map onto
@@ -17,11 +18,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from robots.errors import InputError
+
 URDF_DIR = Path(__file__).parent / "urdf"
 JAW_JOINT = "jaw_1"  # the actuated finger; jaw_2 is its mimic
 
 
-class RobotError(ValueError):
+class RobotError(InputError):
     """A robot that does not exist or a configuration that does not fit it."""
 
 
@@ -41,7 +44,16 @@ class Robot:
     urdf_path: Path | None = None
     _q_index: np.ndarray = field(repr=False, default=None)
     _jaw_index: int = field(repr=False, default=-1)
-    _data: pin.Data = field(repr=False, default=None)
+
+    @property
+    def q_index(self) -> np.ndarray:
+        """Indices of the arm joints in Pinocchio's configuration vector (read-only copy)."""
+        return self._q_index.copy()
+
+    @property
+    def jaw_index(self) -> int:
+        """Index of the actuated jaw finger in the configuration vector (-1: no jaw)."""
+        return self._jaw_index
 
     @property
     def nq(self) -> int:
@@ -73,24 +85,30 @@ class Robot:
             full[self._jaw_index] = 0.5 * jaw
         return full
 
-    def frame_pose(self, frame: str, q: np.ndarray, jaw: float = 0.0) -> np.ndarray:
-        """4x4 pose of a named frame in the arm's base frame."""
+    def frame_pose(
+        self, frame: str, q: np.ndarray, jaw: float = 0.0, data: pin.Data | None = None
+    ) -> np.ndarray:
+        """4x4 pose of a named frame in the arm's base frame (`data`: scratch space to use)."""
         fid = self.frame_id(frame)
-        pin.forwardKinematics(self.model, self._data, self.configuration(q, jaw))
-        return pin.updateFramePlacement(self.model, self._data, fid).homogeneous
+        data = data if data is not None else self.model.createData()
+        pin.forwardKinematics(self.model, data, self.configuration(q, jaw))
+        return pin.updateFramePlacement(self.model, data, fid).homogeneous
 
-    def tool_pose(self, q: np.ndarray, jaw: float = 0.0) -> np.ndarray:
+    def tool_pose(
+        self, q: np.ndarray, jaw: float = 0.0, data: pin.Data | None = None
+    ) -> np.ndarray:
         """4x4 pose of the tool frame (tool_tip) in the arm's base frame."""
-        return self.frame_pose(self.tool_frame, q, jaw)
+        return self.frame_pose(self.tool_frame, q, jaw, data)
 
-    def jacobian(self, q: np.ndarray) -> np.ndarray:
+    def jacobian(self, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
         """6 x nq tool-frame Jacobian [linear; angular], both in base-frame axes.
 
         The linear rows are the velocity of the tool frame's origin.
         """
         full = self.configuration(q)
+        data = data if data is not None else self.model.createData()
         J = pin.computeFrameJacobian(
-            self.model, self._data, full, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
+            self.model, data, full, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
         return J[:, self._v_index]
 
@@ -142,7 +160,6 @@ def _from_model(
         urdf_path=urdf_path,
         _q_index=idx,
         _jaw_index=jaw_index,
-        _data=model.createData(),
     )
 
 

@@ -64,8 +64,8 @@ def test_fast_backend_steps_like_torch(tmp_path):
     save_bundle(train_models([faulty, clean], opts), tmp_path, onnx=True)
     outs = {}
     for backend in ("torch", "fast"):
-        m = load_bundle(tmp_path, backend).monitor("hybrid")
-        outs[backend] = [m.step(s) for s in samples_of(faulty, 5000)]
+        ms = load_bundle(tmp_path, backend).monitor("hybrid").stream()
+        outs[backend] = [ms.step(s) for s in samples_of(faulty, 5000)]
     t, f = outs["torch"], outs["fast"]
     assert [o.gesture for o in t] == [o.gesture for o in f]
     assert [o.alarm for o in t] == [o.alarm for o in f]

@@ -11,6 +11,7 @@ from monitors.context import (
     ContextError,
     GestureEnsemble,
     LSTMGestureClassifier,
+    NumpyTCNStream,
     OnnxStream,
     TCNGestureClassifier,
     load_classifier,
@@ -84,7 +85,6 @@ def test_stream_equals_batch(fitted):
 
 
 def test_onnx_stream_equals_batch(fitted, tmp_path):
-    pytest.importorskip("onnxruntime")
     model, Xt, _ = fitted
     o = OnnxStream(model.export_onnx(tmp_path / "step.onnx"))
     p = model.predict_proba(Xt[1][:60])
@@ -93,17 +93,13 @@ def test_onnx_stream_equals_batch(fitted, tmp_path):
 
 def test_numpy_stream_equals_batch(fitted):
     model, Xt, _ = fitted
-    if not hasattr(model, "use_numpy"):
+    s = model.stream("fast")
+    if not isinstance(s, NumpyTCNStream):
         pytest.skip("numpy streaming is for the TCN")
-    model.use_numpy()
-    try:
-        s = model.stream()
-        p = model.predict_proba(Xt[1][:60])
-        assert np.abs(np.stack([s.step(x) for x in Xt[1][:60]]) - p).max() < 1e-5
-        s.reset()
-        assert np.abs(s.step(Xt[1][0]) - p[0]).max() < 1e-5
-    finally:
-        model.__dict__.pop("_stream_proto")  # the module-scoped fixture is shared
+    p = model.predict_proba(Xt[1][:60])
+    assert np.abs(np.stack([s.step(x) for x in Xt[1][:60]]) - p).max() < 1e-5
+    s.reset()
+    assert np.abs(s.step(Xt[1][0]) - p[0]).max() < 1e-5
 
 
 def test_save_load_roundtrip_weights_only(fitted, tmp_path):

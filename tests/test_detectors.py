@@ -61,8 +61,8 @@ def test_gesture_without_errors_gets_no_detector_and_reports_zero(fitted):
     X[0][G[0] == "G2"] += 10.0  # whatever G2 looks like, it reports safe
     P = fitted.predict_proba(X, G)
     assert all((p[g == "G2"] == 0).all() for p, g in zip(P, G, strict=True))
-    fitted.reset()
-    assert fitted.step(X[0][-1], "G2") == 0.0 and fitted.step(X[0][-1], "G9") == 0.0
+    st = fitted.stream()
+    assert st.step(X[0][-1], "G2") == 0.0 and st.step(X[0][-1], "G9") == 0.0
 
 
 def test_non_context_baseline_is_one_classifier(fitted):
@@ -78,8 +78,8 @@ def test_non_context_baseline_is_one_classifier(fitted):
 def test_streaming_equals_batch(fitted):
     X, _, G = toy(2, 1)
     batch = fitted.predict_proba(X[0], G[0])
-    fitted.reset()
-    stream = np.array([fitted.step(x, g) for x, g in zip(X[0], G[0], strict=True)])
+    st = fitted.stream()
+    stream = np.array([st.step(x, g) for x, g in zip(X[0], G[0], strict=True)])
     np.testing.assert_allclose(stream, batch, atol=1e-6)
     assert batch.max() > 0.5  # the erroneous stretch is in there
 
@@ -124,10 +124,11 @@ def test_onnx_export_agrees(fitted, tmp_path):
     onnx = ErrorDetectors.load(tmp_path, backend="onnx")
     X, _, G = toy(3, 1)
     np.testing.assert_allclose(
-        onnx.predict_proba(X[0], G[0]), fitted.predict_proba(X[0], G[0]), atol=1e-5
+        onnx.predict_proba(X[0], G[0], backend="onnx"), fitted.predict_proba(X[0], G[0]), atol=1e-5
     )
-    onnx.reset()
-    assert onnx.step(X[0][0], "G1") == pytest.approx(fitted.predict_proba(X[0], G[0])[0], abs=1e-5)
+    assert onnx.stream("onnx").step(X[0][0], "G1") == pytest.approx(
+        fitted.predict_proba(X[0], G[0])[0], abs=1e-5
+    )
 
 
 def test_bad_input_raises_clearly(fitted, tmp_path):
@@ -149,7 +150,7 @@ def test_bad_input_raises_clearly(fitted, tmp_path):
     with pytest.raises(DetectorError, match="not fitted"):
         ErrorDetectors().predict_proba(X[0], G[0])
     with pytest.raises(DetectorError, match=r"step: \(3,\) features"):
-        fitted.step(np.zeros(3), "G1")
+        fitted.stream().step(np.zeros(3), "G1")
     with pytest.raises(DetectorError, match="no such file"):
         ErrorDetectors.load(tmp_path)
     fitted.save(tmp_path)

@@ -250,12 +250,12 @@ def test_unfitted_envelope_has_no_learned_or_workspace_bounds():
 
 
 def _stream(env, traj, kin, joints=True):
-    env.reset()
+    st = env.stream()
     out = []
     for i in range(len(kin)):
         q = {a: traj.arms[a].q[i] for a in ARMS} if joints else None
         jaw = {a: traj.arms[a].jaw[i] for a in ARMS} if joints else None
-        s = env.step(kin.t[i], {a: kin.arms[a][i] for a in ARMS}, q, jaw, traj.gesture[i])
+        s = st.step(kin.t[i], {a: kin.arms[a][i] for a in ARMS}, q, jaw, traj.gesture[i])
         out.append((s.values, s.violated, s.upper, s.first_violation()))
     return [np.array(x) for x in zip(*out, strict=True)]
 
@@ -301,14 +301,14 @@ def test_bad_input_raises_clearly(fitted):
         fitted.run(Kinematics(kin.t, {**kin.arms, "right": broken}))
     with pytest.raises(EnvelopeError, match="gesture labels"):
         fitted.run(kin, traj, traj.gesture[:-1])
-    fitted.reset()
-    fitted.step(0.0, {a: kin.arms[a][0] for a in ARMS})
+    st = fitted.stream()
+    st.step(0.0, {a: kin.arms[a][0] for a in ARMS})
     with pytest.raises(EnvelopeError, match="sample 1: time"):
-        fitted.step(0.0, {a: kin.arms[a][1] for a in ARMS})
+        st.step(0.0, {a: kin.arms[a][1] for a in ARMS})
     with pytest.raises(EnvelopeError, match="arm 'right'"):
-        fitted.step(1.0, {"left": kin.arms["left"][1]})
+        st.step(1.0, {"left": kin.arms["left"][1]})
     with pytest.raises(EnvelopeError, match="arm 'left'"):
-        fitted.step(1.0, {a: kin.arms[a][1] for a in ARMS}, {"left": np.zeros(5)}, None)
+        st.step(1.0, {a: kin.arms[a][1] for a in ARMS}, {"left": np.zeros(5)}, None)
     with pytest.raises(EnvelopeError, match="unknown learned rule"):
         Envelope(ARMS, RATE, EnvelopeConfig(learned=("gesture_colour",)))
     with pytest.raises(EnvelopeError, match="missing key 'upper_'"):

@@ -26,21 +26,22 @@ def test_single_sample_spike_is_debounced_but_a_fault_is_not():
     viol[4] = "jump"  # one-sample glitch
     for i in range(10, 16):
         viol[i] = "grasper above bound"
-    flags = f.run(t, np.array(["G5"] * 20), np.zeros(20), viol, np.ones(20, bool))
+    run = f.run(t, np.array(["G5"] * 20), np.zeros(20), viol, np.ones(20, bool))
+    flags, events = run.alarm, run.events
     assert not flags[:10].any()
     assert flags[12:16].all()
-    assert len(f.events) == 1 and f.events[0].source == "envelope"
-    assert f.events[0].start == pytest.approx(t[12]) and f.events[0].reason.startswith("grasper")
+    assert len(events) == 1 and events[0].source == "envelope"
+    assert events[0].start == pytest.approx(t[12]) and events[0].reason.startswith("grasper")
 
 
 def test_learned_alarm_uses_the_current_gestures_threshold():
     f = Fusion("learned", thresholds={"G5": 0.8, "G2": 0.3}, learned_debounce=(1, 1))
     g = np.array(["G2"] * 5 + ["G5"] * 5)
     p = np.full(10, 0.5)
-    flags = f.run(np.arange(10.0), g, p, [None] * 10, np.ones(10, bool))
-    assert flags.tolist() == [True] * 5 + [False] * 5
-    assert f.events[0].gesture == "G2" and f.events[0].end == 5.0
-    assert "threshold 0.30 in G2" in f.events[0].reason
+    run = f.run(np.arange(10.0), g, p, [None] * 10, np.ones(10, bool))
+    assert run.alarm.tolist() == [True] * 5 + [False] * 5
+    assert run.events[0].gesture == "G2" and run.events[0].end == 5.0
+    assert "threshold 0.30 in G2" in run.events[0].reason
 
 
 def test_streaming_equals_batch_on_random_streams():
@@ -52,12 +53,12 @@ def test_streaming_equals_batch_on_random_streams():
     p = np.repeat(rng.random(n // 20), 20)  # held between ticks
     viol = [("rule" if rng.random() < 0.3 else None) if 1000 < i < 1300 else None for i in range(n)]
     for setup in ("envelope", "learned", "hybrid"):
-        a, b = Fusion(setup, {"G5": 0.7}), Fusion(setup, {"G5": 0.7})
-        batch = a.run(t, g, p, viol, tick)
+        f = Fusion(setup, {"G5": 0.7})
+        batch, b = f.run(t, g, p, viol, tick), f.stream()
         stream = [b.step(t[i], g[i], p[i], viol[i], tick[i]) for i in range(n)]
-        assert batch.tolist() == stream
-        assert [e.to_dict() for e in a.events] == [e.to_dict() for e in b.events]
-        assert len(a.events) > 0
+        assert batch.alarm.tolist() == stream
+        assert [e.to_dict() for e in batch.events] == [e.to_dict() for e in b.events]
+        assert len(batch.events) > 0
 
 
 def test_choose_thresholds_maximises_f1_or_reaches_tpr():

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from monitors.data import from_trajectory
+from monitors.fusion import SETUPS
 from monitors.model_io import ModelError, check_compatible, load_bundle, save_bundle
 from monitors.monitor import Monitor, Sample, tick_mask
+from monitors.trace import fuse
 from monitors.train import TrainConfig, train
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
@@ -50,11 +52,24 @@ def bundle(recordings):
     return train(recordings[:6], recordings[6:], cfg)
 
 
-def stream(monitor: Monitor, rec) -> list:
-    monitor.reset()
+def samples(rec) -> list[Sample]:
     tr = rec.traj
     return [
-        monitor.step(
+        Sample(
+            rec.t[i],
+            {a: tr.arms[a].q[i] for a in tr.arms},
+            {a: tr.arms[a].jaw[i] for a in tr.arms},
+            gesture_truth=str(rec.gesture[i]),
+        )
+        for i in range(len(rec.t))
+    ]
+
+
+def stream(monitor: Monitor, rec) -> list:
+    st = monitor.stream()
+    tr = rec.traj
+    return [
+        st.step(
             Sample(
                 rec.t[i],
                 {a: tr.arms[a].q[i] for a in tr.arms},
@@ -73,22 +88,52 @@ def test_tick_mask_follows_the_model_clock():
     assert tick_mask(jittered, 50.0).tolist() == [True, False, True, False, False, True]
 
 
-@pytest.mark.parametrize(
-    "setup", ["hybrid", "envelope", "learned", "non-context", "perfect-boundaries"]
-)
-def test_streaming_equals_batch(bundle, recordings, setup):
-    monitor = bundle.monitor(setup)
+@pytest.mark.parametrize("setup", SETUPS)
+def test_streaming_equals_trace_and_fuse(bundle, recordings, setup):
+    """The one streaming == batch test, every stage: ticks, posteriors, gestures, p_unsafe,
+    envelope verdicts, alarms and alarm events; `bundle.trace` once + `fuse` per setup."""
     rec = recordings[7]
-    run = monitor.run(rec)
-    outs = stream(monitor, rec)
+    tr = bundle.trace(rec)  # every setup's stages, computed once
+    run = fuse(tr, setup, bundle.thresholds.get(setup, {}))
+    outs = stream(bundle.monitor(setup), rec)
     assert [o.tick for o in outs] == run.tick.tolist()
+    np.testing.assert_allclose(
+        np.stack([o.posterior for o in outs if o.tick]), tr.posterior, atol=1e-5
+    )
     assert [o.gesture for o in outs] == run.gesture.tolist()
     np.testing.assert_allclose([o.p_unsafe for o in outs], run.p_unsafe, atol=1e-5)
+    assert [bool(o.violations) for o in outs] == run.envelope.tolist()
+    if setup in ("envelope", "hybrid", "perfect-boundaries"):
+        assert run.envelope.any(), "the fault should violate a rule"
+        src = "truth" if setup == "perfect-boundaries" else "estimated"
+        first = [o.violations[0].explanation if o.violations else None for o in outs]
+        assert first == tr.violations(src)
     assert [o.alarm for o in outs] == run.alarm.tolist()
     streamed = [a.to_dict() for o in outs for a in o.new_alarms]
-    assert [(a["start"], a["source"], a["gesture"]) for a in streamed] == [
-        (a.start, a.source, a.gesture) for a in run.alarms
-    ]
+    batch = [a.to_dict() for a in run.alarms]
+    np.testing.assert_allclose(
+        [a.pop("score") for a in streamed], [a.pop("score") for a in batch], atol=1e-5
+    )
+    assert streamed == batch
+    assert run.alarms == bundle.monitor(setup).run(rec).alarms  # Monitor.run: the same path
+
+
+def test_two_streams_of_one_bundle_are_independent(bundle, recordings):
+    """Two streams of one monitor stepped alternately give what each gives alone."""
+    monitor = bundle.monitor("hybrid")
+    a_rec, b_rec = recordings[7], recordings[2]
+    alone_a, alone_b = stream(monitor, a_rec), stream(monitor, b_rec)
+    sa, sb = monitor.stream(), bundle.monitor("hybrid").stream()
+    both_a, both_b = [], []
+    for x, y in zip(samples(a_rec), samples(b_rec), strict=False):
+        both_a.append(sa.step(x))
+        both_b.append(sb.step(y))
+    for alone, both in ((alone_a, both_a), (alone_b, both_b)):
+        n = len(both)
+        assert [o.gesture for o in both] == [o.gesture for o in alone[:n]]
+        assert [o.p_unsafe for o in both] == [o.p_unsafe for o in alone[:n]]
+        assert [o.alarm for o in both] == [o.alarm for o in alone[:n]]
+        assert [len(o.violations) for o in both] == [len(o.violations) for o in alone[:n]]
 
 
 def test_grasper_fault_trips_the_grasper_rule_in_the_carrying_gesture(bundle, recordings):

@@ -29,8 +29,9 @@ def smooth_trajectory(n: int = 400, seed: int = 0, irregular: bool = True) -> Tr
 
 def stream(twin: Twin, traj: Trajectory) -> dict[str, np.ndarray]:
     rows = {arm: [] for arm in traj.arms}
+    ts = twin.stream()
     for i, t in enumerate(traj.t):
-        out = twin.step(
+        out = ts.step(
             t,
             {a: j.q[i] for a, j in traj.arms.items()},
             {a: j.jaw[i] for a, j in traj.arms.items()},
@@ -92,7 +93,7 @@ def test_velocity_values():
     ],
 )
 def test_bad_streaming_input_names_arm_and_sample(bad, message):
-    twin = Twin({"left": "raven2_left"})
+    twin = Twin({"left": "raven2_left"}).stream()
     q = np.array([0.5, 1.0, 0.4, 0, 0, 0])
     for i in range(3):
         twin.step(0.001 * (i + 1), {"left": q}, {"left": 0.3})

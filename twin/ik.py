@@ -51,7 +51,7 @@ class IK:
         self.max_step = max_step
         self._data = robot.new_data()
         self._config = robot.configuration(np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
-        self._qi = robot._q_index
+        self._qi = robot.q_index
         self._vi = np.array(
             [robot.model.joints[robot.model.getJointId(n)].idx_v for n in robot.joint_names]
         )

@@ -1,9 +1,11 @@
 """The twin: joint streams in, the 19 JIGSAWS kinematic variables per arm out.
 
-`Twin.step` is the streaming path (one sample, all arms); `Twin.run` is the batch path (a
-whole Trajectory). Velocities are causal backward differences over the previous sample and
-its timestamp, so both paths give the same numbers (to ~1e-12; tested to 1e-9). The first
-sample of a stream has zero velocity.
+`Twin` is the fitted-model side (the arms' robots, immutable); `Twin.stream()` gives a
+`TwinStream` holding one stream's state (Pinocchio data, the previous sample) whose `step` is
+the streaming path (one sample, all arms); `Twin.run` is the batch path (a whole Trajectory).
+Velocities are causal backward differences over the previous sample and its timestamp, so both
+paths give the same numbers (to ~1e-12; tested to 1e-9). The first sample of a stream has zero
+velocity.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ class _ArmStream:
         self.data = robot.new_data()
         self.fid = robot.tool_frame_id
         self.config = robot.configuration(np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
-        self.q_index = robot._q_index
-        self.jaw_index = robot._jaw_index
+        self.q_index = robot.q_index
+        self.jaw_index = robot.jaw_index
         self.prev_p: np.ndarray | None = None
         self.prev_R: np.ndarray | None = None
         self._zeros = np.zeros(robot.nq)
@@ -89,22 +91,14 @@ def _as_robot(r: Robot | str) -> Robot:
     return r if isinstance(r, Robot) else load(r)
 
 
-class Twin:
-    """Kinematic twin of a set of arms, e.g. `Twin({"left": "raven2_left", ...})`."""
+class TwinStream:
+    """One stream through a twin: `step(t, q_by_arm, jaw_by_arm) -> {arm: 19 variables}`."""
 
-    def __init__(self, robots_by_arm: Mapping[str, Robot | str]) -> None:
-        if not robots_by_arm:
-            raise RobotError("a twin needs at least one arm")
-        self.robots = {arm: _as_robot(r) for arm, r in robots_by_arm.items()}
-        self._streams = {arm: _ArmStream(arm, r) for arm, r in self.robots.items()}
-        self._fk: dict[str, ChainFK | None] = {}
+    def __init__(self, robots: Mapping[str, Robot]) -> None:
+        self.robots = robots
+        self._streams = {arm: _ArmStream(arm, r) for arm, r in robots.items()}
         self._prev_t: float | None = None
         self._index = 0
-
-    @classmethod
-    def for_trajectory(cls, traj: Trajectory) -> Twin:
-        """A twin with the robots a trajectory names."""
-        return cls(traj.robots())
 
     def reset(self) -> None:
         """Forget the stream's past (the next sample starts with zero velocity)."""
@@ -136,6 +130,27 @@ class Twin:
         self._prev_t = t
         self._index = i + 1
         return out
+
+
+class Twin:
+    """Kinematic twin of a set of arms, e.g. `Twin({"left": "raven2_left", ...})`.
+
+    Holds no stream state: `stream()` makes a `TwinStream` per stream."""
+
+    def __init__(self, robots_by_arm: Mapping[str, Robot | str]) -> None:
+        if not robots_by_arm:
+            raise RobotError("a twin needs at least one arm")
+        self.robots = {arm: _as_robot(r) for arm, r in robots_by_arm.items()}
+        self._fk: dict[str, ChainFK | None] = {}  # compiled chains: a cache, not stream state
+
+    @classmethod
+    def for_trajectory(cls, traj: Trajectory) -> Twin:
+        """A twin with the robots a trajectory names."""
+        return cls(traj.robots())
+
+    def stream(self) -> TwinStream:
+        """Fresh per-stream state (Pinocchio data per arm), as `Model.createData()`."""
+        return TwinStream(self.robots)
 
     def run(self, traj: Trajectory) -> Kinematics:
         """The whole trajectory at once (same numbers as stepping through it)."""

@@ -3,15 +3,22 @@
 Both are columnar: one numpy array per quantity, one row per sample. A `Trajectory` is one
 demonstration; `Kinematics` holds the 19 JIGSAWS variables per arm, the common feature space
 where twin output (from joints) and JIGSAWS recordings (tool poses) meet.
+
+The label vocabulary shared by every layer lives here too: the column layout of the 19
+variables, `gesture_array` (gesture labels as a numpy array that never truncates a name),
+`gesture_key` (the one gesture sort order: G1 < G2 < ... < G15 < other names) and `runs`
+(run-length segments of a label array).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+
+from robots.errors import InputError
 
 # Column layout of the 19 JIGSAWS kinematic variables (per arm).
 POS = slice(0, 3)
@@ -27,7 +34,48 @@ KIN_NAMES = (
 )
 
 
-class TwinInputError(ValueError):
+LABEL_NAMES = ("gesture", "erroneous", "fault", "error_onset")  # per-frame labels
+
+
+def gesture_key(g: str) -> tuple[int, str]:
+    """Sort key of gesture names: G1, G2, ..., G15 by number, then any other name."""
+    return (int(g[1:]), g) if g[:1] == "G" and g[1:].isdigit() else (10**6, g)
+
+
+def sorted_gestures(names: Iterable[str]) -> list[str]:
+    """Distinct non-empty gesture names in `gesture_key` order."""
+    return sorted({str(g) for g in names if str(g)}, key=gesture_key)
+
+
+def gesture_array(values: Iterable[str] | np.ndarray | None, n: int | None = None) -> np.ndarray:
+    """Gesture labels as a numpy str array wide enough for every name (never truncates);
+    None gives n unlabelled ("") frames."""
+    if values is None:
+        return np.full(n or 0, "", dtype="<U1")
+    a = np.asarray(values if isinstance(values, np.ndarray) else list(values))
+    if a.dtype.kind == "U":
+        return a.copy()
+    return a.astype(str)
+
+
+def runs(labels: Sequence | np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end exclusive) of the runs of equal consecutive values."""
+    a = np.asarray(labels)
+    if len(a) == 0:
+        return []
+    change = np.flatnonzero(a[1:] != a[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(a)]])
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def true_runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs of the True runs of a flag array (end exclusive)."""
+    d = np.diff(np.concatenate([[0], np.asarray(flags).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+class TwinInputError(InputError):
     """Input the twin cannot use: wrong joint count, non-finite values, time not increasing.
 
     The message names the arm and the sample index.

@@ -5,9 +5,10 @@ recorded log (`twin view`).
 anything runs), then streams its frames sample by sample from the checked arrays — joint-level
 logs frame by frame, kinematics-level logs (JIGSAWS) row by row — and, for the output file,
 the frames' original message bytes (`twin.mcap_io.iter_payloads`), which are copied verbatim
-instead of being decoded and encoded again. `Replay` feeds each sample to `Monitor.step` — the
-real-time path — paced at wall-clock speed times `speed` or as fast as possible, and sends what
-it computes to three optional sinks: an MCAP file (`ReplayWriter`: the input topics plus tool
+instead of being decoded and encoded again. `Replay` feeds each sample to a `MonitorStream`
+(`Monitor.stream().step`, the real-time path) — paced at wall-clock speed times `speed` or
+as fast as possible, and sends what it computes to three optional sinks: an MCAP
+file (`ReplayWriter`: the input topics plus tool
 poses at a display rate, context, alarms and log lines), the live status line (`StatusLine`)
 and the browser view (`viz.view.View`, whose playback controls it obeys). `Playback` of a
 recorded log shows the log's own labels, context and alarms.
@@ -46,7 +47,7 @@ from twin.mcap_io import (
     kinematics_topic,
     read_log,
 )
-from twin.types import N_KIN, Kinematics
+from twin.types import N_KIN, POS, ROT, Kinematics, gesture_array
 
 STATUS_HZ = 10.0
 POSE_HZ = 100.0  # default rate of /robot/<arm>/tool_pose in the output (a display rate)
@@ -146,7 +147,7 @@ class LogSource:
             self.path.stem,
             lg.kinematics,
             None,
-            np.asarray(gesture).astype("<U8"),
+            gesture_array(gesture),
             np.zeros(n, bool) if lg.erroneous is None else np.asarray(lg.erroneous, bool),
             np.full(n, np.nan) if lg.error_onset is None else np.asarray(lg.error_onset),
             meta=dict(lg.meta),
@@ -249,8 +250,8 @@ def model_monitor(
 
 def _pose(k: np.ndarray) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = np.asarray(k[3:12]).reshape(3, 3)
-    T[:3, 3] = k[0:3]
+    T[:3, :3] = np.asarray(k[ROT]).reshape(3, 3)
+    T[:3, 3] = k[POS]
     return T
 
 
@@ -467,7 +468,7 @@ class Replay:
 
     # ---- the stream ----------------------------------------------------------------------
     def _restart(self) -> None:
-        self.monitor.reset()
+        self._stream = self.monitor.stream()  # all of the replay's monitor state
         self._it = self.source.samples()
         # the frames' input messages, copied verbatim into the output
         self._raw = self.source.payloads() if self.writer is not None else None
@@ -491,7 +492,7 @@ class Replay:
             if raw is None:
                 raise LogError(f"{self.source.path}: fewer frame messages than when it was opened")
         c0 = time.perf_counter()
-        out = self.monitor.step(s)
+        out = self._stream.step(s)
         c1 = time.perf_counter()
         if self._nlat < len(self._lat):
             self._lat[self._nlat] = (c1 - c0) * 1e6
@@ -655,7 +656,7 @@ class Replay:
 
         o, s = self._last_out, self._last_sample
         label = self.source.labels(self._last_i)
-        events = self.monitor.fusion.events
+        events = self._stream.events
         alarms = [a.to_dict() | {"gesture_truth": self._truth.get(id(a), "")} for a in events]
         arms = set(self._alarm_arms) or set(self.source.arms)
         q = s.q if s.q is not None else None
@@ -686,7 +687,7 @@ class Replay:
     def result(self, wall_s: float, complete: bool) -> ReplayResult:
         alarms = [
             a.to_dict() | {"gesture_truth": self._truth.get(id(a), "")}
-            for a in self.monitor.fusion.events
+            for a in (self._stream.events if hasattr(self, "_stream") else [])
         ]
         return ReplayResult(
             self.source,
