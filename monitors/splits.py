@@ -5,7 +5,8 @@
 - `kfold`: k folds by fault-free source demonstration (simulated campaigns): a
   demonstration and all its injected variants stay on one side.
 `validation_split` takes a validation group out of a training set the same way (for early
-stopping and alarm thresholds), so the held-out fold is never used for any choice.
+stopping and alarm thresholds), so the held-out fold is never used for any choice. The
+holding-out itself is `twin.folds` (shared with `twin.jigsaws`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 
 from monitors.data import DataError, Recording
+from twin.folds import group_folds, holdout
 
 KINDS = ("loso", "louo", "kfold")
 
@@ -43,10 +45,8 @@ def folds(
     groups = _groups(recs, kind, k)
     if len(groups) < 2:
         raise DataError(f"split {kind!r} needs at least 2 groups, the data has {len(groups)}")
-    for i, group in enumerate(groups):
-        test = [r for r in recs if _key(r, kind) in group]
-        train = [r for r in recs if _key(r, kind) not in group]
-        name = group[0] if kind != "kfold" else f"fold {i + 1}/{len(groups)}"
+    for i, train, test in group_folds(recs, lambda r: _key(r, kind), groups):
+        name = groups[i][0] if kind != "kfold" else f"fold {i + 1}/{len(groups)}"
         yield name.replace(" ", "-"), train, test
 
 
@@ -57,7 +57,4 @@ def validation_split(
     groups = _groups(recs, kind, k)
     if len(groups) < 2:
         return list(recs), []  # nothing to hold out: train() says so
-    held = set(groups[-1])
-    return [r for r in recs if _key(r, kind) not in held], [
-        r for r in recs if _key(r, kind) in held
-    ]
+    return holdout(recs, lambda r: _key(r, kind), groups[-1])

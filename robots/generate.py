@@ -92,15 +92,6 @@ def _joint(name, kind, parent, child, origin, lower=None, upper=None, mimic=None
     return "\n".join(lines)
 
 
-def _axis_rpy(axis: np.ndarray) -> tuple[float, float, float]:
-    """rpy that turns a cylinder's z axis onto `axis` (a coordinate axis)."""
-    if abs(axis[0]) > 0.5:
-        return (0.0, np.pi / 2, 0.0)
-    if abs(axis[1]) > 0.5:
-        return (np.pi / 2, 0.0, 0.0)
-    return (0.0, 0.0, 0.0)
-
-
 def arm_urdf(spec: ArmSpec) -> str:
     """The URDF text of one arm."""
     names = [f"{r.joint}_link" for r in spec.rows]

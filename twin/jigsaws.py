@@ -29,7 +29,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from twin.types import N_KIN, Kinematics, Trajectory
+from twin.folds import group_folds, one_key_groups
+from twin.types import N_KIN, Kinematics, Trajectory, gesture_array
 
 RATE_HZ = 30.0
 N_COLUMNS = 76
@@ -208,10 +209,6 @@ def read_meta(path: str | Path) -> dict[str, tuple[str, float, tuple[float, ...]
 # ---------------------------------------------------------------- error labels
 
 
-def _task_key(task: str) -> str:
-    return task.replace("_", "").lower()
-
-
 def _segment_pattern(task: str) -> re.Pattern[str]:
     """`<Task>_<User><Trial>_<start>_<end>` anywhere in a field, task underscores optional."""
     parts = [re.escape(p) for p in task.split("_") if p]
@@ -342,7 +339,7 @@ def read_dsn_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Label]:
 def _frame_labels(
     n: int, segs: list[Segment], labelled: list[bool]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    gesture = np.full(n, "", dtype="<U8")
+    gesture = np.full(n, "", dtype=object)
     erroneous = np.zeros(n, dtype=bool)
     onset = np.full(n, np.nan)
     is_labelled = np.zeros(n, dtype=bool)
@@ -353,7 +350,7 @@ def _frame_labels(
         if s.erroneous:
             erroneous[sl] = True
             onset[sl] = s.onset_s
-    return gesture, erroneous, onset, is_labelled
+    return gesture_array(gesture), erroneous, onset, is_labelled
 
 
 def _clip(name: str, n: int, start: int, end: int, g: str) -> int | None:
@@ -577,24 +574,25 @@ Fold = tuple[str, list[JigsawsTrial], list[JigsawsTrial]]
 
 
 def loso_folds(trials: Sequence[JigsawsTrial]) -> Iterator[Fold]:
-    """Leave-one-supertrial-out: fold k (1..5) tests on trial 00k of every user.
+    """Leave-one-supertrial-out: fold k tests on trial 00k of every user (`twin.folds`).
 
-    Folds with no test trial are left out. Pass only transcribed trials to train on labels.
+    Only supertrials that occur make folds. Pass only transcribed trials to train on labels.
     """
-    for k in range(1, 6):
-        test = [t for t in trials if t.trial == k]
-        if test:
-            yield f"loso-{k}", [t for t in trials if t.trial != k], test
+    for k, train, test in _folds(trials, lambda t: t.trial):
+        yield f"loso-{k}", train, test
 
 
 def louo_folds(trials: Sequence[JigsawsTrial]) -> Iterator[Fold]:
     """Leave-one-user-out: one fold per user (sorted), testing on all that user's trials."""
-    for user in sorted({t.user for t in trials}):
-        yield (
-            f"louo-{user}",
-            [t for t in trials if t.user != user],
-            [t for t in trials if t.user == user],
-        )
+    yield from (
+        (f"louo-{user}", train, test) for user, train, test in _folds(trials, lambda t: t.user)
+    )
+
+
+def _folds(trials, key):
+    groups = one_key_groups(trials, key)
+    for i, train, test in group_folds(trials, key, groups):
+        yield groups[i][0], train, test
 
 
 # ---------------------------------------------------------------- logs and index

@@ -43,7 +43,6 @@ import numpy as np
 import robots
 from robots.dh import ARMS, ArmSpec
 from twin.ik import IK
-from twin.kinematics import log3_batch
 from twin.types import GRIP, N_KIN, POS, ROT, ArmJoints, Kinematics, Trajectory
 
 COORDS = ("x", "y", "z", "rx", "ry", "rz")
@@ -621,11 +620,3 @@ def to_trajectory(
     info.setdefault("robot", next(iter(recon.values())).robot if recon else "")
     arms = {arm: rc.arm_joints() for arm, rc in recon.items()}
     return Trajectory(np.asarray(kinematics.t, dtype=float), arms, meta=info, **labels)
-
-
-def pose_errors(base: np.ndarray, twin_poses: np.ndarray, recorded: np.ndarray) -> np.ndarray:
-    """[N, 2] position (m) and rotation (rad) error of base * twin pose against the recording."""
-    T = base @ twin_poses
-    dp = np.linalg.norm(T[:, :3, 3] - recorded[:, :3, 3], axis=1)
-    dR = np.linalg.norm(log3_batch(recorded[:, :3, :3].transpose(0, 2, 1) @ T[:, :3, :3]), axis=1)
-    return np.stack([dp, dR], axis=1)
