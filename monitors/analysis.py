@@ -49,10 +49,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import gaussian_kde
 
-from monitors.markov import gesture_key
 from monitors.markov import segments as label_runs
 from monitors.metrics import roc_auc, roc_curve
 from monitors.metrics import segments as runs
+from twin.types import gesture_key
 
 LN2 = float(np.log(2.0))
 

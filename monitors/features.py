@@ -19,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import InputError
 from twin.types import KIN_NAMES, N_KIN, OMEGA, POS, VEL, Kinematics
 
 
-class FeatureError(ValueError):
+class FeatureError(InputError):
     """Input the feature function cannot use: a missing arm, wrong widths, non-finite values."""
 
 

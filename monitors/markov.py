@@ -21,29 +21,21 @@ from typing import Any
 import numpy as np
 from filterpy.discrete_bayes import update
 
+from robots.errors import InputError
+from twin.types import gesture_key, runs
 
-class MarkovError(ValueError):
+__all__ = ["MarkovError", "MarkovFilter", "MarkovPrior", "gesture_key", "segments"]
+
+
+class MarkovError(InputError):
     """Bad input to the prior: probabilities of the wrong width, non-finite values."""
-
-
-def gesture_key(g: str) -> tuple[int, str]:
-    """Sort key putting G2 before G10."""
-    digits = "".join(ch for ch in g if ch.isdigit())
-    return (int(digits) if digits else 10**6, g)
 
 
 def segments(labels: Sequence[str]) -> list[tuple[str, int]]:
     """Runs of equal non-empty labels as (label, length); "" frames split nothing and count
     for nothing (a gap between two equal labels joins them)."""
-    out: list[tuple[str, int]] = []
-    for g in labels:
-        if g == "":
-            continue
-        if out and out[-1][0] == g:
-            out[-1] = (g, out[-1][1] + 1)
-        else:
-            out.append((g, 1))
-    return out
+    kept = [str(g) for g in labels if str(g) != ""]
+    return [(kept[s], e - s) for s, e in runs(kept)]
 
 
 class MarkovPrior:

@@ -49,6 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import rankdata
 
+from twin.types import runs
+
 Segment = tuple[str, int, int]  # (label, start, end) with end exclusive
 Trials = np.ndarray | Sequence[np.ndarray]  # one trial, or one array per trial
 F1_OVERLAPS = (0.10, 0.25, 0.50)
@@ -75,16 +77,7 @@ def _pairs(a: Trials, b: Trials) -> list[tuple[np.ndarray, np.ndarray]]:
 def segments(labels: np.ndarray, ignore: Sequence = ()) -> list[Segment]:
     """Maximal runs of equal labels as (label, start, end exclusive); labels in `ignore` dropped."""
     labels = np.asarray(labels)
-    if len(labels) == 0:
-        return []
-    cuts = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    starts = np.concatenate([[0], cuts])
-    ends = np.concatenate([cuts, [len(labels)]])
-    return [
-        (labels[s].item(), int(s), int(e))
-        for s, e in zip(starts, ends, strict=True)
-        if labels[s].item() not in ignore
-    ]
+    return [(labels[s].item(), s, e) for s, e in runs(labels) if labels[s].item() not in ignore]
 
 
 def erroneous_segments(

@@ -109,7 +109,7 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
 def _truth(gesture, erroneous, onset=None):
     n = len(gesture)
     t = np.arange(n) * 0.1
-    g = np.asarray(gesture, dtype="<U8")
+    g = np.asarray(gesture, dtype=str)
     e = np.asarray(erroneous, bool)
     o = np.full(n, np.nan) if onset is None else np.asarray(onset, float)
     return E.Truth("x", "f", t, g, e, o, False, g, g, np.zeros(n))
@@ -139,7 +139,7 @@ def _rec(gesture, erroneous):
 
     n = len(gesture)
     kin = Kinematics(np.arange(n) / 30.0, {"left": np.zeros((n, 19))})
-    g = np.asarray(gesture, "<U8")
+    g = np.asarray(gesture, str)
     return Recording("r", kin, None, g, np.asarray(erroneous, bool), np.full(n, np.nan))
 
 

@@ -402,7 +402,6 @@ def _messages(path: Path) -> dict[str, list[dict]]:
 
 
 def test_cli_import_writes_logs_and_index(task_dir: Path, tmp_path: Path, capsys) -> None:
-    pytest.importorskip("twin.mcap_io")
     from twin.cli import main
 
     out = tmp_path / "out"
@@ -474,7 +473,6 @@ def test_cli_bad_input_exits_2(task_dir: Path, tmp_path: Path, capsys) -> None:
 @pytest.mark.skipif(not (REAL / TASK).is_dir(), reason="JIGSAWS data folder absent")
 def test_cli_on_real_trials_matches_transcriptions(tmp_path: Path) -> None:
     """Three real trials, linked (not copied) into a small task folder."""
-    pytest.importorskip("twin.mcap_io")
     from twin.cli import main
 
     src, root = REAL / TASK, tmp_path / TASK

@@ -14,12 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitors.envelope import Envelope
-from monitors.monitor import Monitor, MonitorConfig
-from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label
-from scenarios.faults import inject
-from scenarios.schema import load_scenario
 from twin.cli import main
 from twin.kinematics import Twin
 from twin.mcap_io import read_log, write_trajectory
@@ -30,32 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RATE = 100.0
 
 
-def _demo(subject: int, trial: int, rate: float = RATE):
-    rng = demo_rng(0, subject, trial)
-    return simulate_demo("raven2", subject, trial, rng, rate, duration_s=12.0, seed=0)
-
-
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
+def logs(sim_logs):
     """A faulty (grasper opens in G5) and two clean 100 Hz demonstrations, as MCAP logs."""
-    d = tmp_path_factory.mktemp("replay")
-    scenario = load_scenario(ROOT / "scenarios/library/grasper_g5.yaml")
-    faulty = label(inject(_demo(1, 1), scenario, np.random.default_rng(0)))
-    clean = [label(_demo(1, 2)), label(_demo(2, 1))]
-    write_trajectory(d / "faulty.mcap", faulty)
-    write_trajectory(d / "clean.mcap", clean[0])
-    return {"dir": d, "faulty": d / "faulty.mcap", "clean": clean, "traj": faulty}
-
-
-def context_envelope_monitor(clean: list[Trajectory]) -> Monitor:
-    """Per-gesture envelope learned from clean demos, following the labelled gesture."""
-    robots = clean[0].robots()
-    env = Envelope(robots, RATE)
-    env.fit(clean)
-    cfg = MonitorConfig(
-        setup="perfect-boundaries", robots=robots, arms=tuple(robots), input_rate_hz=RATE
-    )
-    return Monitor(cfg, envelope=env)
+    return sim_logs
 
 
 def test_envelope_only_replay_writes_foxglove_topics(logs, tmp_path, capsys):
@@ -84,8 +56,10 @@ def test_envelope_only_replay_writes_foxglove_topics(logs, tmp_path, capsys):
     assert s["erroneous_gestures"][0]["gesture"] == "G5"
 
 
-def test_streamed_alarms_match_the_batch_monitor_and_go_to_mcap(logs, tmp_path):
-    monitor = context_envelope_monitor(logs["clean"])
+def test_streamed_alarms_match_the_batch_monitor_and_go_to_mcap(
+    clean_envelope_monitor, logs, tmp_path
+):
+    monitor = clean_envelope_monitor
     source = LogSource.open(logs["faulty"])
     writer = ReplayWriter(tmp_path / "o.mcap", source, monitor)
     result = Replay(source, monitor, fast=True, writer=writer).run()
@@ -137,9 +111,9 @@ def test_status_line_rewrites_in_place_on_a_terminal():
     assert "p_unsafe 0.50" not in text and "alarms: envelope" in text
 
 
-def test_paced_replay_follows_the_speed(logs):
+def test_paced_replay_follows_the_speed(clean_envelope_monitor, logs):
     source = LogSource.open(logs["faulty"])
-    monitor = context_envelope_monitor(logs["clean"])
+    monitor = clean_envelope_monitor
     t0 = time.perf_counter()
     Replay(source, monitor, speed=8.0).run()
     wall = time.perf_counter() - t0

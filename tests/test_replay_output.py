@@ -9,24 +9,15 @@ import pytest
 
 import scenarios
 from monitors.monitor import tick_mask
-from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label
-from scenarios.faults import inject
-from scenarios.schema import load_scenario
 from twin.cli import main
-from twin.mcap_io import JOINT_STATES, iter_payloads, read_log, write_trajectory
+from twin.mcap_io import JOINT_STATES, iter_payloads, read_log
 
 LIBRARY = Path(scenarios.__file__).parent / "library"
 
 
 @pytest.fixture(scope="module")
-def faulty(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("replay_out")
-    demo = simulate_demo("raven2", 1, 1, demo_rng(0, 1, 1), 100.0, duration_s=12.0, seed=0)
-    scenario = load_scenario(LIBRARY / "grasper_g5.yaml")
-    return write_trajectory(
-        d / "faulty.mcap", label(inject(demo, scenario, np.random.default_rng(0)))
-    )
+def faulty(sim_logs) -> Path:
+    return sim_logs["faulty"]
 
 
 def test_frames_are_copied_verbatim_and_poses_follow_the_rate(faulty, tmp_path):

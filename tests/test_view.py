@@ -18,13 +18,6 @@ import numpy as np
 import psutil
 import pytest
 
-from monitors.envelope import Envelope
-from monitors.monitor import Monitor, MonitorConfig
-from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label
-from scenarios.faults import inject
-from scenarios.schema import load_scenario
-from twin.mcap_io import write_trajectory
 from viz.replay import LogSource, Replay
 from viz.view import View
 
@@ -36,29 +29,9 @@ SCENE = (0, 0, WINDOW[0] - 340, WINDOW[1] - 150)  # the iframe's box in dashboar
 LOOPBACK = {"127.0.0.1", "::1"}
 
 
-def _demo(subject: int, trial: int):
-    rng = demo_rng(0, subject, trial)
-    return simulate_demo("raven2", subject, trial, rng, RATE, duration_s=12.0, seed=0)
-
-
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
-    d = tmp_path_factory.mktemp("view")
-    scenario = load_scenario(ROOT / "scenarios/library/grasper_g5.yaml")
-    faulty = label(inject(_demo(1, 1), scenario, np.random.default_rng(0)))
-    write_trajectory(d / "faulty.mcap", faulty)
-    return {"faulty": d / "faulty.mcap", "traj": faulty, "clean": [_demo(1, 2), _demo(2, 1)]}
-
-
-def _monitor(clean) -> Monitor:
-    """The per-gesture envelope learned on clean demos, on the labelled gestures."""
-    robots = clean[0].robots()
-    env = Envelope(robots, RATE)
-    env.fit(clean)
-    cfg = MonitorConfig(
-        setup="perfect-boundaries", robots=robots, arms=tuple(robots), input_rate_hz=RATE
-    )
-    return Monitor(cfg, envelope=env)
+def logs(sim_logs):
+    return sim_logs
 
 
 def _get(url: str) -> dict:
@@ -117,9 +90,9 @@ def test_view_servers_listen_on_loopback_only(view):
     assert {a for _, a, _ in socks} <= LOOPBACK, socks
 
 
-def test_dashboard_state_and_controls(view, logs):
+def test_dashboard_state_and_controls(clean_envelope_monitor, view, logs):
     v, source = view
-    replay = Replay(source, _monitor(logs["clean"]), fast=True, view=v)
+    replay = Replay(source, clean_envelope_monitor, fast=True, view=v)
     th = threading.Thread(target=replay.run, kwargs={"linger": None}, daemon=True)
     th.start()
     try:
@@ -186,13 +159,13 @@ def _chromium(url: str, *extra: str) -> subprocess.CompletedProcess:
     shutil.which("chromium") is None,
     reason="the browser test needs Debian's chromium (apt-get install chromium; .ci/run does)",
 )
-def test_browser_shows_the_alarm_in_the_scene_and_the_list(view, logs):
+def test_browser_shows_the_alarm_in_the_scene_and_the_list(clean_envelope_monitor, view, logs):
     from html.parser import HTMLParser
 
     from PIL import Image
 
     v, source = view
-    replay = Replay(source, _monitor(logs["clean"]), speed=4.0, view=v)
+    replay = Replay(source, clean_envelope_monitor, speed=4.0, view=v)
     th = threading.Thread(target=replay.run, kwargs={"linger": None}, daemon=True)
     th.start()
     try:

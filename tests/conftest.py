@@ -1,0 +1,58 @@
+"""Shared fixtures: the simulated Raven II demonstrations and MCAP logs several test modules
+replay (a grasper fault in G5 and fault-free demos, 100 Hz, 12 s), and the perfect-boundaries
+envelope monitor learned on the clean demos."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monitors.envelope import Envelope
+from monitors.monitor import Monitor, MonitorConfig
+from scenarios.block_transfer import demo_rng, simulate_demo
+from scenarios.consequence import label
+from scenarios.faults import inject
+from scenarios.schema import load_scenario
+from twin.mcap_io import write_trajectory
+from twin.types import Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM_RATE = 100.0
+
+
+def sim_demo(subject: int, trial: int, rate: float = SIM_RATE) -> Trajectory:
+    """A simulated two-arm Raven II Block Transfer demonstration (12 s, seed 0)."""
+    rng = demo_rng(0, subject, trial)
+    return simulate_demo("raven2", subject, trial, rng, rate, duration_s=12.0, seed=0)
+
+
+@pytest.fixture(scope="session")
+def sim_logs(tmp_path_factory) -> dict:
+    """A faulty (grasper opens in G5) and two clean labelled demonstrations; the faulty one
+    and the first clean one written as MCAP logs."""
+    d = tmp_path_factory.mktemp("sim_logs")
+    scenario = load_scenario(ROOT / "scenarios/library/grasper_g5.yaml")
+    faulty = label(inject(sim_demo(1, 1), scenario, np.random.default_rng(0)))
+    clean = [label(sim_demo(1, 2)), label(sim_demo(2, 1))]
+    write_trajectory(d / "faulty.mcap", faulty)
+    write_trajectory(d / "clean.mcap", clean[0])
+    return {"dir": d, "faulty": d / "faulty.mcap", "clean": clean, "traj": faulty}
+
+
+def envelope_monitor(clean: list[Trajectory], rate: float = SIM_RATE) -> Monitor:
+    """The per-gesture envelope learned on clean demos, acting on the labelled gestures."""
+    robots = clean[0].robots()
+    env = Envelope(robots, rate)
+    env.fit(clean)
+    cfg = MonitorConfig(
+        setup="perfect-boundaries", robots=robots, arms=tuple(robots), input_rate_hz=rate
+    )
+    return Monitor(cfg, envelope=env)
+
+
+@pytest.fixture(scope="session")
+def clean_envelope_monitor(sim_logs) -> Monitor:
+    """`envelope_monitor` of the shared clean demos (a Monitor holds no stream state)."""
+    return envelope_monitor(sim_logs["clean"])
