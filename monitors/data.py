@@ -9,6 +9,7 @@ split: the subject/user, and `source` the fault-free demonstration a faulty run 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
-from twin.types import Kinematics, Trajectory, gesture_array
+from twin.types import ArmJoints, Kinematics, Trajectory, gesture_array
 
 
 class DataError(InputError):
@@ -168,3 +169,68 @@ def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator
     from tqdm import tqdm
 
     yield from tqdm(items, desc=desc, unit="rec", leave=False)
+
+
+# ---------------------------------------------------------------- decimation
+
+
+def _decimate_traj(traj: Trajectory, k: int) -> Trajectory:
+    s = np.s_[::k]
+    arms = {a: ArmJoints(j.robot, j.q[s], j.jaw[s]) for a, j in traj.arms.items()}
+    labels = {
+        n: (None if getattr(traj, n) is None else getattr(traj, n)[s])
+        for n in ("gesture", "erroneous", "fault", "error_onset")
+    }
+    meta = dict(traj.meta) | {"rate_hz": traj.rate_hz / k, "decimated_by": k}
+    return Trajectory(traj.t[s], arms, meta=meta, **labels)
+
+
+def decimate(rec: Recording, k: int) -> Recording:
+    """Every k-th sample of a recording (labels kept; the twin recomputes joint-level kin)."""
+    if k <= 1:
+        return rec
+    if rec.traj is not None:
+        return from_trajectory(_decimate_traj(rec.traj, k), rec.name)
+    s = np.s_[::k]
+    kin = Kinematics(rec.kin.t[s], {a: x[s] for a, x in rec.kin.arms.items()})
+    meta = dict(rec.meta) | {"rate_hz": rec.rate_hz / k, "decimated_by": k}
+    return dataclasses.replace(
+        rec,
+        kin=kin,
+        gesture=rec.gesture[s],
+        erroneous=rec.erroneous[s],
+        error_onset=rec.error_onset[s],
+        meta=meta,
+    )
+
+
+def load_recordings(
+    path: str | Path,
+    labels: str | None = None,
+    labels_path=None,
+    decimate_by: int = 1,
+    progress: bool = False,
+) -> list[Recording]:
+    """`monitors.data.load_folder`, optionally keeping every k-th sample while reading (a
+    1 kHz campaign is then never held in memory at full rate)."""
+    path = Path(path)
+    if decimate_by < 1:
+        raise DataError(f"decimation must be >= 1, got {decimate_by}")
+    if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
+        recs = load_folder(path, labels, labels_path, progress)
+        return [decimate(r, decimate_by) for r in recs]
+    from twin.mcap_io import read_log  # (as from_log: the log reader is loaded on use)
+
+    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
+    logs += sorted(path.glob("runs/*.mcap"))
+    if not logs:
+        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    out = []
+    for p in iter_progress(logs, "reading logs", progress):
+        name = str(p.relative_to(path).with_suffix(""))
+        log = read_log(p)
+        if log.trajectory is not None:
+            out.append(from_trajectory(_decimate_traj(log.trajectory, decimate_by), name))
+        else:
+            out.append(decimate(from_log(p, name), decimate_by))
+    return out

@@ -195,3 +195,13 @@ def test_bad_data_and_bad_model_folder_exit_2(tmp_path, campaign, capsys):
             "--quiet"]  # fmt: skip
     assert main(argv) == 2
     assert "not a model folder" in capsys.readouterr().err
+
+
+def test_results_json_is_strict_json(evaluated):
+    """Undefined numbers (e.g. an AUC without both classes) are null, never NaN/Infinity."""
+    out, _ = evaluated
+
+    def refuse(name):
+        raise AssertionError(f"results.json holds {name}")
+
+    json.loads((out / "results.json").read_text(), parse_constant=refuse)

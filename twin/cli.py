@@ -787,7 +787,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """The browser view of a log: its recorded labels and alarms (or a monitor's, --models)."""
-    from viz.replay import LogSource, Playback, Replay
+    from viz.playback import Playback
+    from viz.replay import LogSource, Replay
 
     _check_playback_args(args)
     source = LogSource.open(args.log)

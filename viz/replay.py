@@ -1,17 +1,15 @@
-"""Replay of a log through the twin and the monitor (`twin replay`) and playback of a
-recorded log (`twin view`).
+"""Replay of a log through the twin and the monitor (`twin replay`).
 
 `LogSource` reads and checks a whole log once (`read_log`: a corrupt one is refused before
 anything runs), then streams its frames sample by sample from the checked arrays — joint-level
 logs frame by frame, kinematics-level logs (JIGSAWS) row by row — and, for the output file,
 the frames' original message bytes (`twin.mcap_io.iter_payloads`), which are copied verbatim
 instead of being decoded and encoded again. `Replay` feeds each sample to a `MonitorStream`
-(`Monitor.stream().step`, the real-time path) — paced at wall-clock speed times `speed` or
-as fast as possible, and sends what it computes to three optional sinks: an MCAP
-file (`ReplayWriter`: the input topics plus tool
-poses at a display rate, context, alarms and log lines), the live status line (`StatusLine`)
-and the browser view (`viz.view.View`, whose playback controls it obeys). `Playback` of a
-recorded log shows the log's own labels, context and alarms.
+(`Monitor.stream().step`, the real-time path), paced at wall-clock speed times `speed` or as
+fast as possible, and sends what it computes to three optional sinks: an MCAP file
+(`ReplayWriter`), the live status line (`StatusLine`) — both in `viz.replay_output`, with the
+summary — and the browser view (`viz.view.View`, whose playback controls it obeys).
+`viz.playback.Playback` shows a recorded log's own labels, context and alarms (`twin view`).
 
 Whatever stops a replay (the end, Ctrl-C, a bad message half-way), the output file is closed
 and complete up to the last sample processed.
@@ -20,37 +18,42 @@ and complete up to the last sample processed.
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 import warnings
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
-from monitors import metrics
 from monitors.data import Recording, from_trajectory
 from monitors.envelope import Envelope
 from monitors.fusion import Alarm
-from monitors.monitor import Monitor, MonitorConfig, Sample, tick_mask
+from monitors.monitor import Monitor, MonitorConfig, Sample
 from twin.mcap_io import (
     JOINT_STATES,
     LogError,
     LogWarning,
-    LogWriter,
     iter_payloads,
     kinematics_topic,
     read_log,
 )
-from twin.types import N_KIN, POS, ROT, Kinematics, gesture_array
+from twin.types import N_KIN, Kinematics, gesture_array
+from viz.replay_output import (  # noqa: F401 - re-exported: the replay's public names
+    POSE_HZ,
+    STATUS_HZ,
+    ReplayWriter,
+    StatusLine,
+    describe_alarm,
+    pose_mask,
+    summarize,
+    summary_lines,
+)
 
-STATUS_HZ = 10.0
-POSE_HZ = 100.0  # default rate of /robot/<arm>/tool_pose in the output (a display rate)
 PUBLISH_HZ = 120.0  # frames handed to the view per wall second (it shows <= 60 of them)
 POLL_S = 0.02  # how often a paused replay looks at the controls
 
@@ -243,179 +246,6 @@ def model_monitor(
     monitor = Monitor.load(models, setup, backend=backend)
     check_compatible(monitor.config, source.recording(kinematics=False), model=str(models))
     return monitor
-
-
-# ---------------------------------------------------------------- the output file
-
-
-def _pose(k: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(k[ROT]).reshape(3, 3)
-    T[:3, 3] = k[POS]
-    return T
-
-
-def pose_mask(t: np.ndarray, rate_hz: float | None) -> list[bool] | None:
-    """The samples that get a tool pose at `rate_hz` (the model clock's rule, `tick_mask`:
-    where floor((t - t0) * rate) advances); None (every sample) for None or 0."""
-    if not rate_hz:
-        return None
-    return tick_mask(np.asarray(t, dtype=float), float(rate_hz)).tolist()
-
-
-class ReplayWriter:
-    """The replay's MCAP output: input topics, tool poses, context, alarms and log lines.
-
-    The input's frame messages are copied verbatim (`sample(..., raw=...)`); labels and faults
-    are written where they change. Tool poses (for viewing in Foxglove) go out at
-    `pose_rate_hz` on the log's timeline (default 100 Hz; None or 0: every sample).
-    Samples at or before the last time written are skipped, so a replay that seeks back
-    (and recomputes the same outputs) keeps the file in time order.
-    """
-
-    def __init__(
-        self,
-        path: str | Path,
-        source: LogSource,
-        monitor: Monitor,
-        pose_rate_hz: float | None = POSE_HZ,
-    ) -> None:
-        self.source = source
-        meta = dict(source.meta)
-        meta["replay"] = {"source": str(source.path), "monitor": monitor.describe()}
-        present = [
-            n
-            for n in ("gesture", "erroneous", "error_onset", "fault")
-            if getattr(source.log, n) is not None
-        ]
-        self.w = LogWriter(path, meta, labels=present, info={"rate_hz": f"{source.rate_hz:.9g}"})
-        self.path = Path(path)
-        self.classes = (
-            [str(c) for c in monitor.classifier.classes_] if monitor.uses_context else None
-        )
-        self.last_t = -math.inf
-        self._labels: tuple | None = None
-        self._changes = source.label_changes()
-        self._poses = pose_mask(source.t, pose_rate_hz)
-        self.pose_rate_hz = pose_rate_hz or None
-        self.written = 0
-
-    def sample(
-        self, i: int, s: Sample, out, raw: tuple[tuple[str, bytes], ...] | None = None
-    ) -> bool:
-        """Write one processed sample; False when it was written before (after a seek).
-        `raw`: the frame's input messages as bytes (`LogSource.payloads`), copied as they are;
-        None: encoded from the sample."""
-        if not s.t > self.last_t:
-            return False
-        if self._changes[i] or self._labels is None:  # else no label changed: nothing to write
-            self._write_labels(s.t, self.source.labels(i))
-        w = self.w
-        if raw is not None:
-            for topic, data in raw:
-                w.raw(topic, s.t, data)
-        elif s.q is not None:
-            w.joint_states(s.t, s.q, s.jaw, self.source.robots)
-        else:
-            for arm, k in s.kin.items():
-                w.kinematics(s.t, arm, k)
-        if self._poses is None or self._poses[i]:
-            for arm, k in out.kin.items():
-                w.tool_pose(s.t, arm, _pose(k))
-        if out.tick and self.classes is not None and out.posterior is not None:
-            post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
-            w.context(s.t, out.gesture, post)
-        self.last_t = s.t
-        self.written += 1
-        return True
-
-    def _write_labels(self, t: float, labels: tuple) -> None:
-        g, err, onset, fault = labels
-        prev = self._labels or (None, None, None, "")
-        if self.source.log.gesture is not None and g != prev[0]:
-            self.w.gesture(t, g)
-        same_onset = onset == prev[2] or (math.isnan(onset) and prev[2] is not None)
-        if self.source.labelled and (err != prev[1] or not same_onset):
-            self.w.error(t, err, onset)
-        if self.source.log.fault is not None and fault != prev[3]:
-            if prev[3]:
-                self._fault(t, prev[3], False)
-            if fault:
-                self._fault(t, fault, True)
-        self._labels = labels
-
-    def _fault(self, t: float, label: str, active: bool) -> None:
-        parts = self.source.fault_parts(label)
-        target = "+".join(p["target"] for p in parts)
-        arm = "+".join(p["arm"] for p in parts)
-        self.w.fault(t, label, target, None, active, arm)
-
-    def alarm(self, t: float, alarm: Alarm, truth: str, event: str) -> None:
-        """An alarm starting or ending at t, on /monitor/alarm and as a /monitor/log line."""
-        if not t >= self.last_t:
-            return
-        self.w.alarm(t, {**alarm.to_dict(), "gesture_truth": truth, "event": event})
-        if event == "start":
-            self.w.log(t, "warning", f"alarm start: {describe_alarm(alarm, truth)}")
-        else:
-            self.w.log(t, "info", f"alarm end: {alarm.source} after {t - alarm.start:.2f} s")
-
-    def note(self, t: float, text: str) -> None:
-        self.w.log(max(t, 0.0), "info", text)
-
-    def close(self) -> None:
-        self.w.close()
-
-
-def describe_alarm(a: Alarm | dict, truth: str = "") -> str:
-    """'envelope in G5: reason' (the labelled gesture where the monitor has none)."""
-    d = a if isinstance(a, dict) else a.to_dict()
-    g = d.get("gesture") or (f"{truth} (label)" if truth else "?")
-    return f"{d['source']} in {g}: {d['reason']}"
-
-
-# ---------------------------------------------------------------- the status line
-
-
-class StatusLine:
-    """A one-line status, rewritten in place (\\r) on a terminal at <= 10 Hz; on anything
-    else only the alarm events are printed, one line each."""
-
-    def __init__(self, stream: TextIO | None = None, enabled: bool = True) -> None:
-        self.stream = stream or sys.stderr
-        self.enabled = enabled
-        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._next = 0.0
-        self._width = 0
-
-    def update(self, t: float, gesture: str, p: float, active: list[str], force=False) -> None:
-        if not self.tty:
-            return
-        now = time.perf_counter()
-        if now < self._next and not force:
-            return
-        self._next = now + 1.0 / STATUS_HZ
-        alarms = ", ".join(active) if active else "none"
-        text = f"t {t:8.2f} s  gesture {gesture or '-':>4s}  p_unsafe {p:4.2f}  alarms: {alarms}"
-        self.stream.write("\r" + text.ljust(self._width))
-        self.stream.flush()
-        self._width = len(text)
-
-    def event(self, text: str) -> None:
-        if not self.enabled:
-            return
-        if self.tty and self._width:
-            self.stream.write("\r" + " " * self._width + "\r")
-            self._width = 0
-            self._next = 0.0
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def done(self) -> None:
-        if self.tty and self._width:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._width = 0
 
 
 # ---------------------------------------------------------------- the replay
@@ -716,205 +546,3 @@ def fault_text(parts: list[dict]) -> str:
 def fault_targets(parts: list[dict]) -> dict[str, str]:
     """{arm: target} of the active faults, for the scene's highlight."""
     return {p["arm"]: p["target"] for p in parts if p["arm"] and p["target"]}
-
-
-# ---------------------------------------------------------------- summary
-
-
-def summarize(r: ReplayResult) -> dict:
-    """The machine-readable summary of a replay (what --json writes)."""
-    src, mon = r.source, r.monitor
-    lat = r.latency_us
-    by_source = Counter(a["source"] for a in r.alarms)
-    key = "gesture" if mon.uses_context or mon.config.setup == "perfect-boundaries" else None
-    by_gesture: dict[str, dict[str, int]] = {}
-    for a in r.alarms:
-        g = (a[key] if key else a.get("gesture_truth")) or "?"
-        by_gesture.setdefault(g, Counter())[a["source"]] += 1
-    s: dict[str, Any] = {
-        "log": str(src.path),
-        "monitor": mon.describe(),
-        "setup": mon.config.setup,
-        "envelope_only": not mon.uses_context and not mon.uses_detectors,
-        "samples": int(r.processed),
-        "log_s": float(r.last_t),
-        "wall_s": float(r.wall_s),
-        "complete": bool(r.complete),
-        "stopped": r.stopped,
-        "step_us": {
-            "median": float(np.median(lat)) if len(lat) else math.nan,
-            "p99": float(np.percentile(lat, 99)) if len(lat) else math.nan,
-            "max": float(lat.max()) if len(lat) else math.nan,
-        },
-        "alarms": r.alarms,
-        "alarms_by_source": dict(by_source),
-        "alarms_by_gesture": {g: dict(c) for g, c in sorted(by_gesture.items())},
-        "alarms_by": "estimated gesture" if key else "labelled gesture",
-        "out": str(r.out) if r.out else None,
-        "warnings": src.warnings,
-    }
-    if src.labelled:
-        s["erroneous_gestures"] = _detections(r)
-    return s
-
-
-def _detections(r: ReplayResult) -> list[dict]:
-    """Per labelled erroneous gesture (up to where the replay got): detected, reaction time."""
-    lg = r.source.log
-    n = int(np.searchsorted(lg.t, lg.t[0] + r.last_t, side="right")) if r.processed else 0
-    t, err = lg.t[:n], np.asarray(lg.erroneous[:n], bool)
-    gesture = np.asarray(lg.gesture[:n]) if lg.gesture is not None else None
-    onset = np.asarray(lg.error_onset[:n]) if lg.error_onset is not None else None
-    react = metrics.reaction_times(t, err, r.alarm[:n], onset, gesture)
-    segs = metrics.erroneous_segments(err, gesture)
-    out = []
-    for (a, b), rt in zip(segs, react, strict=True):
-        out.append(
-            {
-                "gesture": str(gesture[a]) if gesture is not None else "",
-                "start": float(t[a]),
-                "end": float(t[b - 1]),
-                "detected": bool(np.isfinite(rt)),
-                "reaction_ms": float(rt * 1e3) if np.isfinite(rt) else None,
-            }
-        )
-    return out
-
-
-def summary_lines(s: dict) -> list[str]:
-    """The one-screen summary printed at the end of `twin replay`."""
-    rate = s["log_s"] / s["wall_s"] if s["wall_s"] > 0 else math.inf
-    lines = [
-        f"replay {s['log']}: {s['samples']} samples, {s['log_s']:.2f} s of log in "
-        f"{s['wall_s']:.2f} s ({rate:.1f}x real time)"
-        + ("" if s["complete"] else f" — stopped early ({s['stopped']})"),
-        f"  monitor: {s['monitor']}",
-    ]
-    if s["envelope_only"]:
-        lines.append("  (no --models: robot envelope rules only; no gesture estimate)")
-    st = s["step_us"]
-    lines.append(f"  Monitor.step: median {st['median']:.0f} us, p99 {st['p99']:.0f} us")
-    n = len(s["alarms"])
-    src = ", ".join(f"{k} {v}" for k, v in sorted(s["alarms_by_source"].items()))
-    lines.append(f"  alarms: {n}" + (f" ({src})" if n else ""))
-    for g, c in s["alarms_by_gesture"].items():
-        lines.append(f"    {g:>4s}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
-    if n:
-        lines.append(f"    (grouped by {s['alarms_by']})")
-    if "erroneous_gestures" in s:
-        eg = s["erroneous_gestures"]
-        found = [e for e in eg if e["detected"]]
-        lines.append(
-            f"  erroneous gestures: {len(eg)} labelled, {len(found)} detected, "
-            f"{len(eg) - len(found)} missed"
-        )
-        for e in eg:
-            rt = f"reaction {e['reaction_ms']:+.0f} ms" if e["detected"] else "missed"
-            lines.append(f"    {e['gesture']:>4s} {e['start']:7.2f}-{e['end']:.2f} s: {rt}")
-        if found:
-            lines.append("    (reaction = error time - first alarm; + = before the error)")
-    for w in s["warnings"]:
-        lines.append(f"  warning: {w}")
-    if s["out"]:
-        lines.append(f"  wrote {s['out']}")
-    return lines
-
-
-# ---------------------------------------------------------------- playback of a recording
-
-
-class Playback:
-    """`twin view` without a model: the log's own labels, context and alarms, paced."""
-
-    def __init__(self, source: LogSource, view, speed: float = 1.0) -> None:
-        self.source, self.view = source, view
-        self.view.playback.speed = speed
-        lg = source.log
-        self.alarms = sorted(lg.alarms, key=lambda a: a.get("t", 0.0))
-        self.contexts = lg.contexts
-        self._ctx_t = np.array([c.get("t", 0.0) for c in self.contexts])
-        self._kin = lg.kinematics
-
-    def frame(self, i: int, finished: bool = False):
-        from viz.view import ViewFrame
-
-        src, lg = self.source, self.source.log
-        t = float(src.t[i])
-        g, err, _, fault = src.labels(i)
-        q = jaw = None
-        if src.joints:
-            tr = lg.trajectory
-            q = {a: tr.arms[a].q[i] for a in tr.arms}
-            jaw = {a: float(tr.arms[a].jaw[i]) for a in tr.arms}
-        k = int(np.searchsorted(self._ctx_t, t, side="right")) - 1
-        est = self.contexts[k].get("gesture", "") if k >= 0 else ""
-        alarms = _recorded_alarms(self.alarms, t)
-        active = [a for a in alarms if a.get("end") is None]
-        parts = src.fault_parts(fault)
-        kin = {a: K[i] for a, K in self._kin.arms.items()} if self._kin is not None else None
-        return ViewFrame(
-            t=t - float(src.t[0]),
-            q=q,
-            jaw=jaw or {},
-            gesture=est,
-            gesture_truth=g,
-            p_unsafe=float(active[-1].get("score", 0.0)) if active else 0.0,
-            alarm=bool(active),
-            alarm_arms=frozenset({a.get("arm") for a in active if a.get("arm")} or src.arms)
-            if active
-            else frozenset(),
-            alarms=alarms,
-            fault=fault_text(parts),
-            fault_targets=fault_targets(parts),
-            erroneous=err,
-            finished=finished,
-            kin=kin,
-        )
-
-    def run(self, linger: float | None = None) -> None:
-        """Play to the end, then serve the controls for `linger` s (None: until Ctrl-C);
-        play at the end starts again from the beginning."""
-        pb, t = self.view.playback, self.source.t
-        last = len(t) - 1
-        i, anchor, deadline, at_end = 0, None, None, False
-        self.view.publish(self.frame(0))
-        while deadline is None or time.perf_counter() < deadline:
-            seek = pb.take_seek()
-            if seek is not None:
-                i = min(int(np.searchsorted(t, t[0] + seek)), last)
-                self.view.clear_history(seek)
-                self.view.publish(self.frame(i))
-                anchor, at_end = None, False
-            if pb.playing and at_end:
-                i, at_end = 0, False
-                self.view.clear_history()
-            if i >= last and not at_end:
-                at_end, pb.playing = True, False
-                self.view.publish(self.frame(i, finished=True))
-                if linger is not None:
-                    deadline = time.perf_counter() + linger
-            if not pb.playing:
-                anchor = None
-                time.sleep(POLL_S)
-                continue
-            now = time.perf_counter()
-            if anchor is None or anchor[2] != pb.speed:
-                anchor = (now, float(t[i]), pb.speed)
-            target = anchor[1] + (now - anchor[0]) * anchor[2]
-            i = max(min(int(np.searchsorted(t, target, side="right")) - 1, last), 0)
-            self.view.publish(self.frame(i))
-            time.sleep(1.0 / 60.0)
-
-
-def _recorded_alarms(alarms: list[dict], t: float) -> list[dict]:
-    """Alarms started by time t, as they stood at t (end None while still active)."""
-    out: dict[tuple, dict] = {}
-    for a in alarms:
-        if a.get("t", 0.0) > t:
-            break
-        key = (a.get("start"), a.get("source"))
-        d = dict(a)
-        if d.get("end") is not None and d["end"] > t:
-            d["end"] = None
-        out[key] = d
-    return list(out.values())
