@@ -21,7 +21,7 @@ import robots
 from scenarios.schema import Fault, Number, Scenario, ScenarioError, Value, Window
 from twin.fk import batch_poses
 from twin.ik import IK
-from twin.types import ArmJoints, Trajectory
+from twin.types import LABEL_NAMES, ArmJoints, Trajectory
 
 REFERENCE_RATE_HZ = 1000.0  # ramp steps theta are per sample at the Raven's 1 kHz
 IK_RATE_HZ = 200.0  # Cartesian faults solve IK at most this often (see _cartesian)
@@ -301,6 +301,6 @@ def _keep(traj: Trajectory, keep: np.ndarray) -> Trajectory:
     arms = {k: ArmJoints(a.robot, a.q[keep], a.jaw[keep]) for k, a in traj.arms.items()}
     cut = {
         n: (None if getattr(traj, n) is None else getattr(traj, n)[keep])
-        for n in ("gesture", "erroneous", "fault", "error_onset")
+        for n in LABEL_NAMES
     }
     return Trajectory(traj.t[keep], arms, meta=traj.meta, **cut)

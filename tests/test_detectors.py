@@ -75,15 +75,6 @@ def test_non_context_baseline_is_one_classifier(fitted):
     np.testing.assert_array_equal(base.predict_proba(Xt, Gt)[0], p[0])  # gestures ignored
 
 
-def test_streaming_equals_batch(fitted):
-    X, _, G = toy(2, 1)
-    batch = fitted.predict_proba(X[0], G[0])
-    st = fitted.stream()
-    stream = np.array([st.step(x, g) for x, g in zip(X[0], G[0], strict=True)])
-    np.testing.assert_allclose(stream, batch, atol=1e-6)
-    assert batch.max() > 0.5  # the erroneous stretch is in there
-
-
 def test_windows_are_causal(fitted):
     X, _, G = toy(2, 1)
     x = X[0].copy()

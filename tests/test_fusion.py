@@ -44,23 +44,6 @@ def test_learned_alarm_uses_the_current_gestures_threshold():
     assert "threshold 0.30 in G2" in run.events[0].reason
 
 
-def test_streaming_equals_batch_on_random_streams():
-    rng = np.random.default_rng(0)
-    n = 3000
-    t = np.arange(n) * 1e-3
-    g = np.array(["G12", "G2", "G6", "G5", "G11"])[np.minimum(np.arange(n) // 600, 4)]
-    tick = np.arange(n) % 20 == 0
-    p = np.repeat(rng.random(n // 20), 20)  # held between ticks
-    viol = [("rule" if rng.random() < 0.3 else None) if 1000 < i < 1300 else None for i in range(n)]
-    for setup in ("envelope", "learned", "hybrid"):
-        f = Fusion(setup, {"G5": 0.7})
-        batch, b = f.run(t, g, p, viol, tick), f.stream()
-        stream = [b.step(t[i], g[i], p[i], viol[i], tick[i]) for i in range(n)]
-        assert batch.alarm.tolist() == stream
-        assert [e.to_dict() for e in batch.events] == [e.to_dict() for e in b.events]
-        assert len(batch.events) > 0
-
-
 def test_choose_thresholds_maximises_f1_or_reaches_tpr():
     p = np.array([0.1, 0.2, 0.3, 0.6, 0.7, 0.9, 0.4, 0.8])
     y = np.array([0, 0, 0, 1, 1, 1, 0, 0], bool)

@@ -114,7 +114,7 @@ class Trajectory:
                 raise TwinInputError(
                     f"arm {arm!r}: q {a.q.shape} / jaw {a.jaw.shape} do not match {n} samples"
                 )
-        for name in ("gesture", "erroneous", "fault", "error_onset"):
+        for name in LABEL_NAMES:
             v = getattr(self, name)
             if v is not None and len(v) != n:
                 raise TwinInputError(f"label {name!r} has {len(v)} rows for {n} samples")
@@ -147,7 +147,7 @@ class Trajectory:
         arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s]) for k, a in self.arms.items()}
         cut = {
             n: (None if getattr(self, n) is None else getattr(self, n)[s])
-            for n in ("gesture", "erroneous", "fault", "error_onset")
+            for n in LABEL_NAMES
         }
         return Trajectory(self.t[s], arms, meta=dict(self.meta), **cut)
 
