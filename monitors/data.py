@@ -9,6 +9,7 @@ split: the subject/user, and `source` the fault-free demonstration a faulty run 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
-from twin.types import Kinematics, Trajectory
+from twin.types import LABEL_NAMES, ArmJoints, Kinematics, Trajectory, gesture_array
 
 
 class DataError(InputError):
@@ -41,6 +42,7 @@ class Recording:
     faulty: bool = False  # a fault was injected (some sample has an active fault)
     meta: dict[str, Any] = field(default_factory=dict)
     path: str = ""  # the log it was read from, if any
+    kin_is_twin: bool = True  # `kin` is the twin's output for `traj` (or there is no traj)
 
     @property
     def t(self) -> np.ndarray:
@@ -56,7 +58,7 @@ class Recording:
 
 
 def _labels(n: int, gesture, erroneous, onset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    g = np.full(n, "", dtype="<U8") if gesture is None else np.asarray(gesture).astype("<U8")
+    g = gesture_array(gesture, n)
     e = np.zeros(n, dtype=bool) if erroneous is None else np.asarray(erroneous, dtype=bool)
     o = np.full(n, np.nan) if onset is None else np.asarray(onset, dtype=float)
     return g, e, o
@@ -70,8 +72,10 @@ def _source(meta: dict) -> str:
 
 
 def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = None) -> Recording:
-    """A Recording of a joint-level trajectory (the twin computes its kinematics)."""
-    kin = kin if kin is not None else Twin.for_trajectory(traj).run(traj)
+    """A Recording of a joint-level trajectory (the twin computes its kinematics unless `kin`
+    is given; then the monitor's offline path recomputes them from the joints)."""
+    given = kin is not None
+    kin = kin if given else Twin.for_trajectory(traj).run(traj)
     g, e, o = _labels(len(traj), traj.gesture, traj.erroneous, traj.error_onset)
     meta = dict(traj.meta)
     faulty = traj.fault is not None and bool(np.any(np.asarray(traj.fault) != ""))
@@ -87,6 +91,7 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
         source=_source(meta),
         faulty=faulty,
         meta=meta,
+        kin_is_twin=not given,
     )
 
 
@@ -122,7 +127,7 @@ def from_jigsaws_trial(trial) -> Recording:
         name=trial.name,
         kin=trial.kinematics,
         traj=None,
-        gesture=np.asarray(trial.gesture).astype("<U8"),
+        gesture=gesture_array(trial.gesture),
         erroneous=np.asarray(trial.erroneous, dtype=bool),
         error_onset=np.asarray(trial.error_onset, dtype=float),
         subject=trial.user,
@@ -164,3 +169,65 @@ def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator
     from tqdm import tqdm
 
     yield from tqdm(items, desc=desc, unit="rec", leave=False)
+
+
+# ---------------------------------------------------------------- decimation
+
+
+def _decimate_traj(traj: Trajectory, k: int) -> Trajectory:
+    s = np.s_[::k]
+    arms = {a: ArmJoints(j.robot, j.q[s], j.jaw[s]) for a, j in traj.arms.items()}
+    labels = {n: (None if getattr(traj, n) is None else getattr(traj, n)[s]) for n in LABEL_NAMES}
+    meta = dict(traj.meta) | {"rate_hz": traj.rate_hz / k, "decimated_by": k}
+    return Trajectory(traj.t[s], arms, meta=meta, **labels)
+
+
+def decimate(rec: Recording, k: int) -> Recording:
+    """Every k-th sample of a recording (labels kept; the twin recomputes joint-level kin)."""
+    if k <= 1:
+        return rec
+    if rec.traj is not None:
+        return from_trajectory(_decimate_traj(rec.traj, k), rec.name)
+    s = np.s_[::k]
+    kin = Kinematics(rec.kin.t[s], {a: x[s] for a, x in rec.kin.arms.items()})
+    meta = dict(rec.meta) | {"rate_hz": rec.rate_hz / k, "decimated_by": k}
+    return dataclasses.replace(
+        rec,
+        kin=kin,
+        gesture=rec.gesture[s],
+        erroneous=rec.erroneous[s],
+        error_onset=rec.error_onset[s],
+        meta=meta,
+    )
+
+
+def load_recordings(
+    path: str | Path,
+    labels: str | None = None,
+    labels_path=None,
+    decimate_by: int = 1,
+    progress: bool = False,
+) -> list[Recording]:
+    """`monitors.data.load_folder`, optionally keeping every k-th sample while reading (a
+    1 kHz campaign is then never held in memory at full rate)."""
+    path = Path(path)
+    if decimate_by < 1:
+        raise DataError(f"decimation must be >= 1, got {decimate_by}")
+    if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
+        recs = load_folder(path, labels, labels_path, progress)
+        return [decimate(r, decimate_by) for r in recs]
+    from twin.mcap_io import read_log  # (as from_log: the log reader is loaded on use)
+
+    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
+    logs += sorted(path.glob("runs/*.mcap"))
+    if not logs:
+        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    out = []
+    for p in iter_progress(logs, "reading logs", progress):
+        name = str(p.relative_to(path).with_suffix(""))
+        log = read_log(p)
+        if log.trajectory is not None:
+            out.append(from_trajectory(_decimate_traj(log.trajectory, decimate_by), name))
+        else:
+            out.append(decimate(from_log(p, name), decimate_by))
+    return out

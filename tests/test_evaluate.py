@@ -109,7 +109,7 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
 def _truth(gesture, erroneous, onset=None):
     n = len(gesture)
     t = np.arange(n) * 0.1
-    g = np.asarray(gesture, dtype="<U8")
+    g = np.asarray(gesture, dtype=str)
     e = np.asarray(erroneous, bool)
     o = np.full(n, np.nan) if onset is None else np.asarray(onset, float)
     return E.Truth("x", "f", t, g, e, o, False, g, g, np.zeros(n))
@@ -139,7 +139,7 @@ def _rec(gesture, erroneous):
 
     n = len(gesture)
     kin = Kinematics(np.arange(n) / 30.0, {"left": np.zeros((n, 19))})
-    g = np.asarray(gesture, "<U8")
+    g = np.asarray(gesture, str)
     return Recording("r", kin, None, g, np.asarray(erroneous, bool), np.full(n, np.nan))
 
 
@@ -195,3 +195,13 @@ def test_bad_data_and_bad_model_folder_exit_2(tmp_path, campaign, capsys):
             "--quiet"]  # fmt: skip
     assert main(argv) == 2
     assert "not a model folder" in capsys.readouterr().err
+
+
+def test_results_json_is_strict_json(evaluated):
+    """Undefined numbers (e.g. an AUC without both classes) are null, never NaN/Infinity."""
+    out, _ = evaluated
+
+    def refuse(name):
+        raise AssertionError(f"results.json holds {name}")
+
+    json.loads((out / "results.json").read_text(), parse_constant=refuse)

@@ -15,11 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def true_runs(flag: np.ndarray) -> list[tuple[int, int]]:
-    """(start, end exclusive) of the maximal True runs of a flag array."""
-    d = np.diff(np.concatenate([[0], np.asarray(flag, dtype=np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+from twin.types import true_runs
 
 
 def fault_active_from(fault: np.ndarray | None, n: int) -> np.ndarray:

@@ -3,11 +3,16 @@
 Both are columnar: one numpy array per quantity, one row per sample. A `Trajectory` is one
 demonstration; `Kinematics` holds the 19 JIGSAWS variables per arm, the common feature space
 where twin output (from joints) and JIGSAWS recordings (tool poses) meet.
+
+The label vocabulary shared by every layer lives here too: the column layout of the 19
+variables, `gesture_array` (gesture labels as a numpy array that never truncates a name),
+`gesture_key` (the one gesture sort order: G1 < G2 < ... < G15 < other names) and `runs`
+(run-length segments of a label array).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -30,7 +35,45 @@ KIN_NAMES = (
 
 
 # The per-frame label arrays of a Trajectory (each optional, one row per sample).
-LABELS = ("gesture", "erroneous", "fault", "error_onset", "fault_active", "unsafe")
+LABEL_NAMES = ("gesture", "erroneous", "fault", "error_onset", "fault_active", "unsafe")
+
+
+def gesture_key(g: str) -> tuple[int, str]:
+    """Sort key of gesture names: G1, G2, ..., G15 by number, then any other name."""
+    return (int(g[1:]), g) if g[:1] == "G" and g[1:].isdigit() else (10**6, g)
+
+
+def sorted_gestures(names: Iterable[str]) -> list[str]:
+    """Distinct non-empty gesture names in `gesture_key` order."""
+    return sorted({str(g) for g in names if str(g)}, key=gesture_key)
+
+
+def gesture_array(values: Iterable[str] | np.ndarray | None, n: int | None = None) -> np.ndarray:
+    """Gesture labels as a numpy str array wide enough for every name (never truncates);
+    None gives n unlabelled ("") frames."""
+    if values is None:
+        return np.full(n or 0, "", dtype="<U1")
+    a = np.asarray(values if isinstance(values, np.ndarray) else list(values))
+    if a.dtype.kind == "U":
+        return a.copy()
+    return a.astype(str)
+
+
+def runs(labels: Sequence | np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end exclusive) of the runs of equal consecutive values."""
+    a = np.asarray(labels)
+    if len(a) == 0:
+        return []
+    change = np.flatnonzero(a[1:] != a[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(a)]])
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def true_runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs of the True runs of a flag array (end exclusive)."""
+    d = np.diff(np.concatenate([[0], np.asarray(flags).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
 class TwinInputError(InputError):
@@ -81,7 +124,7 @@ class Trajectory:
                 raise TwinInputError(
                     f"arm {arm!r}: q {a.q.shape} / jaw {a.jaw.shape} do not match {n} samples"
                 )
-        for name in LABELS:
+        for name in LABEL_NAMES:
             v = getattr(self, name)
             if v is not None and len(v) != n:
                 raise TwinInputError(f"label {name!r} has {len(v)} rows for {n} samples")
@@ -112,7 +155,7 @@ class Trajectory:
         """Samples start..stop-1 as a new Trajectory (labels and meta kept)."""
         s = np.s_[start:stop]
         arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s], a.jaw_known) for k, a in self.arms.items()}
-        cut = {n: (None if getattr(self, n) is None else getattr(self, n)[s]) for n in LABELS}
+        cut = {n: (None if getattr(self, n) is None else getattr(self, n)[s]) for n in LABEL_NAMES}
         return Trajectory(self.t[s], arms, meta=dict(self.meta), **cut)
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 from monitors.fusion import SETUPS
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_threads, write_json
+from viz.playback import Playback
 from viz.replay import (
     LogSource,
-    Playback,
     Replay,
     ReplayWriter,
     StatusLine,
