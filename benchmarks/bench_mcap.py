@@ -1,4 +1,4 @@
-"""Throughput of the MCAP joint-state log (twin/mcap_io.py): encoders, compression, read paths.
+"""Throughput of the MCAP joint-state log (twin/logs/): encoders, compression, read paths.
 
 Joint-state messages as the twin writes them: two arms (raven2_left/right) x 6 joints + jaw,
 full-precision float64 values. Rates are messages per CPU-second of this one process
@@ -23,7 +23,8 @@ import numpy as np
 import orjson
 
 import robots
-from twin import mcap_io
+from twin import logs as mcap_io
+from twin.logs.topics import gc_paused
 from twin.types import ArmJoints, Trajectory
 
 
@@ -88,7 +89,7 @@ def encoder_rows(traj: Trajectory, repeat: int) -> list[dict]:
             }
         )
     blobs = [orjson.dumps(per_arm(i)) for i in range(n)]
-    with mcap_io._gc_paused():
+    with gc_paused():
         cpu, wall = timed(lambda: [orjson.loads(b) for b in blobs], repeat)
     rows.append(
         {
@@ -111,7 +112,8 @@ def encoder_rows(traj: Trajectory, repeat: int) -> list[dict]:
 
 
 def log_rows(traj: Trajectory, repeat: int, folder: Path) -> list[dict]:
-    """write_trajectory / read_log / iter_frames for each chunk compression."""
+    """write_trajectory / read_log / iter_payloads for each chunk compression (the writer
+    adds tool poses and /tf at 100 Hz; one zstd row without them, pose_hz=None)."""
     n = len(traj)
     rows = []
     for comp in ("none", "lz4", "zstd"):
@@ -137,11 +139,22 @@ def log_rows(traj: Trajectory, repeat: int, folder: Path) -> list[dict]:
                 "bytes_per_msg": size / n,
             }
         )
-    path = folder / "bench_zstd.mcap"
-    cpu, wall = timed(lambda: sum(1 for _ in mcap_io.iter_frames(path)), repeat)
+    path = folder / "bench_noposes.mcap"
+    cpu, wall = timed(lambda: mcap_io.write_trajectory(path, traj, pose_hz=None), repeat)
     rows.append(
         {
-            "case": "iter_frames (streaming), zstd",
+            "case": "write_trajectory, zstd, no poses/tf",
+            "msgs_per_s": n / cpu,
+            "wall_msgs_per_s": n / wall,
+            "bytes_per_msg": path.stat().st_size / n,
+        }
+    )
+    path = folder / "bench_zstd.mcap"
+    topics = (mcap_io.JOINT_STATES,)
+    cpu, wall = timed(lambda: sum(1 for _ in mcap_io.iter_payloads(path, topics)), repeat)
+    rows.append(
+        {
+            "case": "iter_payloads (joint states), zstd",
             "msgs_per_s": n / cpu,
             "wall_msgs_per_s": n / wall,
             "bytes_per_msg": path.stat().st_size / n,

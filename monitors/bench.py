@@ -247,48 +247,23 @@ def bench_offline(m: Monitor, rec: Recording, repeats: int) -> dict[str, float]:
 # ---- replay --------------------------------------------------------------------------------
 
 
-def replay_own(m: Monitor, log_in: Path, log_out: Path) -> int:
-    """Replay with MCAP output: frames from `log_in` through `Monitor.step`, written to
-    `log_out` with the joint states, the context at model ticks and the alarm events."""
-    from twin.mcap_io import LogWriter, iter_frames
-
-    classes = [str(c) for c in m.classifier.classes_] if m.uses_context else []
-    m.reset()
-    n, last_g = 0, None
-    with LogWriter(log_out, {"source": str(log_in)}, labels=["gesture"]) as w:
-        for f in iter_frames(log_in):
-            out = m.step(Sample(f.t, f.q, f.jaw, gesture_truth=f.gesture))
-            w.joint_states(f.t, f.q, f.jaw, f.robots)
-            if f.gesture != last_g:
-                w.gesture(f.t, f.gesture)
-                last_g = f.gesture
-            if out.tick and out.posterior is not None:
-                w.context(f.t, out.gesture, dict(zip(classes, out.posterior.tolist(), strict=True)))
-            for a in out.new_alarms:
-                w.alarm(f.t, a)
-            n += 1
-    return n
-
-
 def bench_replay(
     m: Monitor, rec: Recording, folder: Path, models: Path, replay: Callable | None
 ) -> dict[str, Any]:
     """Replay throughput (× real time) of the recording's MCAP log, with MCAP output.
 
-    `replay(log_in, models, log_out)` is the project's replay function when given; else the
-    bench's own loop (`replay_own`) measures the same work: read, step, write."""
-    from twin.mcap_io import write_trajectory
+    `replay(log_in, models, log_out)` is the project's replay function (the CLI passes
+    `twin replay --fast --out`'s)."""
+    from twin.logs import write_trajectory
 
+    if replay is None:
+        return {"seconds": None, "x_realtime": None, "how": "not measured (no replay given)"}
     log_in, log_out = folder / "bench_in.mcap", folder / "bench_out.mcap"
     write_trajectory(log_in, rec.traj)
     duration = float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz
     t0 = time.perf_counter()
-    if replay is not None:
-        replay(log_in, models, log_out)
-        how = getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}")
-    else:
-        replay_own(m, log_in, log_out)
-        how = "monitors.bench.replay_own (iter_frames -> Monitor.step -> LogWriter)"
+    replay(log_in, models, log_out)
+    how = getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}")
     s = time.perf_counter() - t0
     return {
         "seconds": round(s, 3),
@@ -304,7 +279,7 @@ def replay_parts(m: Monitor, rec: Recording, folder: Path) -> dict[str, float]:
     pose per arm and sample (what the replay output carries). Shows where a batch `--fast`
     path would stand."""
     from twin.fk import batch_poses
-    from twin.mcap_io import read_log, write_trajectory
+    from twin.logs import read_log, write_trajectory
 
     traj = rec.traj
     poses = {a: batch_poses(m.twin.robots[a], traj.arms[a].q) for a in traj.arms}

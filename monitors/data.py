@@ -91,7 +91,7 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
 
 def from_log(path: str | Path, name: str | None = None) -> Recording:
     """A Recording of a project MCAP log: joint-level when it has joints, else kinematics."""
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     log = read_log(path)
     name = name or Path(path).stem

@@ -125,7 +125,7 @@ def load_recordings(
     if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
         recs = load_folder(path, labels, labels_path, progress)
         return [decimate(r, decimate_by) for r in recs]
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
     logs += sorted(path.glob("runs/*.mcap"))

@@ -203,7 +203,7 @@ def _demo_specs(src: DemoSource) -> list[tuple]:
 
 def _make_demo(spec: tuple) -> Trajectory:
     if spec[0] == "folder":
-        from twin.mcap_io import read_log
+        from twin.logs import read_log
 
         return read_log(spec[1]).require_trajectory()
     from scenarios.block_transfer import demo_rng, simulate_demo
@@ -245,7 +245,7 @@ def _run_one(k: int) -> dict[str, Any]:
         "fault_notes": faulty.meta["fault_notes"],
     }
     if _STATE["out"] is not None:
-        from twin.mcap_io import write_trajectory
+        from twin.logs import write_trajectory
 
         name = f"runs/{run.index:04d}.mcap"
         write_trajectory(Path(_STATE["out"]) / name, faulty)
@@ -256,7 +256,7 @@ def _run_one(k: int) -> dict[str, Any]:
 def _write_demos(demos: list[Trajectory], folder: Path) -> None:
     """The fault-free source demonstrations, labelled (no errors), beside the runs: a
     monitor trains on both."""
-    from twin.mcap_io import write_trajectory
+    from twin.logs import write_trajectory
 
     folder.mkdir(parents=True, exist_ok=True)
     for i, demo in enumerate(demos):

@@ -20,7 +20,7 @@ from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli import main
-from twin.mcap_io import write_trajectory
+from twin.logs import write_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 SETUP_KEYS = set(E.SETUP_KEYS)

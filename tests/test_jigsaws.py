@@ -402,7 +402,7 @@ def _messages(path: Path) -> dict[str, list[dict]]:
 
 
 def test_cli_import_writes_logs_and_index(task_dir: Path, tmp_path: Path, capsys) -> None:
-    pytest.importorskip("twin.mcap_io")
+    pytest.importorskip("twin.logs")
     from twin.cli import main
 
     out = tmp_path / "out"
@@ -438,7 +438,7 @@ def test_cli_import_writes_logs_and_index(task_dir: Path, tmp_path: Path, capsys
     errors = [(round(m["t"] * 30) + 1, m["erroneous"], m["onset"]) for m in msgs["/labels/error"]]
     assert errors == [(1, True, 0.0), (11, False, None)]
     # The project's reader gives back the trial's arrays exactly.
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     log = read_log(out / f"{TASK}_B001.mcap")
     with pytest.warns(UserWarning, match="clipped"):
@@ -474,7 +474,7 @@ def test_cli_bad_input_exits_2(task_dir: Path, tmp_path: Path, capsys) -> None:
 @pytest.mark.skipif(not (REAL / TASK).is_dir(), reason="JIGSAWS data folder absent")
 def test_cli_on_real_trials_matches_transcriptions(tmp_path: Path) -> None:
     """Three real trials, linked (not copied) into a small task folder."""
-    pytest.importorskip("twin.mcap_io")
+    pytest.importorskip("twin.logs")
     from twin.cli import main
 
     src, root = REAL / TASK, tmp_path / TASK

@@ -13,16 +13,15 @@ from mcap.writer import CompressionType, Writer
 
 import robots
 from twin import cli
-from twin import mcap_schemas as S
-from twin.mcap_io import (
+from twin.logs import (
     JOINT_STATES,
     LogError,
     LogWarning,
     LogWriter,
-    iter_frames,
     read_log,
     write_trajectory,
 )
+from twin.logs import schemas as S
 from twin.types import ArmJoints, Kinematics, Trajectory
 
 ARMS = {"left": "raven2_left", "right": "raven2_right"}
@@ -203,17 +202,6 @@ def test_streaming_writer_all_topics(tmp_path: Path) -> None:
     assert log.gesture.tolist() == ["G2"] * 5
     assert log.messages[0]["level"] == 3 and log.messages[0]["message"] == "hello"
     assert not (tmp_path / "s.mcap.partial").exists()
-
-
-def test_iter_frames_matches_read_log(tmp_path: Path) -> None:
-    traj = make_traj(300)
-    path = write_trajectory(tmp_path / "a.mcap", traj)
-    frames = list(iter_frames(path))
-    assert [f.t for f in frames] == traj.t.tolist()
-    assert [f.gesture for f in frames] == traj.gesture.tolist()
-    assert [f.fault for f in frames] == traj.fault.tolist()
-    assert [f.erroneous for f in frames] == traj.erroneous.tolist()
-    assert np.array_equal(frames[60].q["left"], traj.arms["left"].q[60])
 
 
 # ---------------------------------------------------------------- crash safety
@@ -424,20 +412,3 @@ def test_kinematics_arms_out_of_step(tmp_path: Path) -> None:
     check_error(path, "/robot/right/kinematics", "message 2", "times differ")
 
 
-@pytest.mark.parametrize(
-    ("bad", "needle"),
-    [
-        (js(0.003, nq=5), "5 joint values"),
-        (js(0.003, value=None), "non-finite"),
-        (js(0.0015), "time goes backwards"),
-        (js(0.003, robot="raven2_right"), "differ from the first message's"),
-    ],
-)
-def test_iter_frames_checks_each_message(tmp_path: Path, bad: dict, needle: str) -> None:
-    p = raw_log(tmp_path / "s.mcap", JOINT_STATES, [js(0.0), js(0.001), js(0.002), bad])
-    frames = []
-    with pytest.raises(LogError) as exc:
-        frames.extend(iter_frames(p))
-    assert len(frames) == 3
-    assert str(p) in str(exc.value) and "message 3" in str(exc.value)
-    assert needle in str(exc.value)

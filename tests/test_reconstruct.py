@@ -173,7 +173,7 @@ def test_import_jigsaws_reconstruct_joints_writes_joint_states(tmp_path):
     import json
 
     from twin.cli import main
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     n = 150
     left, _, _ = _recording(n, seed=5)

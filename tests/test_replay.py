@@ -22,7 +22,7 @@ from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli import main
 from twin.kinematics import Twin
-from twin.mcap_io import read_log, write_trajectory
+from twin.logs import read_log, write_trajectory
 from twin.types import Trajectory
 from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, summarize, summary_lines
 

@@ -14,7 +14,7 @@ from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli import main
-from twin.mcap_io import JOINT_STATES, iter_payloads, read_log, write_trajectory
+from twin.logs import JOINT_STATES, iter_payloads, read_log, write_trajectory
 
 LIBRARY = Path(scenarios.__file__).parent / "library"
 

@@ -420,7 +420,7 @@ grid:
 
 
 def test_campaign_cli_end_to_end(tmp_path, capsys):
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     spec = tmp_path / "c.yaml"
     spec.write_text(CAMPAIGN)

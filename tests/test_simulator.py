@@ -207,7 +207,7 @@ def test_demo_plan_and_bad_input():
 
 
 def test_cli_writes_identical_mcap_for_the_same_seed(tmp_path, capsys):
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     args = ["simulate", "--robot", "dvrk", "--subjects", "2", "--demos", "2", "--seed", "4"]
     args += ["--rate", "100", "--duration", "10"]

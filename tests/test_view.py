@@ -24,7 +24,7 @@ from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
-from twin.mcap_io import write_trajectory
+from twin.logs import write_trajectory
 from viz.replay import LogSource, Replay
 from viz.view import View
 

@@ -26,7 +26,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     known: list[type[BaseException]] = [UserError, RobotError, TwinInputError, FileNotFoundError]
     for module, name in (
-        ("twin.mcap_io", "LogError"),
+        ("twin.logs", "LogError"),
         ("twin.jigsaws", "JigsawsError"),
         ("twin.reconstruct", "ReconstructionError"),
         ("scenarios.schema", "ScenarioError"),
@@ -291,7 +291,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     """Print topics, duration, rate, arms, gestures, errors, faults and alarms of a log."""
     import warnings
 
-    from twin.mcap_io import LogWarning, info_lines, read_log
+    from twin.logs import LogWarning, read_log
+    from twin.logs.info import info_lines
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LogWarning)
@@ -314,7 +315,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from scenarios import block_transfer as bt
-    from twin.mcap_io import write_trajectory
+    from twin.logs import write_trajectory
 
     if args.task != "block_transfer":
         raise UserError(f"--task {args.task}: only block_transfer is implemented")
@@ -376,7 +377,7 @@ def cmd_inject(args: argparse.Namespace) -> int:
     from scenarios.consequence import label
     from scenarios.faults import inject
     from scenarios.schema import load_scenario
-    from twin.mcap_io import read_log, write_trajectory
+    from twin.logs import read_log, write_trajectory
 
     scenario = load_scenario(args.scenario)
     traj = read_log(args.log).require_trajectory()

@@ -624,7 +624,7 @@ def log_meta(trial: JigsawsTrial) -> dict:
 def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None = None) -> None:
     """One MCAP log: PSM kinematics every frame, labels on change; with `joints` (a
     reconstructed joint stream, twin.reconstruct) also /robot/joint_states every frame."""
-    from twin.mcap_io import LogWriter  # imported here: reading JIGSAWS needs no MCAP
+    from twin.logs import LogWriter  # imported here: reading JIGSAWS needs no MCAP
 
     t = trial.kinematics.t.tolist()
     left, right = trial.kinematics.arms["left"], trial.kinematics.arms["right"]

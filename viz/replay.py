@@ -4,7 +4,7 @@ recorded log (`twin view`).
 `LogSource` reads and checks a whole log once (`read_log`: a corrupt one is refused before
 anything runs), then streams its frames sample by sample from the checked arrays — joint-level
 logs frame by frame, kinematics-level logs (JIGSAWS) row by row — and, for the output file,
-the frames' original message bytes (`twin.mcap_io.iter_payloads`), which are copied verbatim
+the frames' original message bytes (`twin.logs.iter_payloads`), which are copied verbatim
 instead of being decoded and encoded again. `Replay` feeds each sample to `Monitor.step` — the
 real-time path — paced at wall-clock speed times `speed` or as fast as possible, and sends what
 it computes to three optional sinks: an MCAP file (`ReplayWriter`: the input topics plus tool
@@ -37,7 +37,7 @@ from monitors.data import Recording, from_trajectory
 from monitors.envelope import Envelope
 from monitors.fusion import Alarm
 from monitors.monitor import Monitor, MonitorConfig, Sample, tick_mask
-from twin.mcap_io import (
+from twin.logs import (
     JOINT_STATES,
     LogError,
     LogWarning,
@@ -62,7 +62,7 @@ class LogSource:
     """A log to replay: its frame times, labels, faults and metadata, and a sample stream."""
 
     path: Path
-    log: Any  # twin.mcap_io.Log
+    log: Any  # twin.logs.Log
     warnings: list[str] = field(default_factory=list)
 
     @classmethod

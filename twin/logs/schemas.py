@@ -2,7 +2,8 @@
 
 Every schema carries its version in the JSON Schema "$id" (`urn:surgical-twin:<name>:<n>`), so
 a reader can refuse a version it does not know. Foxglove well-known names (`foxglove.*`) keep
-Foxglove's field layout, so a log opens in Foxglove as it is.
+Foxglove's field layout (checked against foxglove-sdk's own schema definitions in
+tests/test_foxglove.py), so a log opens in Foxglove as it is.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ VERSIONS: dict[str, int] = {
     "twin.Alarm": 1,
     "foxglove.PoseInFrame": 1,
     "foxglove.Log": 1,
+    "foxglove.FrameTransforms": 1,
 }
 
 _NUM = {"type": "number"}
@@ -34,7 +36,10 @@ _T = {"type": "number", "description": "sample time in seconds (exact float64)"}
 _TIME = {
     "type": "object",
     "title": "time",
-    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer"}},
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+    },
     "required": ["sec", "nsec"],
 }
 
@@ -46,6 +51,22 @@ def _vec(n: int, what: str) -> dict[str, Any]:
 def _xyz(*names: str) -> dict[str, Any]:
     return {"type": "object", "properties": {k: _NUM for k in names}, "required": list(names)}
 
+
+_POSITION = {**_xyz("x", "y", "z"), "title": "foxglove.Vector3"}
+_ORIENTATION = {**_xyz("x", "y", "z", "w"), "title": "foxglove.Quaternion"}
+_TRANSFORM = {
+    "type": "object",
+    "title": "foxglove.FrameTransform",
+    "description": "A transform between two reference frames in 3D space",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": _STR,
+        "child_frame_id": _STR,
+        "translation": _POSITION,
+        "rotation": _ORIENTATION,
+    },
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
 
 _BODIES: dict[str, dict[str, Any]] = {
     "twin.JointStates": {
@@ -142,10 +163,8 @@ _BODIES: dict[str, dict[str, Any]] = {
             "frame_id": _STR,
             "pose": {
                 "type": "object",
-                "properties": {
-                    "position": _xyz("x", "y", "z"),
-                    "orientation": _xyz("x", "y", "z", "w"),
-                },
+                "title": "foxglove.Pose",
+                "properties": {"position": _POSITION, "orientation": _ORIENTATION},
                 "required": ["position", "orientation"],
             },
         },
@@ -166,6 +185,11 @@ _BODIES: dict[str, dict[str, Any]] = {
             "line": {"type": "integer", "minimum": 0},
         },
         "required": ["timestamp", "level", "message", "name", "file", "line"],
+    },
+    "foxglove.FrameTransforms": {
+        "description": "An array of FrameTransform messages",
+        "properties": {"transforms": {"type": "array", "items": _TRANSFORM}},
+        "required": ["transforms"],
     },
 }
 

@@ -1,0 +1,301 @@
+"""The MCAP log reader: `read_log(path) -> Log`, every message checked.
+
+Bad logs raise `LogError` naming the file, the topic and the message index (0-based, per
+topic): not an MCAP file, a damaged container (twin/logs/container.py), no frames (neither
+`/robot/joint_states` nor kinematics), a joint count that does not match the robot named in the
+message, non-finite values, time going backwards, an unknown schema version, malformed messages.
+A truncated file is read up to its last complete chunk with a `LogWarning` naming the file and
+the last complete messages (`Log.truncated` is True).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+
+from twin.logs import decode as D
+from twin.logs.container import Container, check_schema
+from twin.logs.topics import (
+    ALARM,
+    CONTEXT,
+    ERROR,
+    FAULTS,
+    FORMAT_VERSION,
+    GESTURE,
+    JOINT_STATES,
+    LABELS,
+    LOG,
+    META_NAME,
+    LogError,
+    LogWarning,
+    gc_paused,
+    kinematics_topic,
+    schema_for_topic,
+)
+from twin.logs.topics import where as _where
+from twin.types import Kinematics, Trajectory
+
+
+@dataclass(frozen=True)
+class Log:
+    """Everything in one log, as arrays on the frame timeline `t` where that makes sense."""
+
+    path: Path
+    meta: dict[str, Any]
+    info: dict[str, str]
+    topics: dict[str, int]
+    t: np.ndarray
+    robots: dict[str, str]
+    trajectory: Trajectory | None
+    kinematics: Kinematics | None
+    tool_poses: dict[str, tuple[np.ndarray, np.ndarray]]
+    gesture: np.ndarray | None
+    erroneous: np.ndarray | None
+    error_onset: np.ndarray | None
+    fault: np.ndarray | None
+    contexts: list[dict[str, Any]] = field(default_factory=list)
+    alarms: list[dict[str, Any]] = field(default_factory=list)
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    messages: list[dict[str, Any]] = field(default_factory=list)
+    truncated: bool = False
+    payloads: dict[str, list[bytes]] = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    @property
+    def rate_hz(self) -> float:
+        """meta['rate_hz'] when given, else from the median frame step."""
+        if self.meta.get("rate_hz") is not None:
+            return float(self.meta["rate_hz"])
+        return float(1.0 / np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+
+    def require_trajectory(self) -> Trajectory:
+        """The joint trajectory; LogError when the log has no /robot/joint_states."""
+        if self.trajectory is None:
+            raise LogError(
+                f"{self.path}: missing {JOINT_STATES} (this log has "
+                f"{', '.join(self.topics) or 'no topics'})"
+            )
+        return self.trajectory
+
+
+def _group(path: Path, scanner: Container) -> dict[str, list[bytes]]:
+    by_channel: dict[int, list[bytes]] = {}
+    for cid, data in scanner.messages():
+        lst = by_channel.get(cid)
+        if lst is None:
+            if cid not in scanner.channels:
+                raise LogError(f"{path}: message on unknown channel id {cid}")
+            lst = by_channel[cid] = []
+        lst.append(data)
+    out: dict[str, list[bytes]] = {}
+    for cid, ch in scanner.channels.items():
+        if ch.topic in out:
+            raise LogError(f"{path}: {ch.topic}: more than one channel with this topic")
+        check_schema(path, ch.topic, ch, scanner.schemas)
+        out[ch.topic] = by_channel.get(cid, [])
+    return out
+
+
+def _meta(path: Path, scanner: Container) -> tuple[dict[str, Any], dict[str, str]]:
+    info = scanner.metadata.get(META_NAME)
+    if info is None:
+        return {}, {}
+    v = info.get("format_version", str(FORMAT_VERSION))
+    if v != str(FORMAT_VERSION):
+        raise LogError(
+            f"{path}: {META_NAME} format_version {v!r} is not supported "
+            f"(this reader knows {FORMAT_VERSION})"
+        )
+    try:
+        meta = orjson.loads(info.get("meta_json", "{}"))
+    except orjson.JSONDecodeError as exc:
+        raise LogError(f"{path}: {META_NAME} meta_json is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise LogError(f"{path}: {META_NAME} meta_json is not a JSON object")
+    return meta, {k: v for k, v in info.items() if k != "meta_json"}
+
+
+def read_log(path: str | os.PathLike[str], *, keep_payloads: bool = False) -> Log:
+    """Read and check a whole log (see the module docstring for the errors it raises).
+
+    `keep_payloads` keeps the frame topics' message bytes in `Log.payloads` (topic -> list,
+    one per frame), for copying them verbatim into another log without reading the file again.
+    """
+    with gc_paused():
+        return _read_log(Path(path), keep_payloads)
+
+
+def _epoch(path: Path, info: dict[str, str]) -> int:
+    """The absolute time (ns) of t = 0; 0 in logs written before the epoch was recorded."""
+    text = info.get("epoch_ns", "0")
+    if not text.isdigit() or len(text) > 20:
+        raise LogError(f"{path}: {META_NAME} epoch_ns {text!r} is not a whole number of ns")
+    return int(text)
+
+
+def _read_log(path: Path, keep_payloads: bool = False) -> Log:
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    scanner = Container(path)
+    raw = _group(path, scanner)
+    if scanner.truncated:
+        last = ", ".join(f"{k} {len(v)}" for k, v in raw.items() if v) or "none"
+        warnings.warn(
+            LogWarning(
+                f"{path}: truncated ({scanner.problem}); read the complete messages only: {last}"
+            ),
+            stacklevel=2,
+        )
+    meta, info = _meta(path, scanner)
+    epoch = _epoch(path, info)
+    msgs = {
+        topic: D.decode(path, topic, d) for topic, d in raw.items() if d and schema_for_topic(topic)
+    }
+    topics = {topic: len(d) for topic, d in raw.items()}
+
+    t_js, arms = D.joint_states(path, msgs[JOINT_STATES]) if JOINT_STATES in msgs else (None, {})
+    kin = _read_kinematics(path, msgs, scanner.truncated)
+    if t_js is None and kin is None:
+        raise LogError(
+            f"{path}: missing {JOINT_STATES} (and no /robot/<arm>/kinematics); "
+            f"topics: {', '.join(topics) or 'none'}"
+        )
+    frames = t_js if t_js is not None else kin.t
+    labels = _labels(path, msgs, frames)
+    present = info.get("labels")
+    keep = (
+        (set(present.split(",")) - {""})
+        if present is not None
+        else {n for n, v in labels.items() if v is not None}
+    )
+    labels = {n: (labels[n] if n in keep else None) for n in LABELS}
+    for n in keep:
+        if labels[n] is None:
+            labels[n] = D.project(frames, np.zeros(0), [], *_DEFAULTS[n])
+            if n in ("gesture", "fault"):
+                labels[n] = labels[n].astype(str)
+    traj = Trajectory(frames, arms, meta=meta, **labels) if t_js is not None else None
+    poses = {
+        topic.split("/")[2]: D.tool_poses(path, topic, m, epoch)
+        for topic, m in msgs.items()
+        if schema_for_topic(topic) == "foxglove.PoseInFrame"
+    }
+    return Log(
+        path=path,
+        meta=meta,
+        info=info,
+        topics=topics,
+        t=frames,
+        robots={a: j.robot for a, j in arms.items()},
+        trajectory=traj,
+        kinematics=kin,
+        tool_poses=poses,
+        contexts=_events(path, msgs, CONTEXT),
+        alarms=_events(path, msgs, ALARM),
+        faults=_events(path, msgs, FAULTS),
+        messages=_events(path, msgs, LOG, epoch),
+        truncated=scanner.truncated,
+        payloads=_frame_payloads(raw, t_js is not None, len(frames)) if keep_payloads else {},
+        **labels,
+    )
+
+
+_DEFAULTS: dict[str, tuple[Any, Any]] = {
+    "gesture": ("", object),
+    "erroneous": (False, bool),
+    "error_onset": (np.nan, float),
+    "fault": ("", object),
+}
+
+
+def _read_kinematics(path: Path, msgs: dict[str, list[dict]], truncated: bool) -> Kinematics | None:
+    if truncated:  # arms are written interleaved: the cut may leave one arm a frame ahead
+        topics = [k for k in msgs if schema_for_topic(k) == "twin.Kinematics"]
+        n = min((len(msgs[k]) for k in topics), default=0)
+        msgs = {k: msgs[k][:n] for k in topics}
+    per_arm = {
+        topic.split("/")[2]: D.kinematics(path, topic, m)
+        for topic, m in msgs.items()
+        if schema_for_topic(topic) == "twin.Kinematics"
+    }
+    if not per_arm:
+        return None
+    arms = sorted(per_arm)
+    t0 = per_arm[arms[0]][0]
+    for arm in arms[1:]:
+        t = per_arm[arm][0]
+        if len(t) != len(t0) or not np.array_equal(t, t0):
+            n = min(len(t), len(t0))
+            i = int(np.argmax(t[:n] != t0[:n])) if np.any(t[:n] != t0[:n]) else n
+            raise LogError(
+                f"{_where(path, kinematics_topic(arm), i)}: kinematics times differ "
+                f"from {kinematics_topic(arms[0])}"
+            )
+    return Kinematics(t0, {arm: per_arm[arm][1] for arm in arms})
+
+
+def _labels(
+    path: Path, msgs: dict[str, list[dict]], frames: np.ndarray
+) -> dict[str, np.ndarray | None]:
+    out: dict[str, np.ndarray | None] = dict.fromkeys(LABELS)
+    if GESTURE in msgs:
+        m = msgs[GESTURE]
+        g = D.field(path, GESTURE, m, "gesture", (str,))
+        out["gesture"] = D.project(frames, D.times(path, GESTURE, m, False), g, "", object)
+    if ERROR in msgs:
+        m = msgs[ERROR]
+        t = D.times(path, ERROR, m, False)
+        er = D.field(path, ERROR, m, "erroneous", (bool,))
+        on = D.field(path, ERROR, m, "onset", (int, float), optional=True)
+        on = [np.nan if v is None else float(v) for v in on]
+        if not all(np.isfinite(on) | np.isnan(on)):
+            i = int(np.argmax(np.isinf(on)))
+            raise LogError(f"{_where(path, ERROR, i)}: non-finite onset")
+        out["erroneous"] = D.project(frames, t, er, False, bool)
+        out["error_onset"] = D.project(frames, t, on, np.nan, float)
+    if FAULTS in msgs:
+        m = msgs[FAULTS]
+        out["fault"] = D.project(
+            frames, D.times(path, FAULTS, m, False), D.fault_states(m, path), "", object
+        )
+    for n in ("gesture", "fault"):
+        if out[n] is not None:
+            out[n] = out[n].astype(str)
+    return out
+
+
+def _frame_payloads(raw: dict[str, list[bytes]], joints: bool, n: int) -> dict[str, list[bytes]]:
+    """The message bytes of the frame topics, one per frame (a truncated log's extra
+    kinematics messages of one arm dropped)."""
+    if joints:
+        return {JOINT_STATES: raw[JOINT_STATES]}
+    return {k: v[:n] for k, v in raw.items() if schema_for_topic(k) == "twin.Kinematics"}
+
+
+def _events(
+    path: Path, msgs: dict[str, list[dict]], topic: str, epoch_ns: int = 0
+) -> list[dict[str, Any]]:
+    m = msgs.get(topic, [])
+    t = D.times(path, topic, m, False, epoch_ns)
+    if topic == LOG:
+        return [
+            {
+                "t": float(ti),
+                "level": x.get("level"),
+                "message": x.get("message", ""),
+                "name": x.get("name", ""),
+            }
+            for ti, x in zip(t, m, strict=True)
+        ]
+    if topic == FAULTS:
+        D.fault_states(m, path)  # type checks
+    return m

@@ -1,0 +1,177 @@
+"""`write_trajectory`: one demonstration (Trajectory, kinematics, labels) into one MCAP log.
+
+Frames, tool poses (computed at `pose_hz` from the joints unless given) and label events are
+merged in time order through `LogWriter` (twin/logs/writer.py); faults carry their target and
+arm from the `meta["scenario"]` record that `scenarios.faults.inject` leaves.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import robots as robot_models
+from twin.logs.topics import COMPRESSION, LABELS, LogError, gc_paused
+from twin.logs.writer import POSE_HZ, LogWriter
+from twin.types import Kinematics, Trajectory
+
+
+def write_trajectory(
+    path: str | os.PathLike[str],
+    traj: Trajectory,
+    kinematics: Kinematics | None = None,
+    *,
+    tool_poses: Mapping[str, np.ndarray] | None = None,
+    compression: str = COMPRESSION,
+    pose_hz: float | None = POSE_HZ,
+) -> Path:
+    """Write one demonstration: joint states (if traj.arms), kinematics, tool poses, labels.
+
+    Labels go out on change (the first frame always), faults as on/off events naming their
+    target and arm (from meta["scenario"], as `inject` records them). Frames are written in
+    time order, labels before the frame they apply to. Without `tool_poses`, the tool poses
+    (and /tf) of the joint frames are computed at about `pose_hz` (None: none).
+    """
+    if not traj.arms and kinematics is None:
+        raise LogError(f"{path}: nothing to write: the trajectory has no arms and no kinematics")
+    labels = [n for n in LABELS if getattr(traj, n) is not None]
+    info = {"rate_hz": f"{traj.rate_hz:.9g}" if len(traj) > 1 else ""}
+    if traj.arms and "robot" not in traj.meta:
+        info["robot"] = ",".join(f"{a}={r}" for a, r in traj.robots().items())
+    with (
+        gc_paused(),
+        LogWriter(path, traj.meta, labels=labels, info=info, compression=compression) as w,
+    ):
+        if tool_poses is None and pose_hz and traj.arms:
+            tool_poses = _poses(traj, pose_hz)
+        events = _label_events(traj)
+        _write_frames(w, traj, kinematics, tool_poses, events)
+    return Path(path)
+
+
+def _label_events(traj: Trajectory) -> list[tuple[float, int, Any]]:
+    """(time, order, write-call) for every label change, in time order."""
+    ev: list[tuple[float, int, Any]] = []
+    t = traj.t.tolist()
+    if traj.gesture is not None:
+        g = [str(x) for x in traj.gesture]
+        for i in _changes(g):
+            ev.append((t[i], len(ev), lambda w, i=i: w.gesture(t[i], g[i])))
+    if traj.erroneous is not None or traj.error_onset is not None:
+        on = (
+            traj.error_onset.astype(float).tolist()
+            if traj.error_onset is not None
+            else [math.nan] * len(t)
+        )
+        er = (
+            [bool(x) for x in traj.erroneous]
+            if traj.erroneous is not None
+            else [not math.isnan(x) for x in on]
+        )
+        keys = [(e, None if math.isnan(o) else o) for e, o in zip(er, on, strict=True)]
+        for i in _changes(keys):
+            ev.append((t[i], len(ev), lambda w, i=i: w.error(t[i], keys[i][0], keys[i][1])))
+    if traj.fault is not None:
+        f = [str(x) for x in traj.fault]
+        what = _fault_records(traj.meta)
+        for i in _changes(f):
+            prev = f[i - 1] if i else ""
+            if prev:
+                ev.append((t[i], len(ev), lambda w, i=i, p=prev: w.fault(t[i], p, **what(p))))
+            if f[i]:
+                ev.append((t[i], len(ev), lambda w, i=i: w.fault(t[i], f[i], **what(f[i], True))))
+    ev.sort(key=lambda e: (e[0], e[1]))
+    return ev
+
+
+def _fault_records(meta: Mapping[str, Any]) -> Any:
+    """label -> LogWriter.fault keywords (target, value, active, arm) of the fault(s) it
+    names ('f1+f2': joined with '+'), from the meta["scenario"]["faults"] records of
+    `scenarios.faults.inject`."""
+    scn = meta.get("scenario")
+    recs = scn.get("faults") if isinstance(scn, Mapping) else None
+    by_id = {r.get("id"): r for r in recs or [] if isinstance(r, Mapping)}
+
+    def what(label: str, active: bool = False) -> dict[str, Any]:
+        found = [by_id[i] for i in label.split("+") if i in by_id]
+        target = "+".join(str(r.get("target", "")) for r in found)
+        arms = [r.get("arm", "") for r in found]
+        arm = "+".join(",".join(a) if isinstance(a, list) else str(a) for a in arms)
+        value = [r.get("value", r.get("amount")) for r in found] if len(found) > 1 else None
+        if len(found) == 1:
+            value = found[0].get("value", found[0].get("amount"))
+        return {"target": target, "value": value, "active": active, "arm": arm}
+
+    return what
+
+
+def _poses(traj: Trajectory, pose_hz: float) -> dict[str, np.ndarray]:
+    """Tool poses of every arm on the frames nearest a `pose_hz` grid (NaN rows elsewhere:
+    skipped by `_write_frames`)."""
+    t = traj.t
+    if len(t) == 0:
+        return {}
+    idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 0.5 / pose_hz, 1.0 / pose_hz)))
+    idx = idx[idx < len(t)]
+    out = {}
+    for arm, j in traj.arms.items():
+        robot = robot_models.load(j.robot)
+        T = np.full((len(t), 4, 4), np.nan)
+        for i in idx.tolist():
+            T[i] = robot.tool_pose(j.q[i], float(j.jaw[i]))
+        out[arm] = T
+    return out
+
+
+def _changes(values: list[Any]) -> list[int]:
+    return [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
+
+
+def _write_frames(
+    w: LogWriter,
+    traj: Trajectory,
+    kin: Kinematics | None,
+    poses: Mapping[str, np.ndarray] | None,
+    events: list,
+) -> None:
+    """Merge joint frames, kinematics frames and label events in time order."""
+    streams: list[tuple[float, int, Any]] = []
+    if traj.arms:
+        robots = traj.robots()
+        ql = {a: j.q.tolist() for a, j in traj.arms.items()}
+        jl = {a: j.jaw.tolist() for a, j in traj.arms.items()}
+        for i, ti in enumerate(traj.t.tolist()):
+            streams.append((ti, 1, (i, ql, jl, robots)))
+    if kin is not None:
+        kl = {a: k.tolist() for a, k in kin.arms.items()}
+        for i, ti in enumerate(kin.t.tolist()):
+            streams.append((ti, 2, (i, kl)))
+    for arm, T in (poses or {}).items():
+        keep = np.isfinite(T[:, 3, 3]).tolist()  # computed poses: NaN rows between samples
+        for i, ti in enumerate(traj.t.tolist()):
+            if keep[i]:
+                streams.append((ti, 3, (arm, T[i])))
+    streams.sort(key=lambda s: (s[0], s[1]))  # stable: frames keep their order within a kind
+    k = 0
+    for ti, kind, payload in streams:
+        while k < len(events) and events[k][0] <= ti:
+            events[k][2](w)
+            k += 1
+        if kind == 1:
+            i, ql, jl, robots = payload
+            w.joint_states(
+                ti, {a: q[i] for a, q in ql.items()}, {a: j[i] for a, j in jl.items()}, robots
+            )
+        elif kind == 2:
+            i, kl = payload
+            for arm, rows in kl.items():
+                w.kinematics(ti, arm, rows[i])
+        else:
+            w.tool_pose(ti, *payload)
+    for _, _, call in events[k:]:
+        call(w)

@@ -1,0 +1,435 @@
+"""The MCAP log writer: `LogWriter` (streaming, one call per message) and `write_trajectory`.
+
+One MCAP file per demonstration, JSON messages (orjson) with a versioned JSON Schema per topic
+(twin/logs/schemas.py, docs/logs.md). Payloads keep times as float seconds (`t`), so
+`Trajectory -> MCAP -> Trajectory` reproduces t, q and jaw bit for bit; the MCAP log time
+(`epoch_ns + round(t * 1e9)`, see twin/logs/topics.py) orders messages and places them in
+absolute time for Foxglove. Output is deterministic: no wall-clock time, fixed header strings.
+
+Crash policy ("lose nothing already written"): `LogWriter` writes to `<path>.partial` and
+renames it to `<path>` only on a clean `close()`, so a file under the final name is always
+complete. Chunks (`chunk_size`, 256 KiB uncompressed: about 1,000 two-arm joint-state messages)
+go to the OS as soon as they are full, and `flush()` forces one out, so a hard crash loses only
+the chunk in progress. An exception inside `with LogWriter(...)` finishes the file properly but
+leaves it under `<path>.partial`.
+
+Foxglove: every tool pose goes out twice, as `foxglove.PoseInFrame` on /robot/<arm>/tool_pose
+and as `foxglove.FrameTransforms` on /tf (world -> <arm>_base -> <arm>_tool), so the 3D panel
+shows the arms' frames; `write_trajectory` computes them at `pose_hz` from the joints.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from mcap.writer import CompressionType, Writer
+
+import robots as robot_models
+from twin.logs import schemas as S
+from twin.logs.topics import (
+    ALARM,
+    CHUNK_SIZE,
+    COMPRESSION,
+    CONTEXT,
+    ERROR,
+    FAULTS,
+    FORMAT_VERSION,
+    GESTURE,
+    JOINT_STATES,
+    LABELS,
+    LEVELS,
+    LIBRARY,
+    LOG,
+    META_NAME,
+    SIM_EPOCH_NS,
+    TF,
+    LogError,
+    kinematics_topic,
+    schema_for_topic,
+    stamp,
+    tool_pose_topic,
+)
+from twin.logs.topics import where as _where
+from twin.types import N_KIN
+
+POSE_HZ = 100.0  # rate of the tool poses and /tf that write_trajectory adds (a display rate)
+_COMPRESSIONS = {
+    "none": CompressionType.NONE,
+    "lz4": CompressionType.LZ4,
+    "zstd": CompressionType.ZSTD,
+}
+
+
+def _generator() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"surgical-twin {version('surgical-twin')}"
+    except PackageNotFoundError:
+        return "surgical-twin"
+
+
+def quat(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> unit quaternion (x, y, z, w); the branch on the largest of
+    (w, x, y, z) keeps the square root away from zero."""
+    m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
+    big = int(np.argmax([m00 + m11 + m22, m00, m11, m22]))
+    if big == 0:
+        s = 2.0 * math.sqrt(max(1.0 + m00 + m11 + m22, 0.0))
+        q = (R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], 0.25 * s * s)
+    elif big == 1:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = (0.25 * s * s, R[0, 1] + R[1, 0], R[0, 2] + R[2, 0], R[2, 1] - R[1, 2])
+    elif big == 2:
+        s = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
+        q = (R[0, 1] + R[1, 0], 0.25 * s * s, R[1, 2] + R[2, 1], R[0, 2] - R[2, 0])
+    else:
+        s = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
+        q = (R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 0.25 * s * s, R[1, 0] - R[0, 1])
+    x, y, z, w = (float(v) / s for v in q)
+    return x, y, z, w
+
+
+_IDENTITY = {
+    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+}
+
+
+def _transform(ts: dict, parent: str, child: str, pose: Mapping[str, Any]) -> dict[str, Any]:
+    """One foxglove.FrameTransform (parent -> child) from a pose {position, orientation}."""
+    return {
+        "timestamp": ts,
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": pose["position"],
+        "rotation": pose["orientation"],
+    }
+
+
+class _RawFile:
+    """Unbuffered file for mcap's Writer: every chunk reaches the OS when it is written."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb", buffering=0)  # noqa: SIM115 (closed in close())
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            view = view[self._f.write(view) :]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class LogWriter:
+    """Streaming MCAP writer for the twin's topics (see the module docstring for crash policy).
+
+    `meta` (JSON-able) is stored losslessly in the `twin.meta` metadata record; `labels` names
+    the per-frame label arrays the log carries (for exact round trips; inferred from the topics
+    when None); `info` adds string keys to the metadata record for humans and Foxglove.
+    Times `t` are seconds >= 0; per topic they may not go backwards (frame topics: strictly
+    increasing).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        meta: Mapping[str, Any] | None = None,
+        *,
+        labels: Iterable[str] | None = None,
+        info: Mapping[str, str] | None = None,
+        compression: str = COMPRESSION,
+        chunk_size: int = CHUNK_SIZE,
+        epoch_ns: int | None = None,
+    ) -> None:
+        if compression not in _COMPRESSIONS:
+            raise LogError(f"{path}: unknown compression {compression!r} (none, lz4, zstd)")
+        self.path = Path(path)
+        self.partial_path = self.path.with_name(self.path.name + ".partial")
+        meta = dict(meta or {})
+        try:
+            meta_json = orjson.dumps(meta, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+        except TypeError as exc:
+            raise LogError(f"{self.path}: meta is not JSON-able: {exc}") from exc
+        self._file = _RawFile(self.partial_path)
+        self._w = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSIONS[compression])
+        self._w.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._count: dict[str, int] = {}
+        self._last_t: dict[str, float] = {}
+        self._nq: dict[str, int] = {}
+        self._closed = False
+        self.epoch_ns = int(meta.get("epoch_ns", SIM_EPOCH_NS) if epoch_ns is None else epoch_ns)
+        record = {
+            "format": "surgical-twin log",
+            "format_version": str(FORMAT_VERSION),
+            "generator": _generator(),
+        }
+        for key in ("robot", "task", "subject", "trial", "rate_hz", "seed"):
+            record[key] = "" if meta.get(key) is None else str(meta[key])
+        record.update({k: str(v) for k, v in (info or {}).items() if str(v)})
+        if labels is not None:
+            bad = sorted(set(labels) - set(LABELS))
+            if bad:
+                raise LogError(f"{self.path}: unknown labels {bad} (known: {list(LABELS)})")
+            record["labels"] = ",".join(x for x in LABELS if x in set(labels))
+        record["epoch_ns"] = str(self.epoch_ns)
+        record["meta_json"] = meta_json
+        self._w.add_metadata(META_NAME, record)
+
+    # -- plumbing
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._w.register_schema(schema, S.ENCODING, S.schema_bytes(schema))
+                self._schemas[schema] = sid
+            cid = self._w.register_channel(topic, S.MESSAGE_ENCODING, sid)
+            self._channels[topic] = cid
+            self._count[topic] = 0
+        return cid
+
+    def _emit(self, topic: str, schema: str, t: float, data: bytes, strict: bool) -> None:
+        if self._closed:
+            raise LogError(f"{self.path}: {topic}: write after close")
+        cid = self._channel(topic, schema)
+        i = self._count[topic]
+        if not (t >= 0.0 and math.isfinite(t)):
+            raise LogError(f"{_where(self.path, topic, i)}: time {t} must be finite and >= 0")
+        last = self._last_t.get(topic)
+        if last is not None and (t < last or (strict and t == last)):
+            raise LogError(
+                f"{_where(self.path, topic, i)}: time goes backwards ({t!r} after {last!r})"
+                if t < last
+                else f"{_where(self.path, topic, i)}: time repeats ({t!r})"
+            )
+        if (strict or topic == CONTEXT) and b"null" in data:  # numeric payloads only
+            self._check_null(topic, i, data)
+        ns = self.epoch_ns + round(t * 1e9)
+        self._w.add_message(cid, ns, data, ns, sequence=i)
+        self._last_t[topic] = t
+        self._count[topic] = i + 1
+
+    def _check_null(self, topic: str, i: int, data: bytes) -> None:
+        """orjson writes NaN/inf as null: refuse them in numeric fields (cheap pre-check)."""
+        msg = orjson.loads(data)
+
+        def walk(x: Any, key: str) -> None:
+            if x is None:
+                raise LogError(f"{_where(self.path, topic, i)}: non-finite value in {key!r}")
+            if isinstance(x, dict):
+                for k, v in x.items():
+                    walk(v, k)
+            elif isinstance(x, list):
+                for v in x:
+                    walk(v, key)
+
+        walk(msg, "")
+
+    def _joint_count(self, topic: str, arm: str, robot: str, n: int) -> None:
+        nq = self._nq.get(robot)
+        if nq is None:
+            try:
+                nq = self._nq[robot] = robot_models.load(robot).nq
+            except Exception as exc:  # RobotError or a model that does not load
+                raise LogError(
+                    f"{_where(self.path, topic, self._count.get(topic, 0))}: arm {arm!r}: "
+                    f"unknown robot {robot!r} ({exc})"
+                ) from exc
+        if n != nq:
+            raise LogError(
+                f"{_where(self.path, topic, self._count.get(topic, 0))}: arm {arm!r}: "
+                f"{n} joint values, robot {robot} has {nq}"
+            )
+
+    # -- topics
+
+    def joint_states(
+        self,
+        t: float,
+        q_by_arm: Mapping[str, Any],
+        jaw_by_arm: Mapping[str, float],
+        robots: Mapping[str, str],
+    ) -> None:
+        """One /robot/joint_states sample: per arm its robot name, joints and jaw."""
+        arms = {}
+        for arm, q in q_by_arm.items():
+            q = q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
+            robot = robots[arm]
+            self._joint_count(JOINT_STATES, arm, robot, len(q))
+            arms[arm] = {"robot": robot, "position": q, "jaw": float(jaw_by_arm[arm])}
+        t = float(t)
+        self._emit(JOINT_STATES, "twin.JointStates", t, orjson.dumps({"t": t, "arms": arms}), True)
+
+    def kinematics(self, t: float, arm: str, vec19: Any) -> None:
+        """One /robot/<arm>/kinematics sample: the 19 JIGSAWS variables (twin.types layout)."""
+        v = np.asarray(vec19, dtype=float).tolist()
+        topic = kinematics_topic(arm)
+        if len(v) != N_KIN:
+            raise LogError(
+                f"{_where(self.path, topic, self._count.get(topic, 0))}: "
+                f"{len(v)} kinematic values, expected {N_KIN}"
+            )
+        t = float(t)
+        msg = {
+            "t": t,
+            "position": v[0:3],
+            "rotation": v[3:12],
+            "velocity": v[12:15],
+            "angular_velocity": v[15:18],
+            "grasper": v[18],
+        }
+        self._emit(topic, "twin.Kinematics", t, orjson.dumps(msg), True)
+
+    def tool_pose(self, t: float, arm: str, T: Any) -> None:
+        """One /robot/<arm>/tool_pose (foxglove.PoseInFrame in frame '<arm>_base') and the
+        matching /tf (foxglove.FrameTransforms: world -> <arm>_base -> <arm>_tool)."""
+        T = np.asarray(T, dtype=float)
+        x, y, z, w = quat(T[:3, :3])
+        p = T[:3, 3].tolist()
+        t = float(t)
+        ts = stamp(t, self.epoch_ns)
+        pose = {
+            "position": {"x": p[0], "y": p[1], "z": p[2]},
+            "orientation": {"x": x, "y": y, "z": z, "w": w},
+        }
+        msg = {"timestamp": ts, "frame_id": f"{arm}_base", "pose": pose}
+        self._emit(tool_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
+        tf = {
+            "transforms": [
+                _transform(ts, "world", f"{arm}_base", _IDENTITY),
+                _transform(ts, f"{arm}_base", f"{arm}_tool", pose),
+            ]
+        }
+        self._emit(TF, "foxglove.FrameTransforms", t, orjson.dumps(tf), False)
+
+    def raw(self, topic: str, t: float, data: bytes) -> None:
+        """A message of one of the twin's topics already encoded (e.g. copied verbatim from
+        another log, see `iter_payloads`): written as it is at time t, with the topic's time
+        checks. The payload is not decoded: it must come from a log that `read_log` checked."""
+        schema = schema_for_topic(topic)
+        if schema is None:
+            raise LogError(f"{self.path}: {topic}: not a topic of the twin's logs")
+        strict = topic.startswith("/robot/")  # frame topics: time strictly increases
+        self._emit(topic, schema, float(t), data, strict)
+
+    def gesture(self, t: float, gesture: str, source: str = "truth") -> None:
+        """The gesture from time t on ('' = unlabelled); written on change."""
+        t = float(t)
+        msg = {"t": t, "gesture": str(gesture), "source": str(source)}
+        self._emit(GESTURE, "twin.Gesture", t, orjson.dumps(msg), False)
+
+    def error(self, t: float, erroneous: bool, onset: float | None = None) -> None:
+        """The error label from time t on, with the error's onset time (None/NaN: none)."""
+        t = float(t)
+        on = None if onset is None or math.isnan(onset) else float(onset)
+        msg = {"t": t, "erroneous": bool(erroneous), "onset": on}
+        self._emit(ERROR, "twin.ErrorLabel", t, orjson.dumps(msg), False)
+
+    def fault(
+        self, t: float, scenario_id: str, target: str, value: Any, active: bool, arm: str = ""
+    ) -> None:
+        """An injected fault turning on (active) or off at time t."""
+        t = float(t)
+        msg = {
+            "t": t,
+            "scenario_id": str(scenario_id),
+            "target": str(target),
+            "value": value,
+            "active": bool(active),
+            "arm": str(arm),
+        }
+        self._emit(FAULTS, "twin.Fault", t, self._dumps(FAULTS, msg), False)
+
+    def context(self, t: float, gesture: str, posterior: Mapping[str, float]) -> None:
+        """The estimated gesture and its posterior {gesture: probability}."""
+        t = float(t)
+        msg = {
+            "t": t,
+            "gesture": str(gesture),
+            "posterior": {str(k): float(v) for k, v in posterior.items()},
+        }
+        self._emit(CONTEXT, "twin.Context", t, orjson.dumps(msg), False)
+
+    def alarm(self, t: float, alarm: Mapping[str, Any] | Any) -> None:
+        """A monitor alarm event: a dict or dataclass (start, gesture, source, reason, score...)."""
+        t = float(t)
+        body = orjson.loads(self._dumps(ALARM, alarm))
+        if not isinstance(body, dict):
+            raise LogError(
+                f"{_where(self.path, ALARM, self._count.get(ALARM, 0))}: "
+                f"alarm must be a dict, got {type(alarm).__name__}"
+            )
+        self._emit(ALARM, "twin.Alarm", t, self._dumps(ALARM, {"t": t, **body}), False)
+
+    def log(self, t: float, level: int | str, text: str, name: str = "twin") -> None:
+        """A foxglove.Log text message; level 0..5 or 'debug'/'info'/'warning'/'error'/'fatal'."""
+        lv = LEVELS.get(level.lower()) if isinstance(level, str) else int(level)
+        if lv not in range(6):
+            raise LogError(
+                f"{_where(self.path, LOG, self._count.get(LOG, 0))}: unknown log level {level!r}"
+            )
+        t = float(t)
+        msg = {
+            "timestamp": stamp(t, self.epoch_ns),
+            "level": lv,
+            "message": str(text),
+            "name": name,
+            "file": "",
+            "line": 0,
+        }
+        self._emit(LOG, "foxglove.Log", t, orjson.dumps(msg), False)
+
+    def _dumps(self, topic: str, obj: Any) -> bytes:
+        try:
+            return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+        except TypeError as exc:
+            raise LogError(
+                f"{_where(self.path, topic, self._count.get(topic, 0))}: not JSON-able: {exc}"
+            ) from exc
+
+    # -- lifetime
+
+    def flush(self) -> None:
+        """Write the chunk in progress now (a hard crash then loses nothing written so far)."""
+        self._w.flush()
+
+    def close(self) -> None:
+        """Finish the file and move it to its final name."""
+        if self._closed:
+            return
+        self._finish()
+        os.replace(self.partial_path, self.path)
+
+    def _finish(self) -> None:
+        self._closed = True
+        try:
+            self._w.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.close()
+        elif not self._closed:
+            self._finish()  # a valid file, but left as .partial: it is not a complete log
