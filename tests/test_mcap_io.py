@@ -410,5 +410,3 @@ def test_kinematics_arms_out_of_step(tmp_path: Path) -> None:
             w.kinematics(i * 0.1, "left", np.zeros(19))
             w.kinematics(i * 0.1 + (0.05 if i == 2 else 0.0), "right", np.zeros(19))
     check_error(path, "/robot/right/kinematics", "message 2", "times differ")
-
-

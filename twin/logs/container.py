@@ -33,7 +33,16 @@ from twin.logs.topics import LogError, LogWarning, schema_for_topic, where
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK = 256 * 2**20  # largest uncompressed chunk accepted (the writer makes 256 KiB)
 # What a damaged record can raise inside the mcap library (short reads, bad UTF-8, ...).
-_PARSE_ERRORS = (McapError, CRCValidationError, struct.error, ValueError, EOFError, IndexError)
+_PARSE_ERRORS = (
+    McapError,
+    CRCValidationError,
+    zstandard.ZstdError,
+    RuntimeError,  # lz4.frame's decompression errors
+    struct.error,
+    ValueError,
+    EOFError,
+    IndexError,
+)
 
 
 class _Bad(Exception):
