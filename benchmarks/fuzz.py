@@ -161,8 +161,11 @@ def measure(fn: Callable[[Path], str], path: Path) -> tuple[str, int, float, str
     return out, peak, seconds, detail
 
 
-def fuzz(cases: int, seed: int, runners: list[str], only: int | None = None) -> dict:
-    """Run `cases` mutated reads per runner; return the counts and the first failures."""
+def fuzz(
+    cases: int, seed: int, runners: list[str], only: int | None = None, timed: bool = True
+) -> dict:
+    """Run `cases` mutated reads per runner; return the counts and the first failures
+    (`timed=False`: no time bound, for the default tests on a loaded machine)."""
     rng = np.random.default_rng(seed)
     counts: dict[str, Counter] = {r: Counter() for r in runners}
     by_mutation: dict[str, Counter] = {m: Counter() for m in MUTATIONS}
@@ -193,7 +196,7 @@ def fuzz(cases: int, seed: int, runners: list[str], only: int | None = None) -> 
                 b = base[(r, src)]
                 if out != "crash" and peak > 2 * b.peak + 2**20:
                     out, detail = "memory", f"peak {peak} B vs {b.peak} B unmutated"
-                elif out != "crash" and seconds > max(0.5, 20 * b.seconds):
+                elif timed and out != "crash" and seconds > max(0.5, 20 * b.seconds):
                     out, detail = "slow", f"{seconds:.2f} s vs {b.seconds:.3f} s unmutated"
                 counts[r][out] += 1
                 by_mutation[kind][out] += 1

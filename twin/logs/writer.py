@@ -102,6 +102,25 @@ _IDENTITY = {
 }
 
 
+def _bases(bases: Any) -> dict[str, dict[str, Any]]:
+    """meta["bases"] ({arm: 4x4 world pose of its base}, as the simulator records) as poses;
+    arms without a valid one sit at the world origin."""
+    out = {}
+    for arm, T in (bases or {}).items() if isinstance(bases, Mapping) else ():
+        try:
+            T = np.asarray(T, dtype=float)
+        except (TypeError, ValueError):
+            continue
+        if T.shape == (4, 4) and np.isfinite(T).all():
+            x, y, z, w = quat(T[:3, :3])
+            p = T[:3, 3].tolist()
+            out[str(arm)] = {
+                "position": {"x": p[0], "y": p[1], "z": p[2]},
+                "orientation": {"x": x, "y": y, "z": z, "w": w},
+            }
+    return out
+
+
 def _transform(ts: dict, parent: str, child: str, pose: Mapping[str, Any]) -> dict[str, Any]:
     """One foxglove.FrameTransform (parent -> child) from a pose {position, orientation}."""
     return {
@@ -174,6 +193,7 @@ class LogWriter:
         self._last_t: dict[str, float] = {}
         self._nq: dict[str, int] = {}
         self._closed = False
+        self._bases = _bases(meta.get("bases"))
         self.epoch_ns = int(meta.get("epoch_ns", SIM_EPOCH_NS) if epoch_ns is None else epoch_ns)
         record = {
             "format": "surgical-twin log",
@@ -314,7 +334,7 @@ class LogWriter:
         self._emit(tool_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
         tf = {
             "transforms": [
-                _transform(ts, "world", f"{arm}_base", _IDENTITY),
+                _transform(ts, "world", f"{arm}_base", self._bases.get(arm, _IDENTITY)),
                 _transform(ts, f"{arm}_base", f"{arm}_tool", pose),
             ]
         }
