@@ -2,8 +2,8 @@
 
 260 cases (truncation, bit flips, zeroed and duplicated ranges, huge numbers) through
 `read_log` (200) and `twin info` (60): each ends read (maybe with the truncation warning) or
-with a clean LogError / exit 2, within 2x the unmutated input's memory. The full run (>= 10,000 cases) and
-its counts are in docs/logs.md.
+with a clean LogError / exit 2, within 2x the unmutated input's memory. The full run
+(>= 10,000 cases) and its counts are in docs/logs.md.
 """
 
 from __future__ import annotations
