@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 
 import robots
-from twin.logs import SIM_EPOCH_NS, TF, LogWriter, read_log, write_trajectory
+from twin.logs import SIM_EPOCH_NS, TF, LogWriter, read_log, schema_for_topic, write_trajectory
 from twin.logs import schemas as S
 from twin.types import ArmJoints, Trajectory
 
@@ -161,3 +161,24 @@ def test_tf_frames_timestamps_and_rate(tmp_path: Path) -> None:
     want = robots.load("raven2_left").tool_pose(traj.arms["left"].q[20], traj.arms["left"].jaw[20])
     np.testing.assert_allclose(T[2], want, atol=1e-9)
     assert log.info["epoch_ns"] == str(SIM_EPOCH_NS)
+
+
+def _panels(node: Any) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _panels(node["first"]) + _panels(node["second"])
+
+
+def test_layout_panels_and_topics_exist() -> None:
+    layout = orjson.loads((Path(__file__).parents[1] / "viz" / "foxglove_layout.json").read_bytes())
+    panels = _panels(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])
+    kinds = {p.split("!")[0] for p in panels}
+    assert kinds == {"3D", "Plot", "RosOut", "StateTransitions"}
+    topics = set()
+    for cfg in layout["configById"].values():
+        topics |= set(cfg.get("topics", {}))
+        topics |= {p["value"].split(".")[0] for p in cfg.get("paths", [])}
+        topics |= {cfg["topicToRender"]} if "topicToRender" in cfg else set()
+    assert all(schema_for_topic(t) for t in topics), topics
+    assert layout["configById"]["3D!twin-arms"]["followTf"] == "world"  # the /tf root

@@ -141,6 +141,7 @@ _BODIES: dict[str, dict[str, Any]] = {
             "t": _T,
             "gesture": _STR,
             "posterior": {"type": "object", "additionalProperties": _NUM},
+            "p_unsafe": {**_NUM, "description": "detector probability of unsafe (optional)"},
         },
         "required": ["t", "gesture", "posterior"],
     },

@@ -378,14 +378,23 @@ class LogWriter:
         }
         self._emit(FAULTS, "twin.Fault", t, self._dumps(FAULTS, msg), False)
 
-    def context(self, t: float, gesture: str, posterior: Mapping[str, float]) -> None:
-        """The estimated gesture and its posterior {gesture: probability}."""
+    def context(
+        self,
+        t: float,
+        gesture: str,
+        posterior: Mapping[str, float],
+        p_unsafe: float | None = None,
+    ) -> None:
+        """The estimated gesture, its posterior {gesture: probability} and, when given, the
+        detector's p_unsafe (plotted by viz/foxglove_layout.json)."""
         t = float(t)
-        msg = {
+        msg: dict[str, Any] = {
             "t": t,
             "gesture": str(gesture),
             "posterior": {str(k): float(v) for k, v in posterior.items()},
         }
+        if p_unsafe is not None:
+            msg["p_unsafe"] = float(p_unsafe)
         self._emit(CONTEXT, "twin.Context", t, orjson.dumps(msg), False)
 
     def alarm(self, t: float, alarm: Mapping[str, Any] | Any) -> None:
