@@ -32,6 +32,7 @@ from twin.logs.topics import (
     LABELS,
     LOG,
     META_NAME,
+    TF,
     LogError,
     LogWarning,
     gc_paused,
@@ -157,8 +158,10 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
         )
     meta, info = _meta(path, scanner)
     epoch = _epoch(path, info)
-    msgs = {
-        topic: D.decode(path, topic, d) for topic, d in raw.items() if d and schema_for_topic(topic)
+    msgs = {  # /tf is for Foxglove only: counted, its container checked, not decoded
+        topic: D.decode(path, topic, d)
+        for topic, d in raw.items()
+        if d and schema_for_topic(topic) and topic != TF
     }
     topics = {topic: len(d) for topic, d in raw.items()}
 

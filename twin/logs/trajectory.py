@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 import robots as robot_models
+from twin.fk import batch_poses
 from twin.logs.topics import COMPRESSION, LABELS, LogError, gc_paused
 from twin.logs.writer import POSE_HZ, LogWriter
 from twin.types import Kinematics, Trajectory
@@ -120,10 +121,8 @@ def _poses(traj: Trajectory, pose_hz: float) -> dict[str, np.ndarray]:
     idx = idx[idx < len(t)]
     out = {}
     for arm, j in traj.arms.items():
-        robot = robot_models.load(j.robot)
         T = np.full((len(t), 4, 4), np.nan)
-        for i in idx.tolist():
-            T[i] = robot.tool_pose(j.q[i], float(j.jaw[i]))
+        T[idx] = batch_poses(robot_models.load(j.robot), j.q[idx])  # the tool frame
         out[arm] = T
     return out
 
