@@ -410,3 +410,14 @@ def test_kinematics_arms_out_of_step(tmp_path: Path) -> None:
             w.kinematics(i * 0.1, "left", np.zeros(19))
             w.kinematics(i * 0.1 + (0.05 if i == 2 else 0.0), "right", np.zeros(19))
     check_error(path, "/robot/right/kinematics", "message 2", "times differ")
+
+
+def test_keep_payloads_gives_the_frames_bytes_of_one_read(tmp_path: Path) -> None:
+    from twin.logs import iter_payloads
+
+    path = write_trajectory(tmp_path / "a.mcap", make_traj())
+    log = read_log(path, keep_payloads=True)
+    frames = log.payloads[JOINT_STATES]
+    assert len(frames) == len(log.t) == 300
+    assert frames == [d for _, d in iter_payloads(path, (JOINT_STATES,))]
+    assert read_log(path).payloads == {}
