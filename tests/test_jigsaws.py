@@ -450,11 +450,16 @@ def test_cli_import_writes_logs_and_index(task_dir: Path, tmp_path: Path, capsys
     np.testing.assert_array_equal(log.erroneous, trial.erroneous)
     np.testing.assert_array_equal(log.error_onset, trial.error_onset)
     assert (log.meta["subject"], log.meta["trial"], log.meta["skill"]) == ("B", 1, "N")
-    # Untranscribed trial: kinematics only.
+    # Untranscribed trial: kinematics only, with their tool poses and /tf for Foxglove.
     assert set(_messages(out / f"{TASK}_C001.mcap")) == {
         "/robot/left/kinematics",
         "/robot/right/kinematics",
+        "/robot/left/tool_pose",
+        "/robot/right/tool_pose",
+        "/tf",
     }
+    T = log.tool_poses["left"][1][5]
+    np.testing.assert_allclose(T[:3, 3], trial.kinematics.arms["left"][5, :3])
 
 
 def test_cli_bad_input_exits_2(task_dir: Path, tmp_path: Path, capsys) -> None:

@@ -652,6 +652,8 @@ def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None =
                 w.joint_states(ti, q_i, {a: j[i] for a, j in jaws.items()}, robots)
             w.kinematics(ti, "left", left[i])
             w.kinematics(ti, "right", right[i])
+            w.kinematics_pose(ti, "left", left[i])  # Foxglove: tool poses and /tf
+            w.kinematics_pose(ti, "right", right[i])
             # Labels follow the kinematics of their frame, so the file stays in time order.
             if i in gesture_at:
                 w.gesture(ti, gestures[i], "truth")

@@ -340,6 +340,15 @@ class LogWriter:
         }
         self._emit(TF, "foxglove.FrameTransforms", t, orjson.dumps(tf), False)
 
+    def kinematics_pose(self, t: float, arm: str, vec19: Any) -> None:
+        """The tool pose (and /tf) held by one kinematics sample: position and row-major
+        rotation of the 19 variables (for sources with no joints, e.g. JIGSAWS)."""
+        v = np.asarray(vec19, dtype=float)
+        T = np.eye(4)
+        T[:3, :3] = v[3:12].reshape(3, 3)
+        T[:3, 3] = v[0:3]
+        self.tool_pose(t, arm, T)
+
     def raw(self, topic: str, t: float, data: bytes) -> None:
         """A message of one of the twin's topics already encoded (e.g. copied verbatim from
         another log, see `iter_payloads`): written as it is at time t, with the topic's time
