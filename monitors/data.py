@@ -97,7 +97,7 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
 
 def from_log(path: str | Path, name: str | None = None) -> Recording:
     """A Recording of a project MCAP log: joint-level when it has joints, else kinematics."""
-    from twin.mcap_io import read_log
+    from twin.logs import read_log
 
     log = read_log(path)
     name = name or Path(path).stem
@@ -216,7 +216,7 @@ def load_recordings(
     if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
         recs = load_folder(path, labels, labels_path, progress)
         return [decimate(r, decimate_by) for r in recs]
-    from twin.mcap_io import read_log  # (as from_log: the log reader is loaded on use)
+    from twin.logs import read_log  # (as from_log: the log reader is loaded on use)
 
     logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
     logs += sorted(path.glob("runs/*.mcap"))

@@ -15,7 +15,7 @@ from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
-from twin.mcap_io import write_trajectory
+from twin.logs import write_trajectory
 from twin.types import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]

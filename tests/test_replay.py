@@ -16,7 +16,7 @@ import pytest
 
 from twin.cli import main
 from twin.kinematics import Twin
-from twin.mcap_io import read_log, write_trajectory
+from twin.logs import read_log, write_trajectory
 from twin.types import Trajectory
 from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, summarize, summary_lines
 

@@ -10,7 +10,7 @@ import pytest
 import scenarios
 from monitors.monitor import tick_mask
 from twin.cli import main
-from twin.mcap_io import JOINT_STATES, iter_payloads, read_log
+from twin.logs import JOINT_STATES, iter_payloads, read_log
 
 LIBRARY = Path(scenarios.__file__).parent / "library"
 

@@ -28,7 +28,7 @@ from twin import rosbag_msgs as M
 from twin.cli import main as twin_main
 from twin.cli import rosbag as cli_rosbag
 from twin.fk import batch_poses
-from twin.mcap_io import read_log
+from twin.logs import read_log
 from twin.rosbag import BagError, is_rosbag, read_bag
 
 PSM = robots.load("dvrk_psm")

@@ -623,7 +623,7 @@ def log_meta(trial: JigsawsTrial) -> dict:
 def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None = None) -> None:
     """One MCAP log: PSM kinematics every frame, labels on change; with `joints` (a
     reconstructed joint stream, twin.reconstruct) also /robot/joint_states every frame."""
-    from twin.mcap_io import LogWriter  # imported here: reading JIGSAWS needs no MCAP
+    from twin.logs import LogWriter  # imported here: reading JIGSAWS needs no MCAP
 
     t = trial.kinematics.t.tolist()
     left, right = trial.kinematics.arms["left"], trial.kinematics.arms["right"]
@@ -651,6 +651,8 @@ def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None =
                 w.joint_states(ti, q_i, {a: j[i] for a, j in jaws.items()}, robots)
             w.kinematics(ti, "left", left[i])
             w.kinematics(ti, "right", right[i])
+            w.kinematics_pose(ti, "left", left[i])  # Foxglove: tool poses and /tf
+            w.kinematics_pose(ti, "right", right[i])
             # Labels follow the kinematics of their frame, so the file stays in time order.
             if i in gesture_at:
                 w.gesture(ti, gestures[i], "truth")

@@ -18,7 +18,7 @@ import numpy as np
 from monitors import metrics
 from monitors.fusion import Alarm
 from monitors.monitor import Monitor, Sample, tick_mask
-from twin.mcap_io import (
+from twin.logs import (
     LogWriter,
 )
 from twin.types import POS, ROT

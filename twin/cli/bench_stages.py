@@ -50,7 +50,7 @@ from robots.errors import InputError
 from twin.cli.bench_report import check_targets
 from twin.fk import batch_poses
 from twin.kinematics import Twin
-from twin.mcap_io import read_log, write_trajectory
+from twin.logs import read_log, write_trajectory
 
 PAPER = {"lstm": (512, 96), "dense": 64, "conv": (512, 128), "det_dense": (32, 16)}
 

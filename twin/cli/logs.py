@@ -15,7 +15,8 @@ import numpy as np
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_labels, add_quiet, labels_arg, write_json
 from twin.jigsaws import JigsawsTask, index_entry, log_meta, write_log
-from twin.mcap_io import Log, LogWarning, info_lines, read_log
+from twin.logs import Log, LogWarning, read_log
+from twin.logs.info import info_lines
 from twin.progress import progress
 from twin.reconstruct import reconstruct_trial, to_trajectory
 

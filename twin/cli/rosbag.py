@@ -26,7 +26,7 @@ from monitors.robot_checks import (
 from twin.cli.args import COMMANDS, HelpFormatter, add_json
 from twin.fk import batch_poses
 from twin.jsonio import write_json
-from twin.mcap_io import LogWriter
+from twin.logs import LogWriter
 from twin.rosbag import BagRecording, read_bag
 
 

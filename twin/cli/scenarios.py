@@ -26,7 +26,7 @@ from twin.cli.args import (
     setup_name,
     write_json,
 )
-from twin.mcap_io import read_log, write_trajectory
+from twin.logs import read_log, write_trajectory
 from twin.progress import progress
 
 TASKS = ("block_transfer",)  # the simulator's tasks (suturing is not implemented)
