@@ -11,9 +11,13 @@ the campaign seed and the run index), so the results do not depend on the worker
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import multiprocessing as mp
+import os
+import shutil
+import uuid
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +35,7 @@ from scenarios.schema import (
     parse_fault,
     read_yaml,
 )
+from twin.cluster import Cluster, TaskFailures, map_tasks
 from twin.types import Trajectory
 
 
@@ -223,13 +228,25 @@ def demo_name(traj: Trajectory, index: int) -> str:
 
 # ---------------------------------------------------------------- running
 
-_STATE: dict[str, Any] = {}  # set before the worker pool forks: demos, runs, output folder
+MANIFEST = "runs/manifest.jsonl"  # one line per complete run: key, log size, its record
+_STATE: dict[str, Any] = {}  # set before the worker pool forks: the _Job
 
 
-def _run_one(k: int) -> dict[str, Any]:
-    campaign: Campaign = _STATE["campaign"]
-    run: Run = _STATE["runs"][k]
-    demo: Trajectory = _STATE["demos"][run.demo]
+@dataclass(frozen=True)
+class _Job:
+    """What every run needs: sent once (forked, or scattered to a cluster's workers)."""
+
+    campaign: Campaign
+    runs: tuple[Run, ...]
+    demos: tuple[Trajectory, ...]
+    out: str | None  # where logs go; None: no files
+    workers_write: bool = True  # False: a cluster task returns the log's bytes instead
+
+
+def _compute(job: _Job, k: int) -> tuple[dict[str, Any], Trajectory]:
+    """Run k: its own generator (campaign seed, run index), so any worker gives the same."""
+    campaign, run = job.campaign, job.runs[k]
+    demo = job.demos[run.demo]
     rng = np.random.default_rng([campaign.seed, run.index])
     faulty = label(inject(demo, run.scenario, rng))
     record = {
@@ -244,26 +261,71 @@ def _run_one(k: int) -> dict[str, Any]:
         "thresholds": faulty.meta["consequence"],
         "fault_notes": faulty.meta["fault_notes"],
     }
-    if _STATE["out"] is not None:
-        from twin.mcap_io import write_trajectory
+    if job.out is not None:
+        record["log"] = _log_name(run.index)
+    return record, faulty
 
-        name = f"runs/{run.index:04d}.mcap"
-        write_trajectory(Path(_STATE["out"]) / name, faulty)
-        record["log"] = name
+
+def _log_name(index: int) -> str:
+    return f"runs/{index:04d}.mcap"
+
+
+def _run_one(k: int) -> dict[str, Any]:
+    """A forked pool worker's run: it writes its own log."""
+    job: _Job = _STATE["job"]
+    record, faulty = _compute(job, k)
+    if job.out is not None:
+        _write_atomic(Path(job.out) / record["log"], faulty)
     return record
+
+
+def run_task(k: int, job: _Job) -> tuple[dict[str, Any], bytes | None]:
+    """A cluster task: run k, its log written to the shared output folder (bytes None) or
+    returned as bytes for the client to write (an output folder the workers do not see)."""
+    record, faulty = _compute(job, k)
+    if job.out is None:
+        return record, None
+    if job.workers_write:
+        _write_atomic(Path(job.out) / record["log"], faulty)
+        return record, None
+    import tempfile
+
+    from twin.mcap_io import write_trajectory
+
+    with tempfile.TemporaryDirectory(prefix="twin-run-") as tmp:
+        path = write_trajectory(Path(tmp) / Path(record["log"]).name, faulty)
+        return record, Path(path).read_bytes()
+
+
+def _write_atomic(path: Path, traj: Trajectory) -> None:
+    """Write a log under out/.partial, then rename it into place: a log under runs/ or demos/
+    is always whole (an interrupted write leaves only .partial, which no reader globs)."""
+    from twin.mcap_io import write_trajectory
+
+    tmp = path.parent.parent / ".partial" / uuid.uuid4().hex
+    tmp.mkdir(parents=True)
+    try:
+        os.replace(write_trajectory(tmp / path.name, traj), path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    tmp = path.parent.parent / ".partial" / f"{uuid.uuid4().hex}-{path.name}"
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
 
 
 def _write_demos(demos: list[Trajectory], folder: Path) -> None:
     """The fault-free source demonstrations, labelled (no errors), beside the runs: a
     monitor trains on both."""
-    from twin.mcap_io import write_trajectory
-
     folder.mkdir(parents=True, exist_ok=True)
     for i, demo in enumerate(demos):
-        write_trajectory(folder / f"{demo_name(demo, i)}.mcap", label(demo))
+        _write_atomic(folder / f"{demo_name(demo, i)}.mcap", label(demo))
 
 
-def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> list:
+def _pool_map(func, items: list, workers: int, desc: str, progress: bool):
     from tqdm import tqdm
 
     bar = dict(
@@ -273,33 +335,176 @@ def _pool_map(func, items: list, workers: int, desc: str, progress: bool) -> lis
         disable=not progress,
     )
     if workers <= 1:
-        return [func(x) for x in tqdm(items, **bar)]
+        yield from (func(x) for x in tqdm(items, **bar))
+        return
     with mp.get_context("fork").Pool(workers) as pool:
-        return list(tqdm(pool.imap(func, items, chunksize=1), **bar))
+        yield from tqdm(pool.imap(func, items, chunksize=1), **bar)
+
+
+# ---------------------------------------------------------------- resume
+
+
+def run_key(campaign: Campaign, run: Run, demo: str) -> str:
+    """What makes a run's log the same log: campaign id and seed, demonstrations, run index,
+    scenario (its faults in full) and demonstration; a manifest line of another key is stale."""
+    text = json.dumps(
+        [
+            campaign.id,
+            campaign.seed,
+            campaign.demos.__dict__,
+            run.index,
+            run.scenario.id,
+            repr(run.scenario.faults),
+            demo,
+        ],
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _readable_mcap(path: Path, size: int) -> bool:
+    """The log is present, of the recorded size, and its MCAP summary reads."""
+    try:
+        if path.stat().st_size != size:
+            return False
+        from mcap.reader import make_reader
+
+        with open(path, "rb") as f:
+            return make_reader(f).get_summary() is not None
+    except Exception:  # missing, truncated or damaged: not complete, run it again
+        return False
+
+
+def complete_runs(out: str | Path, keys: dict[int, str]) -> dict[int, dict[str, Any]]:
+    """Runs already complete in `out`: recorded in the manifest under the same key, their log
+    present and readable. `keys` maps run index to run_key. Returns index -> record."""
+    path = Path(out) / MANIFEST
+    done: dict[int, dict[str, Any]] = {}
+    if not path.is_file():
+        return done
+    for line in path.read_text().splitlines():
+        try:
+            entry = json.loads(line)
+            k = int(entry["run"])
+        except (ValueError, KeyError, TypeError):
+            continue  # a line cut short by an interrupted append
+        if keys.get(k) != entry.get("key"):
+            continue
+        if _readable_mcap(Path(out) / entry["record"]["log"], int(entry["bytes"])):
+            done[k] = entry["record"]
+    return done
+
+
+class _Manifest:
+    """Appends one line per complete run (after its log is in place), flushed at once."""
+
+    def __init__(self, out: str | Path, keys: dict[int, str]) -> None:
+        self.out, self.keys = Path(out), keys
+        self.file = open(self.out / MANIFEST, "a")  # noqa: SIM115 - closed by close()
+
+    def add(self, record: dict[str, Any]) -> None:
+        k = record["run"]
+        size = (self.out / record["log"]).stat().st_size
+        line = {"run": k, "key": self.keys[k], "bytes": size, "record": record}
+        self.file.write(json.dumps(line) + "\n")
+        self.file.flush()
+        os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        self.file.close()
+
+
+# ---------------------------------------------------------------- campaign
+
+
+def _make_demos(specs: list[tuple], workers: int, cluster: Cluster | None, progress: bool):
+    if cluster is None:
+        return list(_pool_map(_make_demo, specs, workers, "demonstrations", progress))
+    mapped = map_tasks(
+        _make_demo, specs, cluster=cluster, progress=progress, desc="demonstrations", unit="demo"
+    )
+    return mapped.values("demonstrations")
+
+
+def _run_all(job: _Job, todo: list[int], workers: int, cluster, progress, manifest) -> list:
+    """The runs not yet complete: forked pool (no cluster) or cluster tasks."""
+    if cluster is None:
+        _STATE["job"] = job
+        try:
+            records = []
+            for record in _pool_map(_run_one, todo, workers, "campaign", progress):
+                if manifest is not None:
+                    manifest.add(record)
+                records.append(record)
+            return records
+        finally:
+            _STATE.clear()
+
+    def on_result(k: int, value: tuple[dict[str, Any], bytes | None]) -> None:
+        record, data = value
+        if data is not None:
+            _write_bytes_atomic(Path(job.out) / record["log"], data)
+        if manifest is not None:
+            manifest.add(record)
+
+    mapped = map_tasks(
+        run_task, todo, keys=todo, cluster=cluster, shared={"job": job}, progress=progress,
+        desc="campaign", unit="run", on_result=on_result,
+    )  # fmt: skip
+    if mapped.failures:
+        raise TaskFailures(mapped.failures, "runs", label="run")
+    return [record for record, _ in mapped.results.values()]
 
 
 def run_campaign(
-    campaign: Campaign, out: str | Path | None, workers: int = 1, progress: bool = True
+    campaign: Campaign,
+    out: str | Path | None,
+    workers: int = 1,
+    progress: bool = True,
+    cluster: Cluster | None = None,
 ) -> dict[str, Any]:
     """Run every planned run; write demos/<demo>.mcap (fault-free sources), runs/NNNN.mcap
-    and campaign.json under `out` (None: no files). Returns the campaign.json content."""
+    and campaign.json under `out` (None: no files). Returns the campaign.json content.
+
+    With `cluster` (twin.cluster.open_cluster) the demonstrations and the runs are its tasks;
+    the logs are byte for byte those of the local run. Runs already complete in `out` (see
+    complete_runs) are kept, not run again. Runs that fail twice raise TaskFailures after the
+    others are written and recorded: running again with the same `out` does only those.
+    """
     specs = _demo_specs(campaign.demos)
-    demos = _pool_map(_make_demo, specs, workers, "demonstrations", progress)
+    demos = _make_demos(specs, workers, cluster, progress)
     runs = plan_runs(campaign, len(demos))
+    names = [demo_name(d, i) for i, d in enumerate(demos)]
+    keys = {r.index: run_key(campaign, r, names[r.demo]) for r in runs}
+    done: dict[int, dict[str, Any]] = {}
+    manifest = None
     if out is not None:
         (Path(out) / "runs").mkdir(parents=True, exist_ok=True)
         _write_demos(demos, Path(out) / "demos")
-    _STATE.update(campaign=campaign, runs=runs, demos=demos, out=None if out is None else str(out))
+        done = complete_runs(out, keys)
+        manifest = _Manifest(out, keys)
+    shared_out = out is not None and (cluster is None or cluster.sees_folder(out))
+    job = _Job(
+        campaign, tuple(runs), tuple(demos), None if out is None else str(Path(out).resolve()),
+        workers_write=shared_out,
+    )  # fmt: skip
+    todo = [r.index for r in runs if r.index not in done]
     try:
-        records = _pool_map(_run_one, list(range(len(runs))), workers, "campaign", progress)
+        for record in _run_all(job, todo, workers, cluster, progress, manifest):
+            done[record["run"]] = record
     finally:
-        _STATE.clear()
+        if manifest is not None:
+            manifest.close()
+        if out is not None:
+            shutil.rmtree(Path(out) / ".partial", ignore_errors=True)
+    records = [done[r.index] for r in runs]
     result = {
         "campaign": campaign.id,
         "description": campaign.description,
         "source": campaign.source,
         "seed": campaign.seed,
-        "demos": [demo_name(d, i) for i, d in enumerate(demos)],
+        "demos": names,
         "demo_source": campaign.demos.__dict__,
         "blocks": [
             {"name": b.name, "columns": b.columns, "scenarios": len(b.scenarios)}
@@ -309,9 +514,15 @@ def run_campaign(
         "runs": records,
     }
     if out is not None:
-        Path(out, "campaign.json").write_text(json.dumps(result, indent=1) + "\n")
-        Path(out, "summary.md").write_text(summary_markdown(result))
+        _write_text_atomic(Path(out, "campaign.json"), json.dumps(result, indent=1) + "\n")
+        _write_text_atomic(Path(out, "summary.md"), summary_markdown(result))
     return result
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 # ---------------------------------------------------------------- summary

@@ -40,10 +40,11 @@ class ClusterError(InputError):
 class TaskFailures(RuntimeError):
     """Tasks that failed twice (first try and one retry); the others completed."""
 
-    def __init__(self, failures: dict[Hashable, str], what: str = "tasks") -> None:
+    def __init__(self, failures: dict[Hashable, str], what: str = "tasks", label: str = "") -> None:
         self.failures = dict(failures)
-        lines = [f"  {k}: {msg}" for k, msg in self.failures.items()]
-        super().__init__(f"{len(failures)} {what} failed after a retry:\n" + "\n".join(lines))
+        lines = [f"  {label} {k}: {msg}".replace("   ", "  ") for k, msg in failures.items()]
+        head = f"{len(failures)} {what} failed after a retry (the others completed):"
+        super().__init__("\n".join([head, *lines]))
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,7 @@ class Cluster:
     spec: ClusterSpec
     client: Any  # distributed.Client
     _local: Any = field(default=None, repr=False)  # the LocalCluster we started, if any
+    shared: bool | None = None  # do workers see our folders? None: local yes, remote probed
 
     @property
     def workers(self) -> int:
@@ -92,6 +94,8 @@ class Cluster:
     def sees_folder(self, folder: str | Path) -> bool:
         """Whether every worker sees `folder` as this process does (a local cluster always):
         a token file written here must be readable there under the same path."""
+        if self.shared is not None:
+            return self.shared
         if self.spec.kind == "local":
             return True
         folder = Path(folder).resolve()
