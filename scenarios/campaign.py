@@ -386,12 +386,10 @@ def complete_runs(out: str | Path, keys: dict[int, str]) -> dict[int, dict[str, 
     for line in path.read_text().splitlines():
         try:
             entry = json.loads(line)
-            k = int(entry["run"])
+            k, log, size = int(entry["run"]), entry["record"]["log"], int(entry["bytes"])
         except (ValueError, KeyError, TypeError):
             continue  # a line cut short by an interrupted append
-        if keys.get(k) != entry.get("key"):
-            continue
-        if _readable_mcap(Path(out) / entry["record"]["log"], int(entry["bytes"])):
+        if keys.get(k) == entry.get("key") and _readable_mcap(Path(out) / log, size):
             done[k] = entry["record"]
     return done
 
@@ -401,7 +399,11 @@ class _Manifest:
 
     def __init__(self, out: str | Path, keys: dict[int, str]) -> None:
         self.out, self.keys = Path(out), keys
-        self.file = open(self.out / MANIFEST, "a")  # noqa: SIM115 - closed by close()
+        path = self.out / MANIFEST
+        torn = path.is_file() and path.stat().st_size and not path.read_bytes().endswith(b"\n")
+        self.file = open(path, "a")  # noqa: SIM115 - closed by close()
+        if torn:  # an append cut short: end its line, so the next one stays whole
+            self.file.write("\n")
 
     def add(self, record: dict[str, Any]) -> None:
         k = record["run"]
@@ -429,6 +431,8 @@ def _make_demos(specs: list[tuple], workers: int, cluster: Cluster | None, progr
 
 def _run_all(job: _Job, todo: list[int], workers: int, cluster, progress, manifest) -> list:
     """The runs not yet complete: forked pool (no cluster) or cluster tasks."""
+    if not todo:
+        return []
     if cluster is None:
         _STATE["job"] = job
         try:

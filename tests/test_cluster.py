@@ -102,13 +102,17 @@ def test_resume_skips_complete_runs_and_redoes_damaged_ones(cluster, campaign, l
     before = {p.name: p.stat().st_mtime_ns for p in runs}
     runs[0].unlink()  # missing
     runs[1].write_bytes(runs[1].read_bytes()[:-100])  # cut short (a crash mid-copy)
+    with open(out / MANIFEST, "a") as f:
+        f.write('{"run": 2, "key": "')  # an append cut short
     time.sleep(0.01)
     run_campaign(campaign, out, progress=False, cluster=cluster)
     after = {p.name: p.stat().st_mtime_ns for p in sorted((out / "runs").glob("*.mcap"))}
     redone = sorted(n for n in after if after[n] != before[n])
     assert redone == [runs[0].name, runs[1].name]
     assert _files(out) == _files(local_run)
-    lines = [json.loads(x) for x in (out / MANIFEST).read_text().splitlines()]
+    text = (out / MANIFEST).read_text()
+    assert '\n{"run": 2, "key": "\n' in text  # the torn line stays alone, ignored
+    lines = [json.loads(x) for x in text.splitlines() if x.endswith("}")]
     assert sorted(x["run"] for x in lines) == [0, 0, 1, 1, 2, 3]  # appended, not rewritten
 
 
