@@ -293,8 +293,9 @@ def run_task(k: int, job: _Job) -> tuple[dict[str, Any], bytes | None]:
     from twin.mcap_io import write_trajectory
 
     with tempfile.TemporaryDirectory(prefix="twin-run-") as tmp:
-        path = write_trajectory(Path(tmp) / Path(record["log"]).name, faulty)
-        return record, Path(path).read_bytes()
+        path = Path(tmp) / Path(record["log"]).name
+        write_trajectory(path, faulty)
+        return record, path.read_bytes()
 
 
 def _write_atomic(path: Path, traj: Trajectory) -> None:
@@ -305,7 +306,8 @@ def _write_atomic(path: Path, traj: Trajectory) -> None:
     tmp = path.parent.parent / ".partial" / uuid.uuid4().hex
     tmp.mkdir(parents=True)
     try:
-        os.replace(write_trajectory(tmp / path.name, traj), path)
+        write_trajectory(tmp / path.name, traj)
+        os.replace(tmp / path.name, path)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
