@@ -132,7 +132,11 @@ def test_campaign_refuses_a_non_empty_folder_unless_overwrite(tmp_path, capsys):
     assert main(["campaign", str(spec), "--out", str(out), "--overwrite", "--quiet"]) == 0
     printed = capsys.readouterr()
     assert not (out / "runs" / "0099.mcap").exists() and (out / "mine.txt").read_text() == "keep"
-    assert sorted(p.name for p in (out / "runs").iterdir()) == ["0000.mcap"]
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["0000.mcap", "manifest.jsonl"]
     assert printed.out.count("Total: 1 runs") == 1  # the summary, once
     assert printed.out.count("| grasper |") == 1  # one fault alternative: no repeated table
     assert "campaign: 1/1 run" in printed.err
+    # A folder holding an earlier run's manifest is resumed, not refused: nothing to redo.
+    log = (out / "runs" / "0000.mcap").read_bytes()
+    assert main(["campaign", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert (out / "runs" / "0000.mcap").read_bytes() == log

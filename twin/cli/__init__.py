@@ -16,6 +16,7 @@ from collections.abc import Iterable
 
 from robots.errors import InputError
 from twin.cli.args import COMMANDS, HelpFormatter, Parser, apply_common
+from twin.cluster import TaskFailures
 
 # Command group module -> its commands. A run imports only the group of its command: all of
 # them together cost seconds (torch, scipy, matplotlib, meshcat), which `twin fk`, `twin
@@ -69,6 +70,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except InputError as exc:
         return _fail(args.command, str(exc))
+    except TaskFailures as exc:  # some runs failed twice; the others are written
+        print(
+            f"twin {args.command}: {exc}\nrun the same command again to redo only these",
+            file=sys.stderr,
+        )
+        return 1
     except FileNotFoundError as exc:  # a path the user named (an OSError, not an InputError)
         return _fail(args.command, f"no such file: {exc.filename or exc}")
     except KeyboardInterrupt:

@@ -11,7 +11,7 @@ import numpy as np
 
 from robots.errors import InputError
 from scenarios import block_transfer as bt
-from scenarios.campaign import load_campaign, run_campaign, summary_markdown
+from scenarios.campaign import MANIFEST, load_campaign, run_campaign, summary_markdown
 from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
@@ -26,6 +26,8 @@ from twin.cli.args import (
     setup_name,
     write_json,
 )
+from twin.cli.cluster import add_cluster_arg, cluster_from_args
+from twin.cluster import Cluster
 from twin.logs import read_log, write_trajectory
 from twin.progress import progress
 
@@ -70,6 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("campaign", metavar="CAMPAIGN.yaml", help="a campaign file")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    add_cluster_arg(p)
     add_overwrite(p)
     add_quiet(p)
     add_json(p, "the totals")
@@ -157,24 +160,31 @@ def cmd_inject(args: argparse.Namespace) -> int:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """A grid of scenarios over fault-free demonstrations, in parallel worker processes."""
-    result = campaign_run(args.campaign, args.out, args.workers, args.overwrite)
+    with cluster_from_args(args) as cluster:
+        result = campaign_run(args.campaign, args.out, args.workers, args.overwrite, cluster)
     write_json(args.json, result["totals"] | {"seconds": result["seconds"]})
     return 0
 
 
 def campaign_run(
-    path: str | Path, out: str | Path, workers: int = 1, overwrite: bool = False
+    path: str | Path,
+    out: str | Path,
+    workers: int = 1,
+    overwrite: bool = False,
+    cluster: Cluster | None = None,
 ) -> dict:
-    """Run the campaign file into `out` (see `prepare_out`), print its summary once; returns
-    campaign.json's content plus the seconds it took."""
+    """Run the campaign file into `out` (see `prepare_out`; a folder holding an earlier
+    run's manifest resumes it), print its summary once; returns campaign.json's content plus
+    the seconds it took."""
     campaign = load_campaign(path)
-    folder = prepare_out(out, CAMPAIGN_OWNS, overwrite)
+    resume = not overwrite and Path(out, MANIFEST).is_file()
+    folder = Path(out) if resume else prepare_out(out, CAMPAIGN_OWNS, overwrite)
     t0 = time.perf_counter()
-    result = run_campaign(campaign, folder, workers=workers)
+    result = run_campaign(campaign, folder, workers=workers, cluster=cluster)
     seconds = time.perf_counter() - t0
     print(summary_markdown(result), end="")
     print(
         f"wrote {len(result['runs'])} logs, campaign.json and summary.md to {out} "
-        f"in {seconds:.1f} s ({workers} workers)"
+        f"in {seconds:.1f} s ({f'cluster {cluster.spec}' if cluster else f'{workers} workers'})"
     )
     return result | {"seconds": seconds}
