@@ -1,0 +1,112 @@
+"""Train the causal TCN per LOSO fold on a real JIGSAWS task and cache its posteriors.
+
+For each fold it saves (to a folder outside the repository, e.g. /tmp/context_cache) the
+held-out trials' 10 Hz class probabilities and 30 Hz labels, the same for the training
+part's validation trials (the 15 % the classifier drew for early stopping: never trained on,
+never the held-out fold), and the names of the training trials, so that priors and
+calibration can be iterated on cheaply by `benchmarks/context_prior.py`.
+
+    nice -n 10 .venv/bin/python benchmarks/context_cache.py \
+        /work/shared/data/jigsaws/Needle_Passing /tmp/context_cache/Needle_Passing
+
+The settings are the TCN preset of `benchmarks/context_jigsaws.py` (docs/context.md's best
+single model). The data and the cached arrays never enter the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monitors.context import TCNGestureClassifier
+from monitors.features import FeatureConfig, features
+from twin.jigsaws import loso_folds, read_task
+
+STRIDE = 3  # 10 Hz model rate
+
+
+def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15) -> TCNGestureClassifier:
+    """The TCN preset of benchmarks/context_jigsaws.py (`layers` sets the receptive field:
+    1 + 2 (2**layers - 1) ticks; `smooth` the MS-TCN smoothing-loss weight)."""
+    return TCNGestureClassifier(
+        channels=128,
+        layers=layers,
+        kernel=3,
+        epochs=12,
+        lr=1e-3,
+        lr_step=5,
+        lr_gamma=0.5,
+        batch_size=8,
+        dropout=0.5,
+        patience=4,
+        smooth_weight=smooth,
+        noise_std=0.05,
+        time_warp=0.1,
+        chunk=150,
+        seed=seed,
+    )
+
+
+def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
+    xs = {t.name: features(t.kinematics, cfg) for t in list(train) + list(test)}
+    Xtr = [xs[t.name][::STRIDE] for t in train]
+    ytr = [t.gesture[::STRIDE] for t in train]
+    groups = [t.name for t in train]
+    seed = a.seed
+    model = make_tcn(seed, a.layers, a.smooth)
+    t0 = time.perf_counter()
+    model.fit(Xtr, ytr, groups=groups)
+    fit_s = time.perf_counter() - t0
+    # fit draws its validation split first from default_rng(seed): redo it to know which.
+    val_idx, _ = model._split(len(Xtr), groups, np.random.default_rng(seed))
+    val = [train[i] for i in val_idx]
+    arrays = {"classes": model.classes_}
+    for part, trials in (("test", test), ("val", val)):
+        for t in trials:
+            arrays[f"{part}|{t.name}|p"] = model.predict_proba(xs[t.name][::STRIDE])
+            arrays[f"{part}|{t.name}|y"] = t.gesture
+    np.savez_compressed(out.with_suffix(".npz"), **arrays)
+    meta = {
+        "train": [t.name for t in train],
+        "val": [t.name for t in val],
+        "test": [t.name for t in test],
+        "fit_s": fit_s,
+        "epochs_run": len(model.history_),
+        "seed": seed,
+        "layers": a.layers,
+        "smooth": a.smooth,
+    }
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+    return meta
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("task_dir", type=Path)
+    p.add_argument("out_dir", type=Path, help="cache folder (not the repository)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--folds", type=int, nargs="*", default=[1, 2, 3, 4, 5])
+    p.add_argument("--layers", type=int, default=6, help="TCN layers (receptive field)")
+    p.add_argument("--smooth", type=float, default=0.15, help="smoothing-loss weight")
+    p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    a.out_dir.mkdir(parents=True, exist_ok=True)
+    trials = [t for t in read_task(a.task_dir) if t.transcribed]
+    cfg = FeatureConfig()
+    for name, train, test in loso_folds(trials):
+        k = int(name.split("-")[1])
+        if k not in a.folds:
+            continue
+        meta = run_fold(train, test, cfg, a, a.out_dir / f"{a.tag}{a.seed}_fold{k}")
+        print(f"{name}: fit {meta['fit_s']:.0f} s, {meta['epochs_run']} epochs", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

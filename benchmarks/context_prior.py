@@ -1,0 +1,170 @@
+"""Score gesture priors on cached LOSO posteriors (benchmarks/context_cache.py): raw argmax,
+today's Markov prior, the hybrid NN/HMM likelihood (temperature from validation) and the
+explicit-duration (semi-Markov) filter, with frame accuracy, edit, F1@10/25/50 and jitter.
+
+    .venv/bin/python benchmarks/context_prior.py /work/shared/data/jigsaws/Needle_Passing \
+        /tmp/context_cache/Needle_Passing --seeds 0
+
+Every prior is fitted on the fold's training transcriptions; the temperature on the fold's
+validation trials (the classifier's early-stopping trials, never the held-out fold).
+`--select` picks the freq_power of the duration filter per fold on those validation trials
+(nested), reported as "hsmm-sel". `--seeds 0 1 2` averages the seeds' probabilities (an
+ensemble). The model ran at 10 Hz; its output is held for the 30 Hz frames in between.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from monitors.calibration import TemperatureScaler
+from monitors.duration import DurationPrior
+from monitors.markov import MarkovPrior
+from monitors.metrics import gesture_summary
+from twin.jigsaws import RATE_HZ, read_task
+
+STRIDE = 3
+FREQ_POWERS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def load_fold(cache: Path, seeds: list[int], k: int) -> tuple[dict, dict]:
+    """Mean probabilities over seeds per (part, trial), labels, and the fold's metadata."""
+    probs: dict[tuple[str, str], list[np.ndarray]] = {}
+    labels: dict[tuple[str, str], np.ndarray] = {}
+    meta = json.loads((cache / f"s{seeds[0]}_fold{k}.json").read_text())
+    for s in seeds:
+        z = np.load(cache / f"s{s}_fold{k}.npz")
+        classes = z["classes"]
+        for key in z.files:
+            if key == "classes":
+                continue
+            part, name, what = key.split("|")
+            if part == "val" and s != seeds[0]:
+                continue  # each seed drew its own validation trials: use the first seed's
+            if what == "p":
+                probs.setdefault((part, name), []).append(z[key])
+            else:
+                labels[(part, name)] = z[key]
+    data = {key: (np.mean(ps, axis=0), labels[key]) for key, ps in probs.items()}
+    return {"classes": classes, "data": data}, meta
+
+
+def frame_pred(classes: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
+    return np.repeat(classes[q.argmax(axis=1)], STRIDE)[:n]
+
+
+def score(classes, trials: list[tuple[np.ndarray, np.ndarray]], post) -> dict[str, float]:
+    """gesture_summary over the labelled frames; `post` maps 10 Hz probs to posteriors."""
+    ts, true, pred = [], [], []
+    for p, y in trials:
+        g = frame_pred(classes, post(p), len(y))
+        lab = y != ""
+        ts.append(np.arange(len(y))[lab] / RATE_HZ)
+        true.append(y[lab])
+        pred.append(g[lab])
+    out = gesture_summary(ts, true, pred)
+    out["accuracy"] *= 100.0
+    return out
+
+
+def variants(classes, train_labels, val, a) -> dict:
+    """name -> function(probs [N, C]) -> posterior [N, C], all fitted without the test fold."""
+    cls = list(classes)
+    scaler = TemperatureScaler().fit([p for p, _ in val], [y[::STRIDE] for _, y in val], cls)
+    t = scaler.temperature_
+    rate = RATE_HZ / STRIDE
+
+    def markov(fp):
+        return MarkovPrior(model_rate_hz=rate, freq_power=fp).fit(train_labels, RATE_HZ, cls)
+
+    def hsmm(fp, temp):
+        return DurationPrior(model_rate_hz=rate, freq_power=fp, temperature=temp).fit(
+            train_labels, RATE_HZ, cls
+        )
+
+    out = {"raw": lambda p: p}
+    m1, m05 = markov(1.0), markov(0.5)
+    out["markov"] = m1.filter
+    out["markov-fp0.5"] = m05.filter
+    out["hybrid-markov"] = lambda p: m1.filter(scaler.transform(p))
+    for fp in a.freq_power:
+        out[f"hsmm-fp{fp:g}"] = hsmm(fp, 1.0).filter
+        out[f"hsmm-T-fp{fp:g}"] = hsmm(fp, t).filter
+    if a.select:
+        best = max(
+            FREQ_POWERS,
+            key=lambda fp: score(classes, val, hsmm(fp, t).filter)["accuracy"],
+        )
+        out["hsmm-sel"] = hsmm(best, t).filter
+        out["_selected_fp"] = best
+    out["_temperature"] = t
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("task_dir", type=Path)
+    p.add_argument("cache", type=Path)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--folds", type=int, nargs="*", default=[1, 2, 3, 4, 5])
+    p.add_argument("--freq-power", type=float, nargs="+", default=[0.5, 1.0])
+    p.add_argument("--select", action="store_true", help="nested choice of freq_power")
+    p.add_argument("--json", type=Path)
+    a = p.parse_args()
+    labels = {t.name: t.gesture for t in read_task(a.task_dir) if t.transcribed}
+    folds = {}
+    for k in a.folds:
+        fold, meta = load_fold(a.cache, a.seeds, k)
+        classes, data = fold["classes"], fold["data"]
+        val = [v for (part, _), v in data.items() if part == "val"]
+        test = [v for (part, _), v in data.items() if part == "test"]
+        fns = variants(classes, [labels[n] for n in meta["train"]], val, a)
+        res = {n: score(classes, test, f) for n, f in fns.items() if not n.startswith("_")}
+        res["temperature"] = fns["_temperature"]
+        res["selected_fp"] = fns.get("_selected_fp")
+        folds[k] = res
+        print(
+            f"fold {k}: T {res['temperature']:.2f} "
+            + " | ".join(
+                f"{n} {r['accuracy']:.2f}/{r['edit']:.1f}"
+                for n, r in res.items()
+                if isinstance(r, dict)
+            ),
+            flush=True,
+        )
+    names = [n for n, r in folds[a.folds[0]].items() if isinstance(r, dict)]
+    print(
+        f"{'variant':18s} {'acc':>6s} {'edit':>6s} {'F1@10':>6s} {'F1@25':>6s} "
+        f"{'F1@50':>6s} {'jit ms':>7s} {'missed':>6s}"
+    )
+    mean = {}
+    for n in names:
+        m = {
+            key: float(np.mean([folds[k][n][key] for k in a.folds])) for key in folds[a.folds[0]][n]
+        }
+        mean[n] = m
+        print(
+            f"{n:18s} {m['accuracy']:6.2f} {m['edit']:6.1f} {m['f1@10']:6.1f} {m['f1@25']:6.1f}"
+            f" {m['f1@50']:6.1f} {m['jitter_ms_mean']:7.0f} {m['jitter_missed']:6.1f}"
+        )
+    if a.json:
+        a.json.write_text(
+            json.dumps(
+                {
+                    "args": vars(a)
+                    | {"task_dir": str(a.task_dir), "cache": str(a.cache), "json": str(a.json)},
+                    "folds": folds,
+                    "mean": mean,
+                },
+                indent=1,
+                default=str,
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,96 @@
+"""Temperature scaling of a classifier's probabilities, fitted on validation frames.
+
+A network trained with cross-entropy is usually over-confident; dividing its log-probabilities
+by one temperature T (Guo et al., "On Calibration of Modern Neural Networks", ICML 2017)
+fixes most of it without changing the argmax. `TemperatureScaler.fit(probs, labels, classes)`
+finds T by minimising the negative log-likelihood of the labels (bounded 1-D search over
+log T); `transform(p)` gives softmax(log p / T). Fit it on trials the classifier was not
+trained on and that are not the test fold (e.g. its early-stopping validation trials).
+
+`class_prior(label_sequences, classes)` gives the frame frequencies that turn a calibrated
+posterior into the hybrid NN/HMM scaled likelihood p / prior (monitors/duration.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from robots.errors import InputError
+
+
+class CalibrationError(InputError):
+    """Bad calibration input: mismatched lengths, unknown labels, nothing labelled."""
+
+
+def _log(p: np.ndarray, floor: float) -> np.ndarray:
+    return np.log(np.maximum(np.asarray(p, dtype=np.float64), floor))
+
+
+def _log_softmax(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=-1, keepdims=True)
+    return z - np.log(np.exp(z).sum(axis=-1, keepdims=True))
+
+
+class TemperatureScaler:
+    """One temperature for all classes; `bounds` on T, `floor` on the input probabilities."""
+
+    def __init__(self, bounds: tuple[float, float] = (0.05, 50.0), floor: float = 1e-6) -> None:
+        self.bounds = bounds
+        self.floor = floor
+
+    def fit(
+        self,
+        probs: Sequence[np.ndarray],
+        labels: Sequence[Sequence[str]],
+        classes: Sequence[str],
+    ) -> TemperatureScaler:
+        """Per-trial probabilities [N_i, C] and labels [N_i] ("" and unknown labels ignored)."""
+        if len(probs) != len(labels) or not len(probs):
+            raise CalibrationError(f"{len(probs)} probability arrays for {len(labels)} labels")
+        idx = {g: i for i, g in enumerate(classes)}
+        zs, ys = [], []
+        for i, (p, y) in enumerate(zip(probs, labels, strict=True)):
+            p, y = np.asarray(p), np.asarray(y).astype(str)
+            if p.ndim != 2 or p.shape != (len(y), len(idx)):
+                raise CalibrationError(f"trial {i}: probabilities {p.shape}, labels {y.shape}")
+            keep = np.array([g in idx for g in y], dtype=bool)
+            zs.append(_log(p[keep], self.floor))
+            ys.append(np.array([idx[g] for g in y[keep]], dtype=np.int64))
+        z, y = np.concatenate(zs), np.concatenate(ys)
+        if not len(y):
+            raise CalibrationError("no labelled frames to calibrate on")
+        self.classes_ = np.array(list(classes))
+        self.temperature_ = self._search(z, y)
+        self.nll_ = self._nll(np.log(self.temperature_), z, y)
+        self.nll_uncalibrated_ = self._nll(0.0, z, y)
+        return self
+
+    @staticmethod
+    def _nll(log_t: float, z: np.ndarray, y: np.ndarray) -> float:
+        lp = _log_softmax(z / np.exp(log_t))
+        return float(-lp[np.arange(len(y)), y].mean())
+
+    def _search(self, z: np.ndarray, y: np.ndarray) -> float:
+        lo, hi = np.log(self.bounds[0]), np.log(self.bounds[1])
+        r = minimize_scalar(self._nll, bounds=(lo, hi), args=(z, y), method="bounded")
+        return float(np.exp(r.x))
+
+    def transform(self, probs: np.ndarray) -> np.ndarray:
+        """Calibrated probabilities of the same shape ([C] or [N, C])."""
+        return np.exp(_log_softmax(_log(probs, self.floor) / self.temperature_))
+
+
+def class_prior(
+    label_sequences: Sequence[Sequence[str]], classes: Sequence[str], smoothing: float = 0.1
+) -> np.ndarray:
+    """Training frame frequency of each class (+ `smoothing` counts), in `classes` order."""
+    idx = {g: i for i, g in enumerate(classes)}
+    n = np.full(len(idx), float(smoothing))
+    for s in label_sequences:
+        for g in np.asarray(s).astype(str):
+            if g in idx:
+                n[idx[g]] += 1
+    return n / n.sum()
