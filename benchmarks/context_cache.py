@@ -26,6 +26,7 @@ import torch
 from monitors.context import TCNGestureClassifier
 from monitors.features import FeatureConfig, features
 from twin.jigsaws import loso_folds, read_task
+from twin.types import OMEGA, POS, ROT, VEL, Kinematics
 
 STRIDE = 3  # 10 Hz model rate
 
@@ -52,11 +53,35 @@ def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15) -> TCNGestureClas
     )
 
 
+def rotated(kin: Kinematics, deg: float) -> Kinematics:
+    """The trial seen from a camera turned by `deg` about its z axis through the mean tool
+    position (a stand-in for a rotation about the remote centre of motion, not recorded)."""
+    a = np.deg2rad(deg)
+    r = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    c = np.mean([kin.position(arm).mean(axis=0) for arm in kin.arms], axis=0)
+    arms = {}
+    for arm, k in kin.arms.items():
+        k = k.copy()
+        k[:, POS] = (k[:, POS] - c) @ r.T + c
+        k[:, ROT] = (r @ kin.rotation(arm)).reshape(-1, 9)
+        k[:, VEL] = k[:, VEL] @ r.T
+        k[:, OMEGA] = k[:, OMEGA] @ r.T
+        arms[arm] = k
+    return Kinematics(kin.t, arms)
+
+
 def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
     xs = {t.name: features(t.kinematics, cfg) for t in list(train) + list(test)}
     Xtr = [xs[t.name][::STRIDE] for t in train]
     ytr = [t.gesture[::STRIDE] for t in train]
     groups = [t.name for t in train]
+    rng = np.random.default_rng(a.seed + 1000)
+    for t in train if a.rotate > 0 else []:  # augmented copies join their trial's group
+        for _ in range(a.copies):
+            x = features(rotated(t.kinematics, rng.uniform(-a.rotate, a.rotate)), cfg)
+            Xtr.append(x[::STRIDE])
+            ytr.append(t.gesture[::STRIDE])
+            groups.append(t.name)
     seed = a.seed
     model = make_tcn(seed, a.layers, a.smooth)
     t0 = time.perf_counter()
@@ -64,7 +89,8 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
     fit_s = time.perf_counter() - t0
     # fit draws its validation split first from default_rng(seed): redo it to know which.
     val_idx, _ = model._split(len(Xtr), groups, np.random.default_rng(seed))
-    val = [train[i] for i in val_idx]
+    names = sorted({groups[i] for i in val_idx})
+    val = [t for t in train if t.name in names]
     arrays = {"classes": model.classes_}
     for part, trials in (("test", test), ("val", val)):
         for t in trials:
@@ -80,6 +106,8 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
         "seed": seed,
         "layers": a.layers,
         "smooth": a.smooth,
+        "rotate": a.rotate,
+        "copies": a.copies,
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return meta
@@ -93,6 +121,8 @@ def main() -> int:
     p.add_argument("--folds", type=int, nargs="*", default=[1, 2, 3, 4, 5])
     p.add_argument("--layers", type=int, default=6, help="TCN layers (receptive field)")
     p.add_argument("--smooth", type=float, default=0.15, help="smoothing-loss weight")
+    p.add_argument("--rotate", type=float, default=0.0, help="augment: max rotation, deg")
+    p.add_argument("--copies", type=int, default=1, help="rotated copies per training trial")
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
     torch.set_num_threads(1)

@@ -27,16 +27,17 @@ from monitors.metrics import gesture_summary
 from twin.jigsaws import RATE_HZ, read_task
 
 STRIDE = 3
-FREQ_POWERS = (0.0, 0.25, 0.5, 0.75, 1.0)
+FREQ_POWERS = (0.25, 0.5)
+SHARPEN = (0.5, 0.33, 0.2)  # temperatures below 1 sharpen the likelihood
 
 
-def load_fold(cache: Path, seeds: list[int], k: int) -> tuple[dict, dict]:
+def load_fold(cache: Path, seeds: list[int], k: int, tag: str = "s") -> tuple[dict, dict]:
     """Mean probabilities over seeds per (part, trial), labels, and the fold's metadata."""
     probs: dict[tuple[str, str], list[np.ndarray]] = {}
     labels: dict[tuple[str, str], np.ndarray] = {}
-    meta = json.loads((cache / f"s{seeds[0]}_fold{k}.json").read_text())
+    meta = json.loads((cache / f"{tag}{seeds[0]}_fold{k}.json").read_text())
     for s in seeds:
-        z = np.load(cache / f"s{s}_fold{k}.npz")
+        z = np.load(cache / f"{tag}{s}_fold{k}.npz")
         classes = z["classes"]
         for key in z.files:
             if key == "classes":
@@ -91,15 +92,22 @@ def variants(classes, train_labels, val, a) -> dict:
     out["markov-fp0.5"] = m05.filter
     out["hybrid-markov"] = lambda p: m1.filter(scaler.transform(p))
     for fp in a.freq_power:
-        out[f"hsmm-fp{fp:g}"] = hsmm(fp, 1.0).filter
         out[f"hsmm-T-fp{fp:g}"] = hsmm(fp, t).filter
-    if a.select:
-        best = max(
-            FREQ_POWERS,
-            key=lambda fp: score(classes, val, hsmm(fp, t).filter)["accuracy"],
-        )
-        out["hsmm-sel"] = hsmm(best, t).filter
-        out["_selected_fp"] = best
+    for fp, tau in a.fixed:
+        out[f"hsmm-fp{fp:g}-t{tau:g}"] = hsmm(fp, tau).filter
+    if a.select:  # nested: the grid point chosen on the fold's validation trials only
+        grid = [(fp, tau) for fp in FREQ_POWERS for tau in (t, *SHARPEN)]
+        val_scores = {g: score(classes, val, hsmm(*g).filter) for g in grid}
+        raw_val = score(classes, val, lambda p: p)
+        rules = {
+            "sel-acc": lambda r: (r["accuracy"], r["edit"]),
+            "sel-bal": lambda r: r["accuracy"] + r["edit"],
+        }
+        for name, key in rules.items():
+            best = max(grid, key=lambda g, key=key: key(val_scores[g]))
+            out[name] = hsmm(*best).filter
+            out[f"_{name}"] = best
+        out["_raw_val_acc"] = raw_val["accuracy"]
     out["_temperature"] = t
     return out
 
@@ -111,23 +119,33 @@ def main() -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--folds", type=int, nargs="*", default=[1, 2, 3, 4, 5])
     p.add_argument("--freq-power", type=float, nargs="+", default=[0.5, 1.0])
-    p.add_argument("--select", action="store_true", help="nested choice of freq_power")
+    p.add_argument("--select", action="store_true", help="nested choice of (fp, temperature)")
+    p.add_argument(
+        "--fixed",
+        type=float,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FP", "T"),
+        help="also score the duration filter at this freq_power and temperature",
+    )
+    p.add_argument("--tag", default="s", help="cache file prefix (context_cache.py --tag)")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
     labels = {t.name: t.gesture for t in read_task(a.task_dir) if t.transcribed}
     folds = {}
     for k in a.folds:
-        fold, meta = load_fold(a.cache, a.seeds, k)
+        fold, meta = load_fold(a.cache, a.seeds, k, a.tag)
         classes, data = fold["classes"], fold["data"]
         val = [v for (part, _), v in data.items() if part == "val"]
         test = [v for (part, _), v in data.items() if part == "test"]
         fns = variants(classes, [labels[n] for n in meta["train"]], val, a)
         res = {n: score(classes, test, f) for n, f in fns.items() if not n.startswith("_")}
         res["temperature"] = fns["_temperature"]
-        res["selected_fp"] = fns.get("_selected_fp")
+        res["selected"] = " ".join(f"{n[1:]}={fns[n]}" for n in fns if n.startswith("_sel"))
         folds[k] = res
         print(
-            f"fold {k}: T {res['temperature']:.2f} "
+            f"fold {k}: T {res['temperature']:.2f} {res['selected']} "
             + " | ".join(
                 f"{n} {r['accuracy']:.2f}/{r['edit']:.1f}"
                 for n, r in res.items()
