@@ -45,6 +45,7 @@ class GestureFeatureConfig:
     rate_hz: float = 30.0
     windows_s: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
     jaw_hysteresis: float = 0.1
+    stream: bool = True  # add the stream-level columns (pace and repeats so far)
 
     def window_ticks(self) -> list[int]:
         return [max(1, round(w * self.rate_hz)) for w in self.windows_s]
@@ -70,6 +71,12 @@ _ARM_COLS = [
 ]
 
 
+# Stream-level columns: log time since the stream began, gesture segments so far, earlier
+# segments of the current gesture (repeated attempts), the previous segment's duration, and
+# the mean speed of both arms since the stream began (the surgeon's pace).
+_STREAM_COLS = ["log_t", "n_segments", "n_same", "prev_dur_s", "pace"]
+
+
 def feature_names(config: GestureFeatureConfig | None = None) -> list[str]:
     """Column names of `gesture_features(...)`, in order."""
     c = config or GestureFeatureConfig()
@@ -79,6 +86,8 @@ def feature_names(config: GestureFeatureConfig | None = None) -> list[str]:
         names += [f"{arm}.speed_w{w:g}" for w in c.windows_s]
         names += [f"{arm}.jaw_range_w{w:g}" for w in c.windows_s]
     names += ["lr.dx", "lr.dy", "lr.dz", "lr.dist", "lr.dist_rel"]
+    if c.stream:
+        names += _STREAM_COLS
     return names
 
 
@@ -236,7 +245,31 @@ def gesture_features(
     d = pos["left"] - pos["right"]
     dist = np.sqrt(np.sum(d * d, axis=1))
     cols += [*d.T, dist, dist - dist[starts]]
+    if c.stream:
+        cols += _stream_cols(arms, gesture, firsts, bounds, c.rate_hz)
     return np.stack(cols, axis=1).astype(np.float32)
+
+
+def _stream_cols(
+    arms: Mapping[str, np.ndarray],
+    gesture: np.ndarray,
+    firsts: np.ndarray,
+    bounds: Sequence[tuple[int, int]],
+    rate: float,
+) -> list[np.ndarray]:
+    n = len(gesture)
+    seg_no = np.zeros(n)
+    same = np.zeros(n)
+    prev = np.zeros(n)
+    seen: dict[str, int] = {}
+    for j, (s, e) in enumerate(bounds):
+        g = str(gesture[s])
+        seg_no[s:e], same[s:e] = j + 1, seen.get(g, 0)
+        seen[g] = seen.get(g, 0) + 1
+        prev[s:e] = 0.0 if j == 0 else (bounds[j - 1][1] - bounds[j - 1][0]) / rate
+    speed = sum(np.sqrt(np.sum(np.asarray(arms[a])[:, VEL] ** 2, axis=1)) for a in ARMS)
+    ticks = np.arange(1, n + 1)
+    return [np.log(ticks / rate), seg_no, same, prev, np.cumsum(speed) / ticks]
 
 
 class _ArmState:
@@ -268,6 +301,10 @@ class GestureFeatureStream:
         self._prev: dict[str, tuple[list[float], list[float], list[float]]] = {}
         self._arm: dict[str, _ArmState] = {}
         self._dist0 = 0.0
+        self._ticks = self._n_seg = 0
+        self._seen: dict[str, int] = {}
+        self._prev_dur = 0.0
+        self._speed_sum = 0.0
 
     def _diffs(self, arm: str, k: list[float]) -> tuple[float, float]:
         """Path increment and |jerk| from the previous tick (0 at the stream's first)."""
@@ -294,6 +331,10 @@ class GestureFeatureStream:
         ks = {a: np.asarray(sample[a], dtype=np.float64).reshape(-1).tolist() for a in ARMS}
         new = gesture != self._gesture
         if new:
+            if self._gesture is not None:
+                self._seen[self._gesture] = self._seen.get(self._gesture, 0) + 1
+            self._prev_dur = self._count / c.rate_hz
+            self._n_seg += 1
             self._gesture, self._count = gesture, 0
             self._arm = {a: _ArmState(ks[a], max(c.window_ticks()), c.jaw_hysteresis) for a in ARMS}
         self._count += 1
@@ -306,7 +347,18 @@ class GestureFeatureStream:
         if new:
             self._dist0 = dist
         vals += [*d, dist, dist - self._dist0]
+        if c.stream:
+            vals += self._stream_values(ks, gesture)
         return np.array(vals, dtype=np.float32)
+
+    def _stream_values(self, ks: Mapping[str, list[float]], gesture: str) -> list[float]:
+        self._ticks += 1
+        for arm in ARMS:
+            vx, vy, vz = ks[arm][VEL]
+            self._speed_sum += math.sqrt(vx * vx + vy * vy + vz * vz)
+        n, rate = self._ticks, self.config.rate_hz
+        seen = float(self._seen.get(gesture, 0))
+        return [math.log(n / rate), float(self._n_seg), seen, self._prev_dur, self._speed_sum / n]
 
     def _arm_values(self, arm: str, k: list[float], new: bool) -> list[float]:
         st, n = self._arm[arm], self._count

@@ -1,0 +1,230 @@
+"""LOSO benchmark of the shared gesture-conditioned detector on a JIGSAWS task (perfect
+boundaries: the true gesture drives the features and the model).
+
+Per seed and outer fold (leave one super-trial out): the training part alone chooses the
+model (inner leave-one-super-trial-out folds over its 4 super-trials, every candidate of the
+grid scored by out-of-fold pooled AUC + mean within-gesture AUC); the chosen model's
+out-of-fold predictions fit the per-gesture Platt calibration and the alarm threshold
+(maximising `f1_weighted_trial` on the training trials); the model refitted on the whole
+training part then scores the held-out fold once.
+
+    PYTHONPATH=$PWD OMP_NUM_THREADS=1 .venv/bin/python benchmarks/detect_jigsaws.py \
+        /work/shared/data/jigsaws/Needle_Passing --seeds 0,1,2 --json /tmp/detect/np.json
+
+Never commit the data or arrays derived from it; the JSON holds only scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monitors.gesture_features import gesture_features
+from monitors.metrics import roc_auc
+from monitors.shared_detector import SharedDetector, identity_scores
+from monitors.trial_metrics import auc_trial_mean, best_threshold, f1_weighted_trial
+from twin.jigsaws import read_task
+
+GRID = {
+    "logistic-wd1e-4": dict(kind="logistic", weight_decay=1e-4, epochs=300, lr=0.05),
+    "logistic-wd1e-2": dict(kind="logistic", weight_decay=1e-2, epochs=300, lr=0.05),
+    "mlp32-wd1e-3": dict(kind="mlp", hidden=32, dropout=0.2, weight_decay=1e-3),
+    "mlp64-wd1e-2": dict(kind="mlp", hidden=64, dropout=0.3, weight_decay=1e-2),
+}
+
+
+@dataclass
+class Trial:
+    name: str
+    supertrial: int
+    x: np.ndarray  # [n, F] features at labelled ticks
+    g: np.ndarray
+    y: np.ndarray
+    seg: np.ndarray  # segment index of each tick (for segment-level scores)
+
+
+def load(task_dir: str, labels: str, labels_path: str | None) -> list[Trial]:
+    out = []
+    for t in read_task(task_dir, labels, labels_path):
+        if not t.transcribed:
+            continue
+        x = gesture_features(t.kinematics.arms, t.gesture)
+        keep = t.error_labelled & (t.gesture != "")
+        seg = np.cumsum(np.r_[True, t.gesture[1:] != t.gesture[:-1]])
+        out.append(Trial(t.name, t.trial, x[keep], t.gesture[keep], t.erroneous[keep], seg[keep]))
+    return out
+
+
+def _stack(trials: list[Trial], stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    xs = [t.x[::stride] for t in trials]
+    return (
+        np.concatenate(xs),
+        np.concatenate([t.g[::stride] for t in trials]),
+        np.concatenate([t.y[::stride] for t in trials]),
+    )
+
+
+def within_auc(y: np.ndarray, s: np.ndarray, g: np.ndarray) -> dict[str, float]:
+    return {str(k): roc_auc(y[g == k], s[g == k]) for k in np.unique(g)}
+
+
+def weighted_within(aucs: dict[str, float], n_segments: dict[str, int]) -> float:
+    ok = {k: v for k, v in aucs.items() if np.isfinite(v)}
+    w = np.array([n_segments.get(k, 0) for k in ok], float)
+    return float(np.sum(w * np.array(list(ok.values()))) / w.sum()) if w.sum() else float("nan")
+
+
+def _select_score(y: np.ndarray, s: np.ndarray, g: np.ndarray) -> float:
+    w = [v for v in within_auc(y, s, g).values() if np.isfinite(v)]
+    return roc_auc(y, s) + float(np.mean(w))
+
+
+def oof_logits(train: list[Trial], params: dict, seed: int, stride: int) -> list[np.ndarray]:
+    """Out-of-fold logits per training trial (inner leave-one-super-trial-out)."""
+    out: list[np.ndarray | None] = [None] * len(train)
+    for k in sorted({t.supertrial for t in train}):
+        fit = [t for t in train if t.supertrial != k]
+        m = SharedDetector(**params, seed=seed).fit(*_stack(fit, stride))
+        for i, t in enumerate(train):
+            if t.supertrial == k:
+                out[i] = m.decision_function(t.x[::stride], t.g[::stride])
+    return out
+
+
+def outer_fold(train: list[Trial], test: list[Trial], seed: int, stride: int, grid: dict) -> dict:
+    scores, oofs = {}, {}
+    ys = [t.y[::stride] for t in train]
+    gs = [t.g[::stride] for t in train]
+    for name, params in grid.items():
+        oofs[name] = oof_logits(train, params, seed, stride)
+        scores[name] = _select_score(
+            np.concatenate(ys), np.concatenate(oofs[name]), np.concatenate(gs)
+        )
+    best = max(scores, key=scores.get)
+    model = SharedDetector(**grid[best], seed=seed).fit(*_stack(train, stride))
+    model.calibrate(np.concatenate(oofs[best]), np.concatenate(gs), np.concatenate(ys))
+    oof_p = [model.calibrated(z, g) for z, g in zip(oofs[best], gs, strict=True)]
+    threshold = best_threshold(ys, oof_p)
+    xt, gt, yt = _stack(train, 1)
+    return {
+        "chosen": best,
+        "inner_scores": scores,
+        "threshold": threshold,
+        "p": [model.predict_proba(t.x, t.g) for t in test],
+        "identity": [identity_scores(gt, yt, t.g) for t in test],
+    }
+
+
+def segment_scores(trials: list[Trial], scores: list[np.ndarray], how: str):
+    ys, ss = [], []
+    for t, s in zip(trials, scores, strict=True):
+        for k in np.unique(t.seg):
+            m = t.seg == k
+            ys.append(bool(t.y[m][0]))
+            ss.append(float(s[m][-1] if how == "last" else s[m].max()))
+    return np.array(ys), np.array(ss)
+
+
+def run_seed(trials: list[Trial], seed: int, stride: int, grid: dict) -> dict:
+    tests, ps, ids, folds, alarms = [], [], [], {}, []
+    for k in sorted({t.supertrial for t in trials}):
+        train = [t for t in trials if t.supertrial != k]
+        test = [t for t in trials if t.supertrial == k]
+        r = outer_fold(train, test, seed, stride, grid)
+        y = np.concatenate([t.y for t in test])
+        p = np.concatenate(r["p"])
+        folds[f"loso-{k}"] = {"auc": roc_auc(y, p), "chosen": r["chosen"], "th": r["threshold"]}
+        tests += test
+        ps += r["p"]
+        ids += r["identity"]
+        alarms += [pi >= r["threshold"] for pi in r["p"]]
+        print(
+            f"  seed {seed} loso-{k}: AUC {folds[f'loso-{k}']['auc']:.3f} ({r['chosen']})",
+            file=sys.stderr,
+            flush=True,
+        )
+    y, g = np.concatenate([t.y for t in tests]), np.concatenate([t.g for t in tests])
+    p, ident = np.concatenate(ps), np.concatenate(ids)
+    nseg: dict[str, int] = {}
+    for t in tests:
+        for k in np.unique(t.seg):
+            gk = str(t.g[t.seg == k][0])
+            nseg[gk] = nseg.get(gk, 0) + 1
+    within = within_auc(y, p, g)
+    return {
+        "pooled_auc": roc_auc(y, p),
+        "identity_auc": roc_auc(y, ident),
+        "within_auc": within,
+        "within_auc_weighted": weighted_within(within, nseg),
+        "segments": nseg,
+        "folds": folds,
+        "segment_auc_last": roc_auc(*segment_scores(tests, ps, "last")),
+        "segment_auc_max": roc_auc(*segment_scores(tests, ps, "max")),
+        "f1_weighted_trial": f1_weighted_trial([t.y for t in tests], alarms),
+        "auc_trial_mean": auc_trial_mean([t.y for t in tests], ps),
+    }
+
+
+def _pm(vals: list[float]) -> str:
+    v = np.array(vals, float)
+    return f"{np.nanmean(v):.3f} ± {np.nanstd(v, ddof=1) if len(v) > 1 else 0.0:.3f}"
+
+
+def report(runs: list[dict]) -> str:
+    keys = [
+        "pooled_auc",
+        "identity_auc",
+        "within_auc_weighted",
+        "segment_auc_last",
+        "segment_auc_max",
+        "f1_weighted_trial",
+        "auc_trial_mean",
+    ]
+    lines = ["| metric | mean ± std over seeds |", "|---|---|"]
+    lines += [f"| {k} | {_pm([r[k] for r in runs])} |" for k in keys]
+    gestures = sorted(runs[0]["within_auc"], key=lambda s: (len(s), s))
+    lines += ["", "| gesture | segments (held out) | within-gesture AUC |", "|---|---|---|"]
+    for gk in gestures:
+        lines.append(
+            f"| {gk} | {runs[0]['segments'].get(gk, 0)} | "
+            f"{_pm([r['within_auc'][gk] for r in runs])} |"
+        )
+    lines += ["", "| fold | AUC | chosen models (per seed) |", "|---|---|---|"]
+    for f in runs[0]["folds"]:
+        chosen = ", ".join(r["folds"][f]["chosen"] for r in runs)
+        lines.append(f"| {f} | {_pm([r['folds'][f]['auc'] for r in runs])} | {chosen} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("task_dir")
+    ap.add_argument(
+        "--labels", nargs="+", default=["consensus"], help="consensus [PATH] or dsn2020 PATH"
+    )
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--stride", type=int, default=3, help="train on every k-th tick (30 Hz)")
+    ap.add_argument("--grid", default=",".join(GRID), help="candidate names, comma-separated")
+    ap.add_argument("--json", help="write the per-seed results here")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    t0 = time.time()
+    trials = load(a.task_dir, a.labels[0], a.labels[1] if len(a.labels) > 1 else None)
+    grid = {k: GRID[k] for k in a.grid.split(",")}
+    runs = [run_seed(trials, int(s), a.stride, grid) for s in a.seeds.split(",")]
+    print(report(runs))
+    print(f"\n{len(trials)} trials, seeds {a.seeds}, {time.time() - t0:.0f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps(runs, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
