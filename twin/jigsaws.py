@@ -7,9 +7,11 @@ two formats, both keyed by the segment name `<Task>_<User><Trial>_<start>_<end>`
 
 - "consensus" (Hutchinson et al. 2022): CSVs `name,label_err1_nor0`, one row per segment;
   the onset of an erroneous segment is its start frame.
-- "dsn2020": `failure_times_G<k>.csv`, two header lines, then Start/End/Remarks triplets per
-  error category; erroneous iff the first Remarks cell is `Anomaly`; the onset is the segment
-  start plus the smallest non-zero Start offset (the segment start when none is given).
+- "dsn2020": `failure_timesG<k>.csv` or `failure_times_G<k>.csv`, flat or in per-gesture
+  sub-folders `G<k>/` as the authors ship them (`dsn_label_files`); two header lines, then
+  Start/End/Remarks triplets per error category; erroneous iff the first Remarks cell is
+  `Anomaly`; the onset is the segment start plus the smallest non-zero Start offset (the
+  segment start when none is given).
 
 Frames are converted to seconds at this edge: t = (frame - 1) / 30. The format facts are in
 docs/jigsaws.md. Never commit JIGSAWS data or arrays derived from it.
@@ -298,16 +300,51 @@ def read_consensus_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Lab
     return out
 
 
-def read_dsn_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Label]:
-    """DSN 2020 labels from `failure_times_G*.csv` in `folder`."""
+# DSN 2020 file names as the authors ship them: failure_timesG3.csv, failure_times_G2.csv and
+# alternates with a numeric suffix (failure_timesG4_1.csv).
+_DSN_NAME = re.compile(r"^failure_times_?(G\d+)(?:_(\d+))?\.csv$", re.IGNORECASE)
+
+
+def dsn_label_files(folder: str | Path) -> dict[str, Path]:
+    """Gesture -> the DSN 2020 label file to read, from a flat folder or one with per-gesture
+    sub-folders (G1/ ... G9/). Where a gesture has several files, the one without a numeric
+    suffix wins (the first in name order among equals) and a warning names each one ignored.
+    """
     folder = Path(folder)
-    files = sorted(folder.glob("failure_times_G*.csv")) if folder.is_dir() else []
+    if not folder.is_dir():
+        return {}
+    found = sorted(folder.glob("*.csv")) + sorted(folder.glob("*/*.csv"))
+    by_gesture: dict[str, list[tuple[int, Path]]] = {}
+    for p in found:
+        m = _DSN_NAME.match(p.name)
+        if m and p.is_file():
+            g = "G" + str(int(m.group(1)[1:]))
+            by_gesture.setdefault(g, []).append((0 if m.group(2) is None else 1, p))
+    out: dict[str, Path] = {}
+    for g, files in by_gesture.items():
+        files.sort(key=lambda f: f[0])  # stable: name order kept among equals
+        out[g] = files[0][1]
+        for _, ignored in files[1:]:
+            warnings.warn(
+                f"{ignored}: a second DSN 2020 label file for {g}; reading {out[g]}, "
+                "this one is ignored",
+                stacklevel=3,
+            )
+    return dict(sorted(out.items(), key=lambda kv: int(kv[0][1:])))
+
+
+def read_dsn_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Label]:
+    """DSN 2020 labels from `failure_times[_]G<k>.csv` in `folder` or its G<k>/ sub-folders."""
+    folder = Path(folder)
+    files = dsn_label_files(folder)
     if not files:
-        raise JigsawsError(f"{folder}: no DSN 2020 label files (failure_times_G*.csv) found")
+        raise JigsawsError(
+            f"{folder}: no DSN 2020 label files (failure_timesG<k>.csv or failure_times_G<k>.csv,"
+            " flat or in G<k>/ sub-folders) found"
+        )
     pattern = _segment_pattern(task)
     out: dict[_LabelKey, _Label] = {}
-    for path in files:
-        gesture = _gesture_of(path)
+    for gesture, path in files.items():
         for r, row in enumerate(_read_csv(path)[2:], 3):  # two header lines
             if not any(c.strip() for c in row):
                 continue
