@@ -26,17 +26,32 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monitors.gesture_features import gesture_features
+from monitors.gesture_features import feature_names, gesture_features
 from monitors.metrics import roc_auc
 from monitors.shared_detector import SharedDetector, identity_scores
 from monitors.trial_metrics import auc_trial_mean, best_threshold, f1_weighted_trial
 from twin.jigsaws import read_task
 
+# A compact set of the most telling "since the gesture began" columns (chosen by the nested
+# selection against all columns, never on a held-out fold).
+COMPACT = [
+    "log_elapsed",
+    "left.path",
+    "right.path",
+    "left.jaw_cycles",
+    "right.jaw_cycles",
+    "left.d0",
+    "right.d0",
+    "n_same",
+    "pace",
+    "lr.dist_rel",
+]
+_LOG = dict(kind="logistic", epochs=300, lr=0.05)
 GRID = {
-    "logistic-wd1e-4": dict(kind="logistic", weight_decay=1e-4, epochs=300, lr=0.05),
-    "logistic-wd1e-2": dict(kind="logistic", weight_decay=1e-2, epochs=300, lr=0.05),
-    "mlp32-wd1e-3": dict(kind="mlp", hidden=32, dropout=0.2, weight_decay=1e-3),
-    "mlp64-wd1e-2": dict(kind="mlp", hidden=64, dropout=0.3, weight_decay=1e-2),
+    "logistic-compact": dict(_LOG, weight_decay=1e-4, cols=COMPACT),
+    "logistic-compact-interact": dict(_LOG, weight_decay=1e-3, interact=True, cols=COMPACT),
+    "logistic-all": dict(_LOG, weight_decay=1e-2),
+    "mlp32-all": dict(kind="mlp", hidden=32, dropout=0.2, weight_decay=1e-3),
 }
 
 
@@ -62,8 +77,18 @@ def load(task_dir: str, labels: str, labels_path: str | None) -> list[Trial]:
     return out
 
 
-def _stack(trials: list[Trial], stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    xs = [t.x[::stride] for t in trials]
+def _model(params: dict, seed: int) -> tuple[list[int] | slice, SharedDetector]:
+    """The feature columns a grid entry uses and its (unfitted) detector."""
+    p = dict(params)
+    cols = p.pop("cols", None)
+    idx = [feature_names().index(c) for c in cols] if cols else slice(None)
+    return idx, SharedDetector(**p, seed=seed)
+
+
+def _stack(
+    trials: list[Trial], stride: int, idx: list[int] | slice = slice(None)
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    xs = [t.x[::stride, idx] for t in trials]
     return (
         np.concatenate(xs),
         np.concatenate([t.g[::stride] for t in trials]),
@@ -91,10 +116,11 @@ def oof_logits(train: list[Trial], params: dict, seed: int, stride: int) -> list
     out: list[np.ndarray | None] = [None] * len(train)
     for k in sorted({t.supertrial for t in train}):
         fit = [t for t in train if t.supertrial != k]
-        m = SharedDetector(**params, seed=seed).fit(*_stack(fit, stride))
+        idx, m = _model(params, seed)
+        m.fit(*_stack(fit, stride, idx))
         for i, t in enumerate(train):
             if t.supertrial == k:
-                out[i] = m.decision_function(t.x[::stride], t.g[::stride])
+                out[i] = m.decision_function(t.x[::stride, idx], t.g[::stride])
     return out
 
 
@@ -108,7 +134,8 @@ def outer_fold(train: list[Trial], test: list[Trial], seed: int, stride: int, gr
             np.concatenate(ys), np.concatenate(oofs[name]), np.concatenate(gs)
         )
     best = max(scores, key=scores.get)
-    model = SharedDetector(**grid[best], seed=seed).fit(*_stack(train, stride))
+    idx, model = _model(grid[best], seed)
+    model.fit(*_stack(train, stride, idx))
     model.calibrate(np.concatenate(oofs[best]), np.concatenate(gs), np.concatenate(ys))
     oof_p = [model.calibrated(z, g) for z, g in zip(oofs[best], gs, strict=True)]
     threshold = best_threshold(ys, oof_p)
@@ -117,7 +144,7 @@ def outer_fold(train: list[Trial], test: list[Trial], seed: int, stride: int, gr
         "chosen": best,
         "inner_scores": scores,
         "threshold": threshold,
-        "p": [model.predict_proba(t.x, t.g) for t in test],
+        "p": [model.predict_proba(t.x[:, idx], t.g) for t in test],
         "identity": [identity_scores(gt, yt, t.g) for t in test],
     }
 
@@ -210,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         "--labels", nargs="+", default=["consensus"], help="consensus [PATH] or dsn2020 PATH"
     )
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--stride", type=int, default=3, help="train on every k-th tick (30 Hz)")
+    ap.add_argument("--stride", type=int, default=6, help="train on every k-th tick (30 Hz)")
     ap.add_argument("--grid", default=",".join(GRID), help="candidate names, comma-separated")
     ap.add_argument("--json", help="write the per-seed results here")
     a = ap.parse_args(argv)

@@ -8,7 +8,9 @@ trained with plain (unweighted) binary cross-entropy, so its output keeps the ba
 calibrated per gesture afterwards (Platt scaling on held-apart predictions, shrunk towards the
 identity so a gesture with few validation samples keeps the shared model's scores).
 
-`kind="logistic"` is a linear model, `kind="mlp"` one hidden layer (ReLU, dropout). Training
+`kind="logistic"` is a linear model, `kind="mlp"` one hidden layer (ReLU, dropout);
+`interact=True` adds gesture x feature products (a slope per gesture, shrunk by the weight
+decay towards the shared one). Training
 is full-batch Adam with weight decay, deterministic for a given `seed` on CPU.
 
 scikit-learn contract: configuration in the constructor, `fit`, `decision_function` (logits
@@ -47,31 +49,50 @@ def _sigmoid(v: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * v))  # no overflow for large |v|
 
 
-def platt_fit(
-    z: np.ndarray, y: np.ndarray, shrink: float = 1.0, iters: int = 50
-) -> tuple[float, float]:
-    """(a, b) minimising the BCE of sigmoid(a z + b) + shrink ((a - 1)^2 + b^2), a >= 0.
+def _platt_loss(z: np.ndarray, y: np.ndarray, a: float, b: float, shrink: float) -> float:
+    v = a * z + b
+    nll = np.sum(np.logaddexp(0.0, v) - y * v)  # BCE of sigmoid(v), stable
+    return float(nll + shrink * ((a - 1.0) ** 2 + b * b))
 
-    Newton steps; a slope that would turn negative (the model ranks this gesture's samples
-    backwards on held-apart data) is held at 0, so the gesture scores its base rate.
-    """
-    z, y = np.asarray(z, float), np.asarray(y, float)
-    a, b, free_a = 1.0, 0.0, True
+
+def _newton(z, y, shrink: float, fit_a: bool, iters: int) -> tuple[float, float]:
+    """Damped Newton on (a, b) (or on b alone with a = 0), halving steps that do not help."""
+    a, b = (1.0 if fit_a else 0.0), 0.0
+    loss = _platt_loss(z, y, a, b, shrink)
     for _ in range(iters):
         p = _sigmoid(a * z + b)
         r, w = p - y, p * (1 - p)
-        if free_a:
+        if fit_a:
             grad = np.array([r @ z + 2 * shrink * (a - 1.0), r.sum() + 2 * shrink * b])
-            hess = np.array([[w @ (z * z), w @ z], [w @ z, w.sum()]]) + 2 * shrink * np.eye(2)
+            hess = np.array([[w @ (z * z), w @ z], [w @ z, w.sum()]]) + (
+                2 * shrink + 1e-9
+            ) * np.eye(2)
             step = np.linalg.solve(hess, grad)
         else:
-            step = np.array([0.0, (r.sum() + 2 * shrink * b) / (w.sum() + 2 * shrink)])
-        a, b = a - step[0], b - step[1]
-        if a < 0:
-            a, free_a = 0.0, False
-        if np.abs(step).max() < 1e-9:
+            step = np.array([0.0, (r.sum() + 2 * shrink * b) / (w.sum() + 2 * shrink + 1e-9)])
+        t = 1.0
+        while t > 1e-6:
+            new = _platt_loss(z, y, a - t * step[0], b - t * step[1], shrink)
+            if new <= loss:
+                break
+            t /= 2
+        a, b, loss = a - t * step[0], b - t * step[1], new
+        if np.abs(t * step).max() < 1e-9:
             break
     return float(a), float(b)
+
+
+def platt_fit(
+    z: np.ndarray, y: np.ndarray, shrink: float = 1.0, iters: int = 100
+) -> tuple[float, float]:
+    """(a, b) minimising the BCE of sigmoid(a z + b) + shrink ((a - 1)^2 + b^2), a >= 0.
+
+    A slope that comes out negative (the model ranks this gesture's samples backwards on
+    held-apart data) is replaced by a = 0, so the gesture scores its base rate.
+    """
+    z, y = np.asarray(z, float), np.asarray(y, float)
+    a, b = _newton(z, y, shrink, True, iters)
+    return (a, b) if a >= 0 else _newton(z, y, shrink, False, iters)
 
 
 class SharedDetector:
@@ -88,6 +109,7 @@ class SharedDetector:
         min_normal: int = 30,
         clip: float = 8.0,
         shrink: float = 10.0,
+        interact: bool = False,
         seed: int = 0,
     ) -> None:
         if kind not in KINDS:
@@ -95,10 +117,11 @@ class SharedDetector:
         self.kind, self.hidden, self.dropout = kind, hidden, dropout
         self.weight_decay, self.lr, self.epochs = weight_decay, lr, epochs
         self.min_normal, self.clip, self.shrink, self.seed = min_normal, clip, shrink, seed
+        self.interact = interact
 
     def get_params(self) -> dict[str, Any]:
         keys = ("kind", "hidden", "dropout", "weight_decay", "lr", "epochs", "min_normal")
-        return {k: getattr(self, k) for k in (*keys, "clip", "shrink", "seed")}
+        return {k: getattr(self, k) for k in (*keys, "clip", "shrink", "interact", "seed")}
 
     # ---- input ----------------------------------------------------------------------------
 
@@ -124,7 +147,10 @@ class SharedDetector:
         onehot = np.zeros((len(x), len(self.gestures_)), dtype=np.float32)
         known = gi < len(self.gestures_)
         onehot[np.flatnonzero(known), gi[known]] = 1.0
-        return torch.from_numpy(np.concatenate([z.astype(np.float32), onehot], axis=1))
+        cols = [z.astype(np.float32), onehot]
+        if self.interact:  # gesture x feature products: a slope per gesture and feature
+            cols.append((onehot[:, :, None] * cols[0][:, None, :]).reshape(len(x), -1))
+        return torch.from_numpy(np.concatenate(cols, axis=1))
 
     def _normaliser(self, x: np.ndarray, gesture: np.ndarray, y: np.ndarray) -> None:
         normal = x[~y] if (~y).sum() >= 2 else x
@@ -232,7 +258,8 @@ class SharedDetector:
             m.gestures_ = list(config["gestures"])
             m.mean_ = tensors["mean"].double().numpy().copy()
             m.std_ = tensors["std"].double().numpy().copy()
-            n_in = int(config["n_features"]) + len(m.gestures_)
+            n_f, n_g = int(config["n_features"]), len(m.gestures_)
+            n_in = n_f + n_g + (n_f * n_g if m.interact else 0)
             m.net_ = _net(m.kind, n_in, m.hidden, m.dropout)
             m.net_.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
             m.calib_ = {g: (float(a), float(b)) for g, (a, b) in config["calibration"].items()}

@@ -50,7 +50,9 @@ def best_threshold(
 ) -> float:
     """The score threshold (alarm when score >= it) maximising `f1_weighted_trial`."""
     s = np.concatenate([np.asarray(v, float) for v in score])
-    cands = np.unique(np.quantile(s, np.linspace(0.0, 1.0, n_candidates)))
+    cands = np.unique(s)
+    if len(cands) > n_candidates:  # score values at evenly spaced ranks
+        cands = np.unique(np.quantile(s, np.linspace(0.0, 1.0, n_candidates), method="lower"))
     best, best_f1 = float(cands[0]), -1.0
     for th in cands:
         f1 = f1_weighted_trial(y_true, [np.asarray(v) >= th for v in score])
