@@ -12,7 +12,10 @@ mean/max of speed and |jerk|, position relative to the gesture's start (3 + norm
 angle from the start orientation, jaw now / relative to its start / running min and max
 relative to the start, jaw open-close cycles (half the reversals with hysteresis), and
 trailing windows (clipped to the gesture start) of mean speed and jaw range at several scales;
-between the arms: left-minus-right vector, distance and its change since the gesture began.
+between the arms: left-minus-right vector, distance and its change since the gesture began;
+with `stream=True` (default) also stream-level columns that never reset: log time since the
+stream began, gesture segments so far, earlier segments of the current gesture (repeated
+attempts), the previous segment's duration and the mean speed since the stream began.
 Only differences of positions appear, so the features are translation-invariant.
 
 `gesture_features()` (batch, vectorised) and `GestureFeatureStream.step()` (one tick) give the

@@ -104,6 +104,20 @@ def test_resets_at_gesture_change_and_known_values() -> None:
     np.testing.assert_allclose(gesture_features(moved, gesture), x, rtol=1e-4, atol=1e-5)
 
 
+def test_stream_level_columns() -> None:
+    arms, gesture = _stream()  # G1 0..49, G2 50..119, G3 120..139, G2 140..
+    x = gesture_features(arms, gesture)
+    col = {n: i for i, n in enumerate(feature_names())}
+    np.testing.assert_array_equal(x[[0, 50, 120, 140, 200], col["n_segments"]], [1, 2, 3, 4, 4])
+    np.testing.assert_array_equal(x[[0, 50, 120, 140], col["n_same"]], [0, 0, 0, 1])
+    np.testing.assert_allclose(
+        x[[0, 60, 130, 150], col["prev_dur_s"]], np.array([0, 50, 70, 20]) / RATE, rtol=1e-6
+    )
+    off = gesture_features(arms, gesture, GestureFeatureConfig(stream=False))
+    assert off.shape[1] == x.shape[1] - 5
+    np.testing.assert_array_equal(off, x[:, : off.shape[1]])
+
+
 def test_jaw_cycles_count_open_close_with_hysteresis() -> None:
     n = 300
     arms, _ = _stream(n)
