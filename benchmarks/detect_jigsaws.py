@@ -65,13 +65,20 @@ class Trial:
     seg: np.ndarray  # segment index of each tick (for segment-level scores)
 
 
-def load(task_dir: str, labels: str, labels_path: str | None) -> list[Trial]:
+def load(
+    task_dir: str, labels: str, labels_path: str | None, samples: str = "labelled"
+) -> list[Trial]:
+    """Features and labels per transcribed trial. `samples`: "labelled" keeps the ticks of
+    segments with an error-label row; "transcribed" keeps every tick inside a gesture (a
+    segment without a label row counts as normal, as `twin evaluate` counts it)."""
     out = []
     for t in read_task(task_dir, labels, labels_path):
         if not t.transcribed:
             continue
         x = gesture_features(t.kinematics.arms, t.gesture)
-        keep = t.error_labelled & (t.gesture != "")
+        keep = t.gesture != ""
+        if samples == "labelled":
+            keep &= t.error_labelled
         seg = np.cumsum(np.r_[True, t.gesture[1:] != t.gesture[:-1]])
         out.append(Trial(t.name, t.trial, x[keep], t.gesture[keep], t.erroneous[keep], seg[keep]))
     return out
@@ -239,11 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--stride", type=int, default=6, help="train on every k-th tick (30 Hz)")
     ap.add_argument("--grid", default=",".join(GRID), help="candidate names, comma-separated")
+    ap.add_argument("--samples", choices=("labelled", "transcribed"), default="labelled")
     ap.add_argument("--json", help="write the per-seed results here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.time()
-    trials = load(a.task_dir, a.labels[0], a.labels[1] if len(a.labels) > 1 else None)
+    trials = load(a.task_dir, a.labels[0], a.labels[1] if len(a.labels) > 1 else None, a.samples)
     grid = {k: GRID[k] for k in a.grid.split(",")}
     runs = [run_seed(trials, int(s), a.stride, grid) for s in a.seeds.split(",")]
     print(report(runs))
