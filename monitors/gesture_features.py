@@ -32,12 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from robots.errors import InputError
 from twin.types import GRIP, N_KIN, POS, ROT, VEL
 
 ARMS = ("left", "right")
 
 
-class GestureFeatureError(ValueError):
+class GestureFeatureError(InputError):
     """Input the gesture features cannot use: missing arm, wrong width, length mismatch."""
 
 

@@ -29,11 +29,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from robots.errors import InputError
+
 FORMAT = "twin.shared_detector/1"
 KINDS = ("logistic", "mlp")
 
 
-class SharedDetectorError(ValueError):
+class SharedDetectorError(InputError):
     """Input or state the shared detector cannot use; the message says what."""
 
 
