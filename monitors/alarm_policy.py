@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twin.types import runs
+
 POOLED = "*"
 TIME_EPS_S = 1e-9  # durations are compared with this slack: float timestamps (0.6 - 0.4 < 0.2)
 
@@ -224,13 +226,7 @@ def effective_score(
 
 def episodes(gestures: np.ndarray, recording_ids: np.ndarray) -> list[tuple[int, int]]:
     """(start, end exclusive) of every maximal run of one gesture in one recording."""
-    g, r = np.asarray(gestures), np.asarray(recording_ids)
-    if not len(g):
-        return []
-    cut = np.flatnonzero((g[1:] != g[:-1]) | (r[1:] != r[:-1])) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(g)]])
-    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+    return runs(gestures, recording_ids)
 
 
 def sustained_level(t: np.ndarray, s: np.ndarray, min_duration_s: float) -> float:

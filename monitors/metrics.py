@@ -85,13 +85,8 @@ def erroneous_segments(
 ) -> list[tuple[int, int]]:
     """(start, end exclusive) per erroneous gesture: runs of True, split where gesture changes."""
     err = np.asarray(erroneous, bool)
-    cut = err[1:] != err[:-1]
-    if gesture is not None:
-        g = np.asarray(gesture)
-        cut |= g[1:] != g[:-1]
-    starts = np.concatenate([[0], np.flatnonzero(cut) + 1]) if len(err) else np.array([], int)
-    ends = np.concatenate([starts[1:], [len(err)]]) if len(err) else starts
-    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True) if err[s]]
+    cuts = runs(err) if gesture is None else runs(err, gesture)
+    return [(s, e) for s, e in cuts if err[s]]
 
 
 # ---------------------------------------------------------------- gestures

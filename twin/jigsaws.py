@@ -1,17 +1,11 @@
-"""Read JIGSAWS task folders (kinematics, gestures, skill, error labels) into per-trial objects.
+"""JIGSAWS trials: a task folder's kinematics, gestures, skill and error labels per trial.
 
-A task folder holds `kinematics/AllGestures/<Task>_<User><Trial>.txt[.gz]` (76 columns, 30 Hz,
-line i = frame i, 1-based), `transcriptions/<Task>_<User><Trial>.txt` (`start end Gk`, 1-based
-inclusive frames) and `meta_file_<Task>.txt` (skill and GRS). Executional-error labels come in
-two formats, both keyed by the segment name `<Task>_<User><Trial>_<start>_<end>`:
-
-- "consensus" (Hutchinson et al. 2022): CSVs `name,label_err1_nor0`, one row per segment;
-  the onset of an erroneous segment is its start frame.
-- "dsn2020": `failure_timesG<k>.csv` or `failure_times_G<k>.csv`, flat or in per-gesture
-  sub-folders `G<k>/` as the authors ship them (`dsn_label_files`); two header lines, then
-  Start/End/Remarks triplets per error category; erroneous iff the first Remarks cell is
-  `Anomaly`; the onset is the segment start plus the smallest non-zero Start offset (the
-  segment start when none is given).
+`JigsawsTask(folder, labels)` opens a task folder (kinematics/AllGestures, transcriptions,
+meta file, optional error labels) and reads one `JigsawsTrial` at a time; `read_task` reads
+them all; `loso_folds` / `louo_folds` are the method's cross-validation splits; `write_log`
+and `index_entry` are what `twin import-jigsaws` writes. The file formats are read in
+twin/jigsaws_files.py (kinematics, transcriptions, meta) and twin/jigsaws_labels.py (the
+"consensus" and "dsn2020" error labels); their names are importable from here too.
 
 Frames are converted to seconds at this edge: t = (frame - 1) / 30. The format facts are in
 docs/jigsaws.md. Never commit JIGSAWS data or arrays derived from it.
@@ -19,7 +13,6 @@ docs/jigsaws.md. Never commit JIGSAWS data or arrays derived from it.
 
 from __future__ import annotations
 
-import csv
 import gzip
 import re
 import warnings
@@ -31,22 +24,52 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robots.errors import InputError
 from twin.folds import group_folds, one_key_groups
-from twin.types import N_KIN, Kinematics, Trajectory, gesture_array
+from twin.jigsaws_files import (
+    N_COLUMNS,
+    RATE_HZ,
+    JigsawsError,
+    read_kinematics,
+    read_meta,
+    read_transcription,
+)
+from twin.jigsaws_labels import (
+    LABEL_KINDS,
+    Label,
+    LabelKey,
+    dsn_label_files,
+    read_consensus_labels,
+    read_dsn_labels,
+)
+from twin.types import N_KIN, Kinematics, Trajectory, changes, gesture_array, gesture_key
 
-RATE_HZ = 30.0
-N_COLUMNS = 76
-LABEL_KINDS = ("consensus", "dsn2020")
+__all__ = [
+    "LABEL_KINDS",
+    "N_COLUMNS",
+    "RATE_HZ",
+    "Fold",
+    "JigsawsError",
+    "JigsawsTask",
+    "JigsawsTrial",
+    "Segment",
+    "dsn_label_files",
+    "index_entry",
+    "log_meta",
+    "louo_folds",
+    "loso_folds",
+    "read_consensus_labels",
+    "read_dsn_labels",
+    "read_kinematics",
+    "read_meta",
+    "read_task",
+    "read_transcription",
+    "read_trial",
+    "write_log",
+]
+
 # Column offsets of the four 19-variable blocks in a kinematics line.
 _BLOCKS = {"master_left": 0, "master_right": 19, "left": 38, "right": 57}
 _KIN_NAME = re.compile(r"^(?P<task>.+)_(?P<user>[A-Z])(?P<trial>\d{3})\.txt(?P<gz>\.gz)?$")
-_GESTURE = re.compile(r"^G\d{1,6}$")
-_SKILLS = ("N", "I", "E")
-
-
-class JigsawsError(InputError):
-    """A JIGSAWS file that cannot be read; the message names the file and the line or row."""
 
 
 class Segment(NamedTuple):
@@ -103,272 +126,8 @@ class JigsawsTrial:
         return _sorted_gestures(Counter(self.gesture[self.gesture != ""].tolist()))
 
 
-class _Label(NamedTuple):
-    erroneous: bool
-    onset_frame: float  # segment start (+ offset), 1-based frames
-    gesture: str  # gesture named by the label file, "" when the name carries none
-    where: str  # "file:row" for messages
-
-
 def _sorted_gestures(c: Counter) -> dict[str, int]:
-    return {g: int(c[g]) for g in sorted(c, key=lambda g: (len(g), g))}
-
-
-def _open_text(path: Path) -> str:
-    try:
-        if path.suffix == ".gz":
-            with gzip.open(path, "rt", encoding="utf-8") as f:
-                return f.read()
-        return path.read_text(encoding="utf-8")
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
-        raise JigsawsError(f"{path}: cannot read ({exc})") from exc
-
-
-# ---------------------------------------------------------------- files
-
-
-def read_kinematics(path: str | Path) -> np.ndarray:
-    """The [N, 76] float array of a kinematics file (.txt or .txt.gz); row i-1 = frame i."""
-    path = Path(path)
-    lines = _open_text(path).splitlines()
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise JigsawsError(f"{path}: empty kinematics file")
-    rows = [line.split() for line in lines]
-    for i, row in enumerate(rows):
-        if len(row) != N_COLUMNS:
-            raise JigsawsError(f"{path}:{i + 1}: {len(row)} columns, expected {N_COLUMNS}")
-    try:
-        data = np.array(rows, dtype=np.float64)
-    except ValueError:
-        for i, row in enumerate(rows):
-            for j, cell in enumerate(row):
-                try:
-                    float(cell)
-                except ValueError:
-                    raise JigsawsError(
-                        f"{path}:{i + 1}: column {j + 1} is not a number: {cell!r}"
-                    ) from None
-        raise
-    bad = np.argwhere(~np.isfinite(data))
-    if len(bad):
-        i, j = bad[0]
-        raise JigsawsError(f"{path}:{i + 1}: column {j + 1} is not finite ({data[i, j]})")
-    return data
-
-
-def read_transcription(path: str | Path) -> list[tuple[int, int, str]]:
-    """The (start, end, gesture) lines of a transcription file, checked for order and overlap."""
-    path = Path(path)
-    out: list[tuple[int, int, str]] = []
-    for i, line in enumerate(_open_text(path).splitlines(), 1):
-        parts = line.split()
-        if not parts:
-            continue
-        where = f"{path}:{i}"
-        if len(parts) != 3 or not _GESTURE.match(parts[2]):
-            raise JigsawsError(f"{where}: expected 'start end Gk', got {line.strip()!r}")
-        try:
-            start, end = int(parts[0]), int(parts[1])
-        except ValueError:
-            raise JigsawsError(
-                f"{where}: frame numbers must be integers: {line.strip()!r}"
-            ) from None
-        if start < 1 or end < start:
-            raise JigsawsError(f"{where}: bad frame range {start}..{end}")
-        if out and start <= out[-1][1]:
-            raise JigsawsError(
-                f"{where}: segment {start}..{end} overlaps or precedes {out[-1][0]}..{out[-1][1]}"
-            )
-        out.append((start, end, parts[2]))
-    return out
-
-
-def read_meta(path: str | Path) -> dict[str, tuple[str, float, tuple[float, ...]]]:
-    """Trial name -> (skill N/I/E, GRS total, six GRS sub-scores) from a meta file."""
-    path = Path(path)
-    out: dict[str, tuple[str, float, tuple[float, ...]]] = {}
-    for i, line in enumerate(_open_text(path).splitlines(), 1):
-        # Tab-separated with empty fields (double tabs) and CRLF in the release: split on runs.
-        parts = line.split()
-        if not parts:
-            continue
-        if len(parts) != 9 or parts[1] not in _SKILLS:
-            raise JigsawsError(
-                f"{path}:{i}: expected 'trial skill(N/I/E) GRS and 6 sub-scores', "
-                f"got {line.strip()!r}"
-            )
-        try:
-            nums = [float(p) for p in parts[2:]]
-        except ValueError:
-            raise JigsawsError(
-                f"{path}:{i}: GRS scores must be numbers: {line.strip()!r}"
-            ) from None
-        out[parts[0]] = (parts[1], nums[0], tuple(nums[1:]))
-    return out
-
-
-# ---------------------------------------------------------------- error labels
-
-
-def _segment_pattern(task: str) -> re.Pattern[str]:
-    """`<Task>_<User><Trial>_<start>_<end>` anywhere in a field, task underscores optional."""
-    parts = [re.escape(p) for p in task.split("_") if p]
-    return re.compile(r"_?".join(parts) + r"_([A-Z]\d{3})_(\d+)_(\d+)", re.IGNORECASE)
-
-
-_ANY_SEGMENT = re.compile(r"[A-Za-z]+(?:_?[A-Za-z]+)*_[A-Z]\d{3}_\d+_\d+")
-
-
-def _find_segment(
-    cells: Sequence[str], pattern: re.Pattern[str]
-) -> tuple[str, int, int] | None | bool:
-    """(trial code, start, end) of this task; False when another task's segment; None if none."""
-    for cell in cells:
-        m = pattern.search(cell)
-        if m:
-            return m.group(1).upper(), int(m.group(2)), int(m.group(3))
-    return False if any(_ANY_SEGMENT.search(c) for c in cells) else None
-
-
-def _gesture_of(path: Path) -> str:
-    m = re.search(r"(?:^|_)(G\d+)(?:_|\.|$)", path.name)
-    return m.group(1) if m else ""
-
-
-def _read_csv(path: Path) -> list[list[str]]:
-    try:
-        with path.open(newline="", encoding="utf-8-sig") as f:
-            return list(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise JigsawsError(f"{path}: cannot read ({exc})") from exc
-
-
-def _parse_flag(cell: str, where: str) -> bool:
-    s = cell.strip().lower()
-    if s in ("true", "false"):
-        return s == "true"
-    try:
-        v = float(s)
-    except ValueError:
-        raise JigsawsError(f"{where}: label must be 0 or 1, got {cell!r}") from None
-    if v not in (0.0, 1.0):
-        raise JigsawsError(f"{where}: label must be 0 or 1, got {cell!r}")
-    return v == 1.0
-
-
-_LabelKey = tuple[str, int, int]  # (trial code e.g. "B001", start frame, end frame)
-
-
-def _add_label(out: dict[_LabelKey, _Label], key: _LabelKey, label: _Label) -> None:
-    # A segment named in several files (per-type files) is erroneous if any file says so;
-    # the earliest onset among the erroneous ones wins.
-    old = out.get(key)
-    if old is None or (label.erroneous and not old.erroneous):
-        out[key] = label
-    elif label.erroneous and old.erroneous and label.onset_frame < old.onset_frame:
-        out[key] = label
-
-
-def read_consensus_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Label]:
-    """Hutchinson consensus labels from every *.csv directly in `folder` (not sub-folders)."""
-    folder = Path(folder)
-    files = sorted(folder.glob("*.csv")) if folder.is_dir() else []
-    if not files:
-        raise JigsawsError(f"{folder}: no consensus label files (*.csv) found")
-    pattern = _segment_pattern(task)
-    out: dict[_LabelKey, _Label] = {}
-    for path in files:
-        gesture = _gesture_of(path)
-        for r, row in enumerate(_read_csv(path), 1):
-            cells = [c for c in row if c.strip()]
-            if not cells:
-                continue
-            where = f"{path}:{r}"
-            seg = _find_segment(cells, pattern)
-            if seg is None:
-                if r == 1:  # the header
-                    continue
-                raise JigsawsError(f"{where}: no <Task>_<Trial>_<start>_<end> name in {row}")
-            if seg is False:
-                raise JigsawsError(f"{where}: segment of another task (expected {task}): {row}")
-            err = _parse_flag(cells[-1], where)
-            _add_label(out, seg, _Label(err, float(seg[1]), gesture, where))
-    return out
-
-
-# DSN 2020 file names as the authors ship them: failure_timesG3.csv, failure_times_G2.csv and
-# alternates with a numeric suffix (failure_timesG4_1.csv).
-_DSN_NAME = re.compile(r"^failure_times_?(G\d+)(?:_(\d+))?\.csv$", re.IGNORECASE)
-
-
-def dsn_label_files(folder: str | Path) -> dict[str, Path]:
-    """Gesture -> the DSN 2020 label file to read, from a flat folder or one with per-gesture
-    sub-folders (G1/ ... G9/). Where a gesture has several files, the one without a numeric
-    suffix wins (the first in name order among equals) and a warning names each one ignored.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        return {}
-    found = sorted(folder.glob("*.csv")) + sorted(folder.glob("*/*.csv"))
-    by_gesture: dict[str, list[tuple[int, Path]]] = {}
-    for p in found:
-        m = _DSN_NAME.match(p.name)
-        if m and p.is_file():
-            g = "G" + str(int(m.group(1)[1:]))
-            by_gesture.setdefault(g, []).append((0 if m.group(2) is None else 1, p))
-    out: dict[str, Path] = {}
-    for g, files in by_gesture.items():
-        files.sort(key=lambda f: f[0])  # stable: name order kept among equals
-        out[g] = files[0][1]
-        for _, ignored in files[1:]:
-            warnings.warn(
-                f"{ignored}: a second DSN 2020 label file for {g}; reading {out[g]}, "
-                "this one is ignored",
-                stacklevel=3,
-            )
-    return dict(sorted(out.items(), key=lambda kv: int(kv[0][1:])))
-
-
-def read_dsn_labels(folder: str | Path, task: str) -> dict[_LabelKey, _Label]:
-    """DSN 2020 labels from `failure_times[_]G<k>.csv` in `folder` or its G<k>/ sub-folders."""
-    folder = Path(folder)
-    files = dsn_label_files(folder)
-    if not files:
-        raise JigsawsError(
-            f"{folder}: no DSN 2020 label files (failure_timesG<k>.csv or failure_times_G<k>.csv,"
-            " flat or in G<k>/ sub-folders) found"
-        )
-    pattern = _segment_pattern(task)
-    out: dict[_LabelKey, _Label] = {}
-    for gesture, path in files.items():
-        for r, row in enumerate(_read_csv(path)[2:], 3):  # two header lines
-            if not any(c.strip() for c in row):
-                continue
-            where = f"{path}:{r}"
-            seg = _find_segment(row[:1], pattern)
-            if seg is None:
-                raise JigsawsError(f"{where}: column 1 names no <Task>_<Trial>_<start>_<end>")
-            if seg is False:
-                raise JigsawsError(f"{where}: segment of another task (expected {task}): {row[0]}")
-            erroneous = len(row) > 3 and row[3].strip().lower() == "anomaly"
-            offsets = []
-            for c in range(1, len(row), 3):  # Start cell of each category triplet
-                cell = row[c].strip()
-                try:
-                    v = float(cell) if cell else 0.0
-                except ValueError:
-                    raise JigsawsError(
-                        f"{where}: column {c + 1} (Start) is not a number: {cell!r}"
-                    ) from None
-                if v < 0 or not np.isfinite(v):
-                    raise JigsawsError(f"{where}: column {c + 1} (Start) is negative: {cell!r}")
-                if v > 0:
-                    offsets.append(v)
-            onset = seg[1] + (min(offsets) if offsets else 0.0)
-            _add_label(out, seg, _Label(erroneous, onset, gesture, where))
-    return out
+    return {g: int(c[g]) for g in sorted(c, key=gesture_key)}
 
 
 # ---------------------------------------------------------------- trials
@@ -408,9 +167,9 @@ def read_trial(
     kinematics_path: str | Path,
     transcription_path: str | Path | None = None,
     meta: dict[str, tuple[str, float, tuple[float, ...]]] | None = None,
-    labels: dict[_LabelKey, _Label] | None = None,
+    labels: dict[LabelKey, Label] | None = None,
     label_kind: str | None = None,
-    used: set[_LabelKey] | None = None,
+    used: set[LabelKey] | None = None,
 ) -> JigsawsTrial:
     """One trial from its kinematics file, optional transcription, meta rows and labels.
 
@@ -500,11 +259,11 @@ class JigsawsTask:
         self.meta = read_meta(metas[0]) if metas else {}
         self.label_kind = labels
         self.labels_path, self.labels = self._load_labels(labels, labels_path)
-        self._used: set[_LabelKey] = set()
+        self._used: set[LabelKey] = set()
 
     def _load_labels(
         self, kind: str | None, path: str | Path | None
-    ) -> tuple[Path | None, dict[_LabelKey, _Label] | None]:
+    ) -> tuple[Path | None, dict[LabelKey, Label] | None]:
         if kind is None:
             if path is not None:
                 raise JigsawsError(f"{path}: a labels path needs a label kind {LABEL_KINDS}")
@@ -636,11 +395,6 @@ def _folds(trials, key):
 # ---------------------------------------------------------------- logs and index
 
 
-def _changes(values: list) -> list[int]:
-    """Frame indices where a per-frame value starts or changes (always includes 0)."""
-    return [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
-
-
 def log_meta(trial: JigsawsTrial) -> dict:
     """The `twin.meta` record of a trial's log."""
     return {
@@ -665,11 +419,11 @@ def write_log(trial: JigsawsTrial, path: str | Path, joints: Trajectory | None =
     t = trial.kinematics.t.tolist()
     left, right = trial.kinematics.arms["left"], trial.kinematics.arms["right"]
     gestures = trial.gesture.tolist()
-    gesture_at = set(_changes(gestures)) if trial.transcribed else set()
+    gesture_at = set(changes(gestures)) if trial.transcribed else set()
     onset = np.where(np.isnan(trial.error_onset), -1.0, trial.error_onset).tolist()
     errors = list(zip(trial.erroneous.tolist(), onset, strict=True))
     # No /labels/error where no label row covers the trial: that would claim "normal".
-    error_at = set(_changes(errors)) if trial.error_labelled.any() else set()
+    error_at = set(changes(errors)) if trial.error_labelled.any() else set()
     carried = (["gesture"] if trial.transcribed else []) + (
         ["erroneous", "error_onset"] if trial.error_labelled.any() else []
     )

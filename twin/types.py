@@ -6,8 +6,8 @@ where twin output (from joints) and JIGSAWS recordings (tool poses) meet.
 
 The label vocabulary shared by every layer lives here too: the column layout of the 19
 variables, `gesture_array` (gesture labels as a numpy array that never truncates a name),
-`gesture_key` (the one gesture sort order: G1 < G2 < ... < G15 < other names) and `runs`
-(run-length segments of a label array).
+`gesture_key` (the one gesture sort order: G1 < G2 < ... < G15 < other names), `runs`
+(run-length segments of label arrays) and `changes` (where a per-frame value changes).
 """
 
 from __future__ import annotations
@@ -59,15 +59,26 @@ def gesture_array(values: Iterable[str] | np.ndarray | None, n: int | None = Non
     return a.astype(str)
 
 
-def runs(labels: Sequence | np.ndarray) -> list[tuple[int, int]]:
-    """(start, end) index pairs (end exclusive) of the runs of equal consecutive values."""
+def runs(labels: Sequence | np.ndarray, *more: Sequence | np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end exclusive) of the runs of equal consecutive values; with
+    `more` label arrays of the same length, a run ends where any of them changes."""
     a = np.asarray(labels)
     if len(a) == 0:
         return []
-    change = np.flatnonzero(a[1:] != a[:-1]) + 1
+    cut = a[1:] != a[:-1]
+    for b in more:
+        b = np.asarray(b)
+        cut = cut | (b[1:] != b[:-1])
+    change = np.flatnonzero(cut) + 1
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change, [len(a)]])
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def changes(values: Sequence) -> list[int]:
+    """Indices where a per-frame value starts or changes (0 included when there is a frame);
+    values may be any comparable objects (tuples, dicts), not only array elements."""
+    return [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
 
 
 def true_runs(flags: np.ndarray) -> list[tuple[int, int]]:

@@ -19,7 +19,7 @@ import robots as robot_models
 from twin.fk import batch_poses
 from twin.logs.topics import COMPRESSION, LABELS, LogError, gc_paused
 from twin.logs.writer import POSE_HZ, LogWriter
-from twin.types import Kinematics, Trajectory
+from twin.types import Kinematics, Trajectory, changes
 
 
 def write_trajectory(
@@ -61,7 +61,7 @@ def _label_events(traj: Trajectory) -> list[tuple[float, int, Any]]:
     t = traj.t.tolist()
     if traj.gesture is not None:
         g = [str(x) for x in traj.gesture]
-        for i in _changes(g):
+        for i in changes(g):
             ev.append((t[i], len(ev), lambda w, i=i: w.gesture(t[i], g[i])))
     if traj.erroneous is not None or traj.error_onset is not None:
         on = (
@@ -75,12 +75,12 @@ def _label_events(traj: Trajectory) -> list[tuple[float, int, Any]]:
             else [not math.isnan(x) for x in on]
         )
         keys = [(e, None if math.isnan(o) else o) for e, o in zip(er, on, strict=True)]
-        for i in _changes(keys):
+        for i in changes(keys):
             ev.append((t[i], len(ev), lambda w, i=i: w.error(t[i], keys[i][0], keys[i][1])))
     if traj.fault is not None:
         f = [str(x) for x in traj.fault]
         what = _fault_records(traj.meta)
-        for i in _changes(f):
+        for i in changes(f):
             prev = f[i - 1] if i else ""
             if prev:
                 ev.append((t[i], len(ev), lambda w, i=i, p=prev: w.fault(t[i], p, **what(p))))
@@ -125,10 +125,6 @@ def _poses(traj: Trajectory, pose_hz: float) -> dict[str, np.ndarray]:
         T[idx] = batch_poses(robot_models.load(j.robot), j.q[idx])  # the tool frame
         out[arm] = T
     return out
-
-
-def _changes(values: list[Any]) -> list[int]:
-    return [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
 
 
 def _write_frames(
