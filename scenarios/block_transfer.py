@@ -19,14 +19,19 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 import robots
-from robots.errors import InputError
+from scenarios.block_setup import (
+    ARM_MODELS,
+    SimulationError,
+    base_placements,
+    check_robot,
+    natural_joints,
+)
 from scenarios.motion import CartesianPath, Move, Oscillation, Profile, drift, tremor
 from scenarios.subjects import SubjectStyle, subject_style
 from twin.fk import batch_poses
@@ -36,10 +41,6 @@ from twin.types import ArmJoints, Trajectory
 
 GENERATOR = "surgical-twin 0.1.0 block_transfer v1"
 GESTURES = ("G12", "G2", "G6", "G5", "G11")
-ARM_MODELS = {
-    "raven2": {"left": "raven2_left", "right": "raven2_right"},
-    "dvrk": {"left": "dvrk_psm", "right": "dvrk_psm"},
-}
 MAX_STREAM_ERROR = 5e-5  # m: interpolated joint stream vs the Cartesian plan
 DEFAULT_IK_RATE = 200.0  # Hz
 MAX_PEAK_SPEED = 0.1  # m/s: moves are stretched (into the pause before) to stay below it
@@ -47,93 +48,9 @@ MIN_DURATION = 10.0  # s: shorter demos cannot fit the gestures' moves and jaw c
 RELEASE_AFTER = 0.722  # the jaw starts opening for the release after this fraction
 
 # Table layout (world frame, m). The side sign s is -1 when the left arm transfers, +1 right.
-RCM = np.array([0.09, 0.0, 0.12])  # right arm's RCM; the left one is mirrored in x
 BLOCK_SIZE = 0.01  # cube edge
 RECEPTACLE_RADIUS = 0.015
 RECEPTACLE_HEIGHT = 0.02  # its rim above the table; `position` is the centre of the opening
-
-
-class SimulationError(InputError, RuntimeError):
-    """The generator cannot keep its guarantees for these settings (robot, rate, duration,
-    seed): the settings are the user's, so the CLI reports it and exits 2."""
-
-
-# ---------------------------------------------------------------- set-up
-
-
-def _mirror_x(T: np.ndarray) -> np.ndarray:
-    """Placement of the mirror-image arm: world x flipped, base y flipped (det stays +1)."""
-    out = T.copy()
-    out[:3, :3] = np.diag([-1.0, 1.0, 1.0]) @ T[:3, :3] @ np.diag([1.0, -1.0, 1.0])
-    out[0, 3] = -T[0, 3]
-    return out
-
-
-def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Right-handed frame whose first axis is a and whose second lies in the (a, b) plane."""
-    a = a / np.linalg.norm(a)
-    b = b - (b @ a) * a
-    b = b / np.linalg.norm(b)
-    return np.column_stack([a, b, np.cross(a, b)])
-
-
-@cache
-def _bases(robot: str) -> tuple[tuple[str, tuple], ...]:
-    left = np.eye(4)
-    left[:3, 3] = RCM * [-1.0, 1.0, 1.0]
-    if robot == "raven2":
-        # Chosen by a search over base rotations for the widest joint margins over the work
-        # box x, y in +-45 mm, z in 0..65 mm (shoulder 0.19..1.30 rad, elbow 1.04..2.15 rad,
-        # insertion 0.30..0.41 m with the natural wrist); rounded to 5 degrees.
-        left[:3, :3] = Rotation.from_euler("ZYX", [135.0, -45.0, 40.0], degrees=True).as_matrix()
-        right = _mirror_x(left)
-    elif robot == "dvrk":
-        # Shaft (base -z at zero joints) aimed from the RCM at the table centre, the outer-yaw
-        # axis (base -y) as close to vertical as that allows.
-        pm = robots.load("dvrk_psm")
-        shaft = pm.tool_pose(np.array([0.0, 0.0, 0.12, 0.0, 0.0, 0.0]))[:3, 3]
-        mats = {}
-        for arm, sign in (("left", -1.0), ("right", 1.0)):
-            T = np.eye(4)
-            T[:3, 3] = RCM * [sign, 1.0, 1.0]
-            aim = np.array([0.0, 0.0, 0.02]) - T[:3, 3]
-            T[:3, :3] = (
-                _frame(aim, np.array([0.0, 0.0, 1.0])) @ _frame(shaft, np.array([0, -1.0, 0])).T
-            )
-            mats[arm] = T
-        left, right = mats["left"], mats["right"]
-    else:
-        raise ValueError(f"unknown robot set-up {robot!r} (known: {', '.join(ARM_MODELS)})")
-    return tuple((arm, tuple(map(tuple, T))) for arm, T in (("left", left), ("right", right)))
-
-
-def base_placements(robot: str) -> dict[str, np.ndarray]:
-    """World placement (4x4) of each arm's base frame for set-up "raven2" or "dvrk"."""
-    return {arm: np.array(T) for arm, T in _bases(robot)}
-
-
-def _check_robot(robot: str) -> None:
-    if robot not in ARM_MODELS:
-        raise ValueError(f"unknown robot set-up {robot!r} (known: {', '.join(ARM_MODELS)})")
-
-
-def natural_joints(
-    robot: robots.Robot, p_base: np.ndarray, wrist: np.ndarray, q0: np.ndarray | None = None
-) -> np.ndarray:
-    """Joints that put the tool tip at p_base (base frame) with the wrist joints (3..5) fixed.
-
-    Newton on the three positioning joints (two angles about the RCM and the insertion);
-    the orientation is whatever the shaft and this wrist give, which is how waypoint
-    orientations are made reachable by construction.
-    """
-    q = (robot.lower + robot.upper) / 2 if q0 is None else np.array(q0, dtype=float)
-    q[3:] = wrist
-    for _ in range(50):
-        e = p_base - robot.tool_pose(q)[:3, 3]
-        if np.linalg.norm(e) < 1e-10:
-            return q
-        q[:3] += np.linalg.solve(robot.jacobian(q)[:3, :3], e)
-    raise SimulationError(f"{robot.name}: no joints reach {p_base} (residual {np.linalg.norm(e)})")
 
 
 def _mid(robot: robots.Robot) -> np.ndarray:
@@ -469,7 +386,7 @@ def simulate_demo(
     `duration_s` overrides the subject's drawn duration (short demos for tests); `seed` is
     only recorded in the metadata.
     """
-    _check_robot(robot)
+    check_robot(robot)
     style = subject_style(subject) if isinstance(subject, int) else subject
     arm_t = transfer_arm or ("left" if trial % 2 else "right")
     if arm_t not in ("left", "right"):
