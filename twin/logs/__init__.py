@@ -2,11 +2,11 @@
 
 topics.py     topic and schema names, LogError / LogWarning, time stamps
 schemas.py    versioned JSON Schemas of the topics (twin.* and foxglove.*)
-writer.py     LogWriter, write_trajectory
+writer.py     LogWriter (streaming, one call per message)
 container.py  MCAP records on the mcap library, lengths checked; iter_payloads
 decode.py     per-topic payload checks
 reader.py     read_log -> Log
-info.py       `twin info` text
+trajectory.py write_trajectory (a Trajectory and its labels as one log)
 """
 
 from twin.logs.container import iter_payloads

@@ -78,6 +78,11 @@ class Log:
             return float(self.meta["rate_hz"])
         return float(1.0 / np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
 
+    def alarm_starts(self) -> list[dict[str, Any]]:
+        """The /monitor/alarm events that start an alarm: a replayed log (viz/replay.py) holds
+        one message with event "start" when an alarm starts and one with "end" when it ends."""
+        return [a for a in self.alarms if a.get("event") != "end"]
+
     def require_trajectory(self) -> Trajectory:
         """The joint trajectory; LogError when the log has no /robot/joint_states."""
         if self.trajectory is None:

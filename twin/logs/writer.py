@@ -1,4 +1,5 @@
-"""The MCAP log writer: `LogWriter` (streaming, one call per message) and `write_trajectory`.
+"""The MCAP log writer: `LogWriter` (streaming, one call per message; `write_trajectory` in
+twin/logs/trajectory.py builds on it).
 
 One MCAP file per demonstration, JSON messages (orjson) with a versioned JSON Schema per topic
 (twin/logs/schemas.py, docs/logs.md). Payloads keep times as float seconds (`t`), so
