@@ -32,7 +32,7 @@ import numpy as np
 from filterpy.discrete_bayes import update
 from scipy.stats import norm
 
-from monitors.markov import gesture_key, segments
+from monitors.markov import GesturePrior, segment_counts
 from robots.errors import InputError
 
 
@@ -57,7 +57,7 @@ def hazard(pmf: np.ndarray, floor: float) -> np.ndarray:
     return np.clip(h, floor, 1.0)
 
 
-class DurationPrior:
+class DurationPrior(GesturePrior):
     """Hidden semi-Markov gesture prior at `model_rate_hz` (None = the data rate of `fit`).
 
     `smoothing`: additive count for every segment transition and initial gesture.
@@ -69,6 +69,8 @@ class DurationPrior:
     `quantile`: durations are tracked explicitly up to this quantile of the longest gesture
     (then the geometric tail); `hazard_floor`: the least chance of leaving at any duration.
     """
+
+    error = DurationError
 
     def __init__(
         self,
@@ -101,33 +103,15 @@ class DurationPrior:
     ) -> DurationPrior:
         """Learn from per-trial label sequences sampled at `rate_hz`; `classes` fixes the
         state order (to match a classifier's `classes_`)."""
-        segs = [segments(list(s)) for s in label_sequences]
-        seen = {g for s in segs for g, _ in s}
-        if not seen:
-            raise DurationError("no labelled frames in the training transcriptions")
-        self.classes_ = np.array(
-            list(classes) if classes is not None else sorted(seen, key=gesture_key)
-        )
-        idx = {g: i for i, g in enumerate(self.classes_)}
-        c = len(self.classes_)
+        sc = segment_counts(label_sequences, classes, DurationError)
+        self.classes_ = sc.classes
         scale = float(self.model_rate_hz or rate_hz) / rate_hz  # frames -> model ticks
-        lengths: list[list[float]] = [[] for _ in range(c)]
-        counts, first, frames = np.zeros((c, c)), np.zeros(c), np.zeros(c)
-        for s in segs:
-            s = [(g, n) for g, n in s if g in idx]
-            for k, (g, n) in enumerate(s):
-                lengths[idx[g]].append(max(n * scale, 1.0))
-                frames[idx[g]] += n
-                if k:
-                    counts[idx[s[k - 1][0]], idx[g]] += 1
-            if s:
-                first[idx[s[0][0]]] += 1
-        self._fit_durations(lengths)
-        off = counts + self.smoothing
+        self._fit_durations([[max(n * scale, 1.0) for n in ls] for ls in sc.lengths])
+        off = sc.transitions + self.smoothing
         np.fill_diagonal(off, 0.0)
         self.transition_ = off / off.sum(axis=1, keepdims=True)
-        self.initial_ = (first + self.smoothing) / (first + self.smoothing).sum()
-        self.class_freq_ = (frames + self.smoothing) / (frames + self.smoothing).sum()
+        self.initial_ = sc.smoothed(sc.first, self.smoothing)
+        self.class_freq_ = sc.smoothed(sc.frames, self.smoothing)
         self.rate_hz_ = float(self.model_rate_hz or rate_hz)
         return self
 
@@ -150,29 +134,6 @@ class DurationPrior:
         )
 
     # ------------------------------------------------------------------ filtering
-    def likelihood(self, p: np.ndarray) -> np.ndarray:
-        """The scaled likelihood of one tick's classifier probabilities [C]."""
-        q = np.maximum(p, self.floor)
-        if self.temperature != 1.0:
-            q = q ** (1.0 / self.temperature)
-        return q / self.class_freq_**self.freq_power
-
-    def check(self, probs: np.ndarray) -> np.ndarray:
-        """Probabilities as float64, with a clear error for a wrong width or non-finite value."""
-        probs = np.asarray(probs, dtype=np.float64)
-        c = len(self.classes_)
-        if probs.shape[-1] != c:
-            raise DurationError(f"probabilities have {probs.shape[-1]} classes, prior has {c}")
-        if not np.isfinite(probs).all():
-            raise DurationError("non-finite classifier probabilities")
-        return probs
-
-    def filter(self, probs: np.ndarray) -> np.ndarray:
-        """Posterior over gestures [N, C] for one trial's probabilities [N, C] (causal)."""
-        probs = self.check(probs)
-        f = self.stream()
-        return np.stack([f.step(p) for p in probs]) if len(probs) else probs.copy()
-
     def stream(self) -> DurationFilter:
         """A streaming filter starting from the initial distribution at duration 1."""
         return DurationFilter(self)
