@@ -33,6 +33,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from robots.errors import InputError
+from twin.kinematics import rotation_angle
 from twin.types import GRIP, N_KIN, POS, ROT, VEL
 
 ARMS = ("left", "right")
@@ -115,12 +116,6 @@ def segment_starts(gesture: np.ndarray) -> np.ndarray:
         change[1:] = g[1:] != g[:-1]
     idx = np.where(change, np.arange(n), 0)
     return np.maximum.accumulate(idx) if n else idx
-
-
-def _rot_angle(r0: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Angle (rad) of R0^T R per row; rows are row-major 3x3 matrices."""
-    tr = np.einsum("nij,nij->n", r0.reshape(-1, 3, 3), r.reshape(-1, 3, 3))
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
 def _seg_cummax(x: np.ndarray, bounds: Sequence[tuple[int, int]], op) -> np.ndarray:
@@ -237,7 +232,7 @@ def gesture_features(
             _seg_cummax(jerk, bounds, np.maximum),
             *rel.T,
             np.sqrt(np.sum(rel * rel, axis=1)),
-            _rot_angle(k[starts][:, ROT], k[:, ROT]),
+            rotation_angle(k[starts][:, ROT].reshape(-1, 3, 3), k[:, ROT].reshape(-1, 3, 3)),
             jaw,
             jaw - jaw0,
             _seg_cummax(jaw, bounds, np.minimum) - jaw0,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monitors.envelope import Verdict
+from twin.kinematics import rotation_angle
 from twin.rosbag_io import pair_nearest, take
 
 ORIENTATION_WEIGHT_M = 0.05  # orientation counts like positions spread over 5 cm
@@ -62,12 +63,7 @@ def pose_residuals(
     """Position (m) and orientation (rad) residual per sample of robot_T vs base . twin_T."""
     pred = base @ twin_T
     dp = np.linalg.norm(pred[:, :3, 3] - robot_T[:, :3, 3], axis=1)
-    rel = np.einsum("nji,njk->nik", pred[:, :3, :3], robot_T[:, :3, :3])
-    cos = 0.5 * (np.trace(rel, axis1=1, axis2=2) - 1.0)
-    vee = np.stack(
-        [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], 1
-    )
-    return dp, np.arctan2(0.5 * np.linalg.norm(vee, axis=1), cos)  # exact near 0, unlike arccos
+    return dp, rotation_angle(pred[:, :3, :3], robot_T[:, :3, :3])
 
 
 def best_pose_lag(

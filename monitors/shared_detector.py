@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from robots.errors import InputError
+from twin.types import gesture_key
 
 FORMAT = "twin.shared_detector/1"
 KINDS = ("logistic", "mlp")
@@ -185,7 +186,7 @@ class SharedDetector:
         x, gesture = np.asarray(x, np.float64), np.asarray(gesture).astype(str)
         y = np.asarray(y, dtype=bool)
         self._check(x, gesture, y)
-        self.gestures_ = sorted(set(gesture.tolist()), key=lambda g: (len(g), g))
+        self.gestures_ = sorted(set(gesture.tolist()), key=gesture_key)
         self._normaliser(x, gesture, y)
         inp = self._inputs(x, self._gidx(gesture))
         torch.manual_seed(self.seed)

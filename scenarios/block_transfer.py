@@ -36,6 +36,7 @@ from scenarios.motion import CartesianPath, Move, Oscillation, Profile, drift, t
 from scenarios.subjects import SubjectStyle, subject_style
 from twin.fk import batch_poses
 from twin.ik import IK
+from twin.kinematics import rotation_angle
 from twin.progress import progress as show_progress
 from twin.types import ArmJoints, Trajectory
 
@@ -291,12 +292,6 @@ def _support_plan(
 # ---------------------------------------------------------------- joints
 
 
-def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """Angle (rad) of Ra^T Rb for stacks of rotation matrices."""
-    c = (np.einsum("nij,nij->n", Ra, Rb) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
-
-
 def joint_stream(
     robot: robots.Robot,
     base: np.ndarray,
@@ -337,7 +332,7 @@ def joint_stream(
     got = batch_poses(robot, Q)
     ref = inv @ want if want is not None else targets
     pos_err = np.linalg.norm(got[:, :3, 3] - ref[:, :3, 3], axis=1)
-    rot_err = _rotation_angle(got[:, :3, :3], ref[:, :3, :3])
+    rot_err = rotation_angle(got[:, :3, :3], ref[:, :3, :3])
     if pos_err.max() > MAX_STREAM_ERROR:
         raise SimulationError(
             f"{robot.name}: joint stream strays {pos_err.max() * 1e3:.4f} mm from the plan"

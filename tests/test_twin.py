@@ -155,3 +155,15 @@ def test_ik_track_follows_a_cartesian_path():
     Q, results = IK(psm).track(targets, q_path[0])
     assert all(r.success for r in results)
     np.testing.assert_allclose(Q, q_path, atol=1e-5)
+
+
+def test_rotation_angle_is_exact_from_zero_to_pi():
+    from scipy.spatial.transform import Rotation
+
+    from twin.kinematics import rotation_angle
+
+    angles = np.array([0.0, 1e-9, 1e-4, 0.5, 2.0, np.pi - 1e-6])
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    Ra = Rotation.from_rotvec([[0.3, -0.2, 0.1]] * len(angles)).as_matrix()
+    Rb = Ra @ Rotation.from_rotvec(angles[:, None] * axis).as_matrix()
+    np.testing.assert_allclose(rotation_angle(Ra, Rb), angles, rtol=1e-6, atol=1e-12)

@@ -39,6 +39,16 @@ def log3_batch(R: np.ndarray) -> np.ndarray:
     return out
 
 
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Angle (rad) of Ra^T Rb for stacks of [N, 3, 3] rotations, exact near 0 (unlike arccos)."""
+    rel = np.einsum("nji,njk->nik", Ra, Rb)
+    cos = 0.5 * (np.trace(rel, axis1=1, axis2=2) - 1.0)
+    vee = np.stack(
+        [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], 1
+    )
+    return np.arctan2(0.5 * np.linalg.norm(vee, axis=1), cos)
+
+
 class _ArmStream:
     """Per-arm streaming state: Pinocchio scratch data and the previous sample."""
 
