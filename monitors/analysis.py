@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import gaussian_kde
 
-from monitors.markov import segments as label_runs
+from monitors.markov import segment_counts
 from monitors.metrics import roc_auc, roc_curve
 from monitors.metrics import segments as runs
 from twin.types import gesture_key
@@ -277,22 +277,10 @@ class GestureChain:
 
 def gesture_chain(label_sequences: Sequence[Sequence[str]], rate_hz: float) -> GestureChain:
     """Count segment transitions, first gestures and durations over per-trial label sequences."""
-    segs = [label_runs([str(x) for x in s]) for s in label_sequences]
-    names = sorted({g for s in segs for g, _ in s}, key=gesture_key)
-    if not names:
-        raise ValueError("no labelled frames in the transcriptions")
-    idx = {g: i for i, g in enumerate(names)}
-    c = len(names)
-    counts, first = np.zeros((c, c)), np.zeros(c)
-    frames, nseg = np.zeros(c), np.zeros(c, int)
-    for s in segs:
-        for k, (g, n) in enumerate(s):
-            frames[idx[g]] += n
-            nseg[idx[g]] += 1
-            if k:
-                counts[idx[s[k - 1][0]], idx[g]] += 1
-        if s:
-            first[idx[s[0][0]]] += 1
+    sc = segment_counts([[str(x) for x in s] for s in label_sequences], None)
+    names = [str(g) for g in sc.classes]
+    counts, first, frames = sc.transitions, sc.first, sc.frames
+    nseg = np.array([len(ls) for ls in sc.lengths], int)
     out = counts.sum(axis=1, keepdims=True)
     trans = np.divide(counts, out, out=np.zeros_like(counts), where=out > 0)
     return GestureChain(names, trans, counts, first / first.sum(), frames / nseg / rate_hz, nseg)

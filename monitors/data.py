@@ -19,6 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
+from twin.progress import progress as show_progress
 from twin.types import LABEL_NAMES, ArmJoints, Kinematics, Trajectory, gesture_array
 
 
@@ -150,11 +151,7 @@ def load_folder(
         if labels is None and (path / "error_labels").is_dir():
             labels = "consensus"
         return [from_jigsaws_trial(t) for t in read_task(path, labels, labels_path)]
-    # a campaign folder keeps the sources in demos/ and the faulty runs in runs/
-    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
-    logs += sorted(path.glob("runs/*.mcap"))
-    if not logs:
-        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    logs = _log_files(path)
     return [
         from_log(p, str(p.relative_to(path).with_suffix("")))
         for p in iter_progress(logs, "reading logs", progress)
@@ -162,13 +159,17 @@ def load_folder(
 
 
 def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator:
-    """tqdm over items when progress is on (stderr), plain iteration otherwise."""
-    if not progress:
-        yield from items
-        return
-    from tqdm import tqdm
+    """`twin.progress.progress` over recordings (a bar on a terminal, plain lines otherwise)."""
+    return show_progress(items, desc, "rec", enabled=progress)
 
-    yield from tqdm(items, desc=desc, unit="rec", leave=False)
+
+def _log_files(path: Path) -> list[Path]:
+    """A folder's MCAP logs: its own, then a campaign's sources (demos/) and faulty runs (runs/)."""
+    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
+    logs += sorted(path.glob("runs/*.mcap"))
+    if not logs:
+        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    return logs
 
 
 # ---------------------------------------------------------------- decimation
@@ -218,10 +219,7 @@ def load_recordings(
         return [decimate(r, decimate_by) for r in recs]
     from twin.logs import read_log  # (as from_log: the log reader is loaded on use)
 
-    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
-    logs += sorted(path.glob("runs/*.mcap"))
-    if not logs:
-        raise DataError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    logs = _log_files(path)
     out = []
     for p in iter_progress(logs, "reading logs", progress):
         name = str(p.relative_to(path).with_suffix(""))

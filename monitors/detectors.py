@@ -49,6 +49,7 @@ from monitors.detector_features import (
     select_features,
     select_sample,
 )
+from twin.progress import progress as show_progress
 from twin.types import gesture_key
 
 __all__ = [
@@ -221,12 +222,7 @@ class ErrorDetectors:
         self.constant_: dict[str, float] = {}
         self.class_weights_: dict[str, list[float]] = {}
         self.history_: dict[str, dict[str, Any]] = {}
-        it = names
-        if self.progress:
-            from tqdm import tqdm
-
-            it = tqdm(names, desc="detectors", unit="gesture")
-        for g in it:
+        for g in show_progress(names, "detectors", "gesture", enabled=self.progress):
             m = G == g
             self._fit_one(g, W[m], Y[m], T[m], rng)
         self.onnx_ = None  # graphs of earlier weights never score these

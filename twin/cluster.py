@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from robots.errors import InputError
+from twin.progress import plain_mode
 
 LOOPBACK = "127.0.0.1"
 _PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)  # for local workers' sys.path
@@ -193,7 +194,7 @@ class _Progress:
     def __init__(self, total: int, desc: str, enabled: bool, unit: str) -> None:
         self.total, self.desc, self.done, self.failed = total, desc, 0, 0
         self.bar = None
-        self.lines = enabled and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+        self.lines = enabled and plain_mode()  # --quiet or not a terminal
         if enabled and not self.lines:
             from tqdm import tqdm
 
