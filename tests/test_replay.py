@@ -1,4 +1,4 @@
-"""`twin replay`: a log through Monitor.step, the MCAP it writes, the summary, bad input."""
+"""`twin replay`: a log through MonitorStream.step, the MCAP it writes, the summary, bad input."""
 
 from __future__ import annotations
 

@@ -35,11 +35,11 @@ ROWS = (
     ("envelope_step_us", "envelope step"),
     ("context_tick_us", "context tick (features, TCN, Markov)"),
     ("detector_tick_us", "detector tick (CNN, onnxruntime)"),
-    ("monitor_step_us", "Monitor.step, ours (backend fast)"),
+    ("monitor_step_us", "MonitorStream.step, ours (backend fast)"),
     ("monitor_step_worst_us", "  ours, a detector CNN every tick"),
     ("monitor_step_onnx_us", "  ours, backend onnx"),
     ("monitor_step_torch_us", "  ours, eager torch"),
-    ("paper_baseline_step_us", "Monitor.step, published (eager)"),
+    ("paper_baseline_step_us", "MonitorStream.step, published (eager)"),
 )
 
 

@@ -6,9 +6,9 @@ simulates a 60 s two-arm 1 kHz Block Transfer log with a grasper fault), this me
 - per input sample, wall-clock median / p99 / max µs (and the same on-CPU, which leaves out
   the time other processes held the core): the twin step (all arms), the envelope step, a
   context tick (features -> classifier -> Markov filter), a detector tick (select features ->
-  the gesture's CNN), and the whole `Monitor.step` at the input rate with the learned parts at
+  the gesture's CNN), and the whole `MonitorStream.step` at the input rate with the learned parts at
   their model rate — a model tick's cost lands in the sample where it happens;
-- `Monitor.step` with the backends "onnx" and eager torch for comparison, and the same
+- `MonitorStream.step` with the backends "onnx" and eager torch for comparison, and the same
   pipeline built with the published architecture (stacked LSTM
   512 -> 96 + dense 64 evaluated on every input sample, CNN 512 -> 128 detector, eager torch),
   in the same run, and the ratio of the p99s;
@@ -120,7 +120,7 @@ def _record(out: dict, key: str, wall: np.ndarray, cpu: np.ndarray) -> None:
 
 
 def samples_of(rec: Recording, n: int | None = None, start: int = 0) -> list[Sample]:
-    """The recording's joint samples as `Monitor.step` inputs (true gestures attached)."""
+    """The recording's joint samples as `MonitorStream.step` inputs (true gestures attached)."""
     traj = rec.traj
     if traj is None:
         raise InputError(f"{rec.name}: the bench needs a joint-level recording")
@@ -200,7 +200,7 @@ def bench_detector_tick(bundle: MonitorBundle, rec: Recording, n: int, warmup: i
 
 
 def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -> dict[str, Any]:
-    """`Monitor.step` over the recording (n samples, None = all) at its input rate."""
+    """`MonitorStream.step` over the recording (n samples, None = all) at its input rate."""
     ss = samples_of(rec, n)
     warm = m.stream()
     for s in ss[:warmup]:
@@ -441,20 +441,20 @@ def run_bench(
             _record(result, "detector_tick_us", *dt)
         else:
             result["detector_tick_us"] = stats(np.zeros(0))
-        _stage(opts.progress, f"Monitor.step over {len(rec.t)} samples")
+        _stage(opts.progress, f"MonitorStream.step over {len(rec.t)} samples")
         ms = bench_monitor_step(ours, rec, None, w)
         result["monitor_step_us"] = ms.pop("step_us")
         result["monitor_step_cpu_us"] = ms.pop("step_cpu_us")
         result["monitor_step_detail"] = ms
         if ours_b.non_context is not None:
-            _stage(opts.progress, "Monitor.step, a detector CNN on every tick")
+            _stage(opts.progress, "MonitorStream.step, a detector CNN on every tick")
             fusion = Fusion("hybrid", ours_b.thresholds.get("non-context", {}))
             worst = Monitor(ours.config, ours.envelope, ours.classifier, ours.prior,
                             ours_b.non_context, fusion, ours.backend)  # fmt: skip
             wm = bench_monitor_step(worst, rec, None, w)
             result["monitor_step_worst_us"] = wm["step_us"]
             result["monitor_step_worst_cpu_us"] = wm["step_cpu_us"]
-        _stage(opts.progress, "Monitor.step, ONNX backend")
+        _stage(opts.progress, "MonitorStream.step, ONNX backend")
         onnx_m = load_bundle(models, backend="onnx").monitor("hybrid")
         om = bench_monitor_step(onnx_m, rec, min(len(rec.t), n), w)
         result["monitor_step_onnx_us"], result["monitor_step_onnx_cpu_us"] = (

@@ -46,7 +46,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     bundle, test = demo_train(out, args.quick)
     _step(3, "evaluate every setup on the held-out demos")
     demo_evaluate(bundle, test, out)
-    _step(4, "replay one held-out faulty run through Monitor.step")
+    _step(4, "replay one held-out faulty run through MonitorStream.step")
     if args.no_view:
         port, linger, fast, quiet = None, None, True, True
     else:  # interactive: keep the view up until Ctrl-C; otherwise close it at the end
