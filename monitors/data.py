@@ -19,7 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
-from twin.types import LABEL_NAMES, ArmJoints, Kinematics, Trajectory, gesture_array
+from twin.types import LABEL_NAMES, Kinematics, Trajectory, gesture_array
 
 
 class DataError(InputError):
@@ -176,7 +176,7 @@ def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator
 
 def _decimate_traj(traj: Trajectory, k: int) -> Trajectory:
     s = np.s_[::k]
-    arms = {a: ArmJoints(j.robot, j.q[s], j.jaw[s]) for a, j in traj.arms.items()}
+    arms = {a: j.take(s) for a, j in traj.arms.items()}
     labels = {n: (None if getattr(traj, n) is None else getattr(traj, n)[s]) for n in LABEL_NAMES}
     meta = dict(traj.meta) | {"rate_hz": traj.rate_hz / k, "decimated_by": k}
     return Trajectory(traj.t[s], arms, meta=meta, **labels)

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from monitors import envelope_robot
 from monitors.envelope_rules import (
     DEFAULT_LEARNED,
     LEARNED_FEATURES,
@@ -120,6 +121,8 @@ class Envelope:
                 c.jump_position_floor, c.jump_position_speed / self.rate_hz
             )
             hi[a, lay.jump_grasper] = max(c.jump_grasper_floor, c.jump_grasper_speed / self.rate_hz)
+            hi[a, lay.pose] = c.pose_jump_mm, c.pose_jump_deg
+            hi[a, lay.tracking] = np.where(prism, c.tracking_prismatic, c.tracking_revolute)
             if c.workspace is not None and arm in c.workspace:
                 box = np.asarray(c.workspace[arm], dtype=float)
                 if box.shape != (2, 3) or np.any(box[0] > box[1]):
@@ -217,9 +220,10 @@ class Envelope:
                     )
                 keep[i] = k & ~e
         feats, pos, lab = [], [], []
-        for kin, g, k in zip(kins, labels, keep, strict=True):
+        for kin, g, k, d in zip(kins, labels, keep, _streams(data), strict=True):
             K = self._stack(kin)
             f = self._kin_values(np.asarray(kin.t, float), K)
+            f[:, self._jaw_unknown(d), 3:] = np.nan  # no jaw measurement: no jaw features
             feats.append(f[k])
             pos.append(K[k][:, :, POS])
             lab.append(np.asarray(g)[k])
@@ -257,10 +261,11 @@ class Envelope:
         q, fl = c.quantile, c.floors
         R = len(LEARNED_RULES)
         lo, hi = np.full(R, -np.inf), np.full(R, np.inf)
-        g = F[:, 4]
-        glo, ghi = np.quantile(g, 1 - q), np.quantile(g, q)
-        spread = c.margin * (ghi - glo) + fl["grasper"]
-        lo[0], hi[0] = glo - spread, ghi + spread
+        g = F[:, 4][np.isfinite(F[:, 4])]
+        if len(g):  # else the arm's jaw is unknown in all the data: no grasper bounds
+            glo, ghi = np.quantile(g, 1 - q), np.quantile(g, q)
+            spread = c.margin * (ghi - glo) + fl["grasper"]
+            lo[0], hi[0] = glo - spread, ghi + spread
         for j, name in enumerate(LEARNED_FEATURES[1:], start=1):
             col = F[:, j - 1]  # F columns: speed, acceleration, position/grasper change
             col = col[np.isfinite(col)]
@@ -361,6 +366,9 @@ class Envelope:
                 dt2 = 0.5 * (t[2 * h :] - t[: -2 * h])[:, None, None]
                 V[2 * h :, :, lay.joint_acceleration] = (vh[h:] - vh[:-h]) / dt2
             V[:, :, lay.grasper_range] = J
+            V[:, :, lay.pose], V[:, :, lay.tracking] = envelope_robot.rows(
+                self.robots, self.arms, traj, self.config
+            )
         f = self._kin_values(t, K)
         V[:, :, lay.tool_speed] = f[:, :, 0]
         V[:, :, lay.jump_position] = f[:, :, 2]
@@ -369,6 +377,8 @@ class Envelope:
         L = lay.learned0
         V[:, :, L : L + 5] = f[:, :, [4, 0, 1, 2, 3]]
         V[:, :, L + 5] = self._region(K[:, :, POS], gidx)
+        if traj is not None:  # an arm whose jaw is unknown: its jaw rules are skipped
+            V[:, np.flatnonzero(self._jaw_unknown(traj))[:, None], lay.jaw] = np.nan
         lo, hi = self._lo_tab[gidx], self._hi_tab[gidx]
         V = V.reshape(N, -1)
         viol = ((V < lo) | (V > hi)) & self.table.enabled
@@ -392,7 +402,10 @@ class Envelope:
             raise EnvelopeError(f"arm {self.arms[a]!r}, sample {i}: non-finite joint value")
         return Q, J
 
-    # ---- streaming -------------------------------------------------------------------------
+    def _jaw_unknown(self, d: Kinematics | Trajectory | None) -> np.ndarray:
+        """[A] bool: the arm's jaw is unknown in this stream (`ArmJoints.jaw_known` False)."""
+        arms = d.arms if isinstance(d, Trajectory) else {}
+        return np.array([arm in arms and not arms[arm].jaw_known for arm in self.arms])
 
     # ---- streaming -------------------------------------------------------------------------
 
@@ -445,6 +458,10 @@ class Envelope:
         env.workspace_ = None if ws is None else _arr(ws)
         env._refresh()
         return env
+
+
+def _streams(data: Any) -> list[Any]:
+    return [data] if isinstance(data, Kinematics | Trajectory) else list(data)
 
 
 def _robust_ellipsoid(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

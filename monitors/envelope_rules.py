@@ -24,7 +24,11 @@ ROBOT_RULES = (
     "jump_position",
     "jump_grasper",
     "workspace",
+    "pose_consistency",
+    "tracking_error",
 )
+# rules that read the jaw: skipped (value NaN) for an arm whose jaw is unknown
+JAW_RULES = ("grasper_range", "jump_grasper", "gesture_grasper", "gesture_grasper_change")
 LEARNED_FEATURES = ("grasper", "speed", "acceleration", "position_change", "grasper_change")
 LEARNED_RULES = tuple(f"gesture_{f}" for f in LEARNED_FEATURES) + ("gesture_region",)
 # The region rule is opt-in: it needs the same set-up (base frames, task layout) in training
@@ -41,6 +45,8 @@ UNITS = {  # joint rules: the joint's unit (rad or m) followed by this suffix
     "jump_position": "m",
     "jump_grasper": "rad",
     "workspace": "m",
+    "pose_consistency": "",  # per item: position mm, orientation deg
+    "tracking_error": "",  # the joint's unit
     "gesture_grasper": "rad",
     "gesture_speed": "m/s",
     "gesture_acceleration": "m/s^2",
@@ -73,7 +79,10 @@ class Layout:
         self.learned0 = 3 * nq + 7
         self.learned = slice(self.learned0, self.learned0 + len(LEARNED_RULES))
         self.kin = slice(self.tool_speed, self.learned.stop)
-        self.block = self.learned.stop
+        self.pose = slice(self.learned.stop, self.learned.stop + 2)
+        self.tracking = slice(self.pose.stop, self.pose.stop + nq)
+        self.block = self.tracking.stop
+        self.jaw = [self.grasper_range, self.jump_grasper, self.learned0, self.learned0 + 4]
 
 
 @dataclass(frozen=True)
@@ -102,6 +111,15 @@ class EnvelopeConfig:
     jump_grasper_floor: float = 0.02  # rad
     workspace: Mapping[str, Sequence[Sequence[float]]] | None = None  # {arm: [[lo xyz], [hi]]}
     workspace_margin: float = 0.02  # m added around a learned workspace box
+    # robot checks of real recordings (docs/rosbag.md): bounds on the rise of the pose
+    # residual over its baseline, fitted on each recording's first seconds, and on
+    # |setpoint - measured| per joint; a value is the smallest of the last `robot_check_hold`
+    pose_jump_mm: float = 3.0
+    pose_jump_deg: float = 3.0
+    pose_fit_seconds: float = 2.0
+    tracking_revolute: float = 0.1  # rad
+    tracking_prismatic: float = 0.005  # m
+    robot_check_hold: int = 3
     # learned rules
     learned: tuple[str, ...] = DEFAULT_LEARNED
     quantile: float = 0.995  # upper quantile (lower = 1 - quantile for the grasper range)
@@ -174,6 +192,11 @@ def _block(joint_names: Sequence[str], prismatic: Sequence[bool]) -> list[tuple[
     rows += [("grasper_range", "", ""), ("tool_speed", "", ""), ("jump_position", "", "")]
     rows += [("jump_grasper", "", ""), ("workspace", "x", ""), ("workspace", "y", "")]
     rows += [("workspace", "z", "")] + [(r, "", "") for r in LEARNED_RULES]
+    rows += [("pose_consistency", "position", "mm"), ("pose_consistency", "orientation", "deg")]
+    rows += [
+        ("tracking_error", j, "m" if p else "rad")
+        for j, p in zip(joint_names, prismatic, strict=True)
+    ]
     return [(r, i, u or UNITS[r]) for r, i, u in rows]
 
 
@@ -182,8 +205,14 @@ def _explain(row: _Row, value: float, lo: float, hi: float, gesture: str) -> tup
     what = f"{row.rule}{'[' + row.item + ']' if row.item else ''} ({row.arm})"
     unit = row.unit
     if math.isnan(value):
-        if row.rule.startswith("joint_") or row.rule == "grasper_range":
+        if row.rule.startswith("joint_"):
             why = "no joint stream (e.g. JIGSAWS) or too few samples yet"
+        elif row.rule in JAW_RULES:
+            why = "no jaw measurement (jaw unknown, or no joint stream) or too few samples yet"
+        elif row.rule == "pose_consistency":
+            why = "no robot pose at this sample, or the base transform is still being fitted"
+        elif row.rule == "tracking_error":
+            why = "no joint setpoint at this sample"
         else:
             why = "too few samples yet"
         return (hi if math.isfinite(hi) else lo), f"{what}: skipped: {why}"

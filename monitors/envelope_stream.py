@@ -9,11 +9,12 @@ values, bounds and violations; tested).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from monitors.envelope_robot import RobotCheckStream
 from monitors.envelope_rules import EnvelopeError, EnvelopeSample
 from twin.types import GRIP, N_KIN
 
@@ -32,6 +33,7 @@ class EnvelopeStream:
         self._lo_chk, self._hi_chk = env._lo_chk, env._hi_chk
         self._lo_tab, self._hi_tab = env._lo_tab, env._hi_tab
         self._cen_l, self._wht_l = env._cen_l, env._wht_l
+        self._robots, self._config = env.robots, env.config
         self.reset()
 
     def reset(self) -> None:
@@ -54,6 +56,7 @@ class EnvelopeStream:
         self._zk = np.zeros(A * N_KIN)  # x . 0 is NaN unless every x is finite
         self._zq = np.zeros(A * nq)
         self._g_last: str | None = None
+        self._checks = RobotCheckStream(self._robots, self.arms, self._config)
 
     def step(
         self,
@@ -62,8 +65,16 @@ class EnvelopeStream:
         q_by_arm: Mapping[str, np.ndarray] | None = None,
         jaw_by_arm: Mapping[str, float] | None = None,
         gesture: str | None = None,
+        *,
+        pose_by_arm: Mapping[str, np.ndarray] | None = None,
+        setpoint_by_arm: Mapping[str, np.ndarray] | None = None,
+        jaw_unknown: Collection[str] = (),
     ) -> EnvelopeSample:
-        """One sample: {arm: 19 variables}, optionally joints and jaw; the current gesture."""
+        """One sample: {arm: 19 variables}, optionally joints and jaw; the current gesture.
+
+        Real recordings add the robot's own tool pose and joint setpoints per arm (the
+        pose_consistency / tracking_error rows) and the arms whose jaw is unknown (their jaw
+        rules are skipped)."""
         n, h = self._n, self.lag
         L2 = 2 * h + 1
         K, V = self._K, self._V
@@ -88,6 +99,13 @@ class EnvelopeStream:
             self._qn = 0
         gi = self._gindex.get(gesture or "", 0)
         self._step_kin(n, t, gi)
+        lay = self.layout
+        V[:, lay.pose], V[:, lay.tracking] = self._checks.step(
+            t, q_by_arm, pose_by_arm, setpoint_by_arm
+        )
+        for a, arm in enumerate(self.arms):
+            if arm in jaw_unknown:
+                V[a, lay.jaw] = np.nan
         v = V.reshape(-1).copy()
         # the check tables hold NaN for disabled rows: (v < NaN) and (v > NaN) are False, as
         # `& enabled` made them

@@ -176,7 +176,16 @@ class MonitorStream:
         gesture = s.gesture_truth if self._perfect else self._gesture
         violations, reason = [], None
         if self._env is not None:
-            v = self._env.step(s.t, kin, s.q, s.jaw, gesture=gesture or None)
+            v = self._env.step(
+                s.t,
+                kin,
+                s.q,
+                s.jaw,
+                gesture or None,
+                pose_by_arm=s.pose,
+                setpoint_by_arm=s.setpoint,
+                jaw_unknown=s.jaw_unknown,
+            )
             if v.violated.any():  # explanations are built once, only at violated samples
                 violations = v.violations()
                 reason = violations[0].explanation

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monitors.envelope import Verdict
+from monitors.envelope_rules import Verdict
 from twin.rosbag_io import pair_nearest, take
 
 ORIENTATION_WEIGHT_M = 0.05  # orientation counts like positions spread over 5 cm

@@ -50,6 +50,11 @@ class Sample:
     jaw: dict[str, float] | None = None
     kin: dict[str, np.ndarray] | None = None
     gesture_truth: str = ""  # used by the perfect-boundaries setup only
+    # real recordings (docs/rosbag.md): the robot's own tool pose (4x4) and joint setpoints
+    # per arm, and the arms whose jaw is unknown (their jaw rules are skipped)
+    pose: dict[str, np.ndarray] | None = None
+    setpoint: dict[str, np.ndarray] | None = None
+    jaw_unknown: tuple[str, ...] = ()
 
 
 @dataclass

@@ -12,6 +12,7 @@ number of clipped samples is recorded in meta["fault_notes"].
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 from typing import Any
 
@@ -21,7 +22,7 @@ import robots
 from scenarios.schema import Fault, Number, Scenario, ScenarioError, Value, Window
 from twin.fk import batch_poses
 from twin.ik import IK
-from twin.types import LABEL_NAMES, ArmJoints, Trajectory
+from twin.types import LABEL_NAMES, Trajectory
 
 REFERENCE_RATE_HZ = 1000.0  # ramp steps theta are per sample at the Raven's 1 kHz
 IK_RATE_HZ = 200.0  # Cartesian faults solve IK at most this often (see _cartesian)
@@ -283,7 +284,7 @@ def inject(traj: Trajectory, scenario: Scenario, rng: np.random.Generator) -> Tr
         "faults": record,
     }
     meta["fault_notes"] = notes
-    arms = {arm: ArmJoints(a.robot, qs[arm], jaws[arm]) for arm, a in traj.arms.items()}
+    arms = {arm: replace(a, q=qs[arm], jaw=jaws[arm]) for arm, a in traj.arms.items()}
     out = Trajectory(
         traj.t.copy(), arms, traj.gesture, fault=fault, meta=meta, fault_active=fault != ""
     )
@@ -302,6 +303,6 @@ def _fault_labels(traj: Trajectory, scn: Scenario, active: np.ndarray) -> np.nda
 
 def _keep(traj: Trajectory, keep: np.ndarray) -> Trajectory:
     """The trajectory with only the samples that arrived (drop faults)."""
-    arms = {k: ArmJoints(a.robot, a.q[keep], a.jaw[keep]) for k, a in traj.arms.items()}
+    arms = {k: a.take(keep) for k, a in traj.arms.items()}
     cut = {n: (None if getattr(traj, n) is None else getattr(traj, n)[keep]) for n in LABEL_NAMES}
     return Trajectory(traj.t[keep], arms, meta=traj.meta, **cut)

@@ -89,12 +89,25 @@ class ArmJoints:
 
     `jaw_known` False: the recording has no jaw measurement (e.g. a dVRK bag without a jaw
     topic); `jaw` then holds a placeholder (0.0) and jaw rules and jaw features must skip it.
+    Optional robot data of real recordings (docs/rosbag.md), NaN where the sample has none:
+    `measured_pose` [N, 4, 4] the robot's own tool pose (in its base frame), `setpoint_q`
+    [N, nq] its joint setpoints.
     """
 
     robot: str
     q: np.ndarray
     jaw: np.ndarray
     jaw_known: bool = True
+    measured_pose: np.ndarray | None = None
+    setpoint_q: np.ndarray | None = None
+
+    def take(self, index: Any) -> ArmJoints:
+        """The samples at `index` (a slice, mask or indices), every per-sample field cut."""
+        cut = {
+            n: (None if getattr(self, n) is None else getattr(self, n)[index])
+            for n in ("q", "jaw", "measured_pose", "setpoint_q")
+        }
+        return replace(self, **cut)
 
 
 @dataclass(frozen=True)
@@ -124,6 +137,10 @@ class Trajectory:
                 raise TwinInputError(
                     f"arm {arm!r}: q {a.q.shape} / jaw {a.jaw.shape} do not match {n} samples"
                 )
+            for name, shape in (("measured_pose", (n, 4, 4)), ("setpoint_q", a.q.shape)):
+                x = getattr(a, name)
+                if x is not None and x.shape != shape:
+                    raise TwinInputError(f"arm {arm!r}: {name} {x.shape}, expected {shape}")
         for name in LABEL_NAMES:
             v = getattr(self, name)
             if v is not None and len(v) != n:
@@ -154,7 +171,7 @@ class Trajectory:
     def slice(self, start: int, stop: int) -> Trajectory:
         """Samples start..stop-1 as a new Trajectory (labels and meta kept)."""
         s = np.s_[start:stop]
-        arms = {k: ArmJoints(a.robot, a.q[s], a.jaw[s], a.jaw_known) for k, a in self.arms.items()}
+        arms = {k: a.take(s) for k, a in self.arms.items()}
         cut = {n: (None if getattr(self, n) is None else getattr(self, n)[s]) for n in LABEL_NAMES}
         return Trajectory(self.t[s], arms, meta=dict(self.meta), **cut)
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from monitors.data import Recording, from_trajectory
 from monitors.envelope import Envelope
+from monitors.envelope_robot import sample_fields
 from monitors.fusion import Alarm
 from monitors.monitor import Monitor, MonitorConfig, Sample
 from twin.logs import (
@@ -171,10 +172,11 @@ class LogSource:
             names = tuple(arms)
             Q = [arms[a].q for a in names]
             J = [arms[a].jaw.tolist() for a in names]
+            extra = sample_fields(arms)  # robot checks and jaw status of real recordings
             for i, ti in enumerate(self.t.tolist()):
                 q = {a: Qa[i] for a, Qa in zip(names, Q, strict=True)}
                 jaw = {a: Ja[i] for a, Ja in zip(names, J, strict=True)}
-                yield i, Sample(ti, q=q, jaw=jaw, gesture_truth=g[i])
+                yield i, Sample(ti, q=q, jaw=jaw, gesture_truth=g[i], **extra(i))
             return
         kin = self.log.kinematics
         for i, ti in enumerate(kin.t.tolist()):

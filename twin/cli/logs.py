@@ -14,6 +14,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_labels, add_quiet, labels_arg, write_json
+from twin.cli.bagged import as_log, jaw_skipped, robot_check_lines
 from twin.jigsaws import JigsawsTask, index_entry, log_meta, write_log
 from twin.logs import Log, LogWarning, read_log
 from twin.logs.info import info_lines
@@ -40,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_quiet(p)
     add_json(p, "index.json's content")
     p = add_command(sub, "info", cmd_info)
-    p.add_argument("log", metavar="LOG", help="an MCAP log")
+    p.add_argument("log", metavar="LOG", help="an MCAP log or a ROS bag (imported on the fly)")
     add_json(p, "the same facts")
 
 
@@ -49,14 +50,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """Print topics, duration, rate, arms, gestures, errors, faults and alarms of a log."""
-    with warnings.catch_warnings(record=True) as caught:
+    with as_log(args.log) as (path, imported), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LogWarning)
-        log = read_log(args.log)
+        log = read_log(path)
+        extra = robot_check_lines(log.meta) + jaw_skipped(_jaw_known(log))
+        print("\n".join(info_lines(log) + extra))
+        facts = info_dict(log) | {"warnings": [str(w.message) for w in caught]}
     for w in caught:
         print(f"twin info: warning: {w.message}", file=sys.stderr)
-    print("\n".join(info_lines(log)))
-    write_json(args.json, info_dict(log) | {"warnings": [str(w.message) for w in caught]})
+    if imported is not None:
+        facts |= {"path": str(args.log), "rosbag": imported}
+    write_json(args.json, facts)
     return 0
+
+
+def _jaw_known(log: Log) -> dict[str, bool]:
+    arms = log.trajectory.arms if log.trajectory is not None else {}
+    return {a: j.jaw_known for a, j in arms.items()}
 
 
 def info_dict(log: Log) -> dict[str, Any]:

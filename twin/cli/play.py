@@ -11,6 +11,7 @@ from pathlib import Path
 from monitors.fusion import SETUPS
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_threads, write_json
+from twin.cli.bagged import as_log, jaw_skipped
 from viz.playback import Playback
 from viz.replay import (
     LogSource,
@@ -51,7 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_playback_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG", help="an MCAP log (joint-level or kinematics-level)")
+    p.add_argument(
+        "log", metavar="LOG", help="an MCAP log (joint- or kinematics-level) or a ROS bag"
+    )
     p.add_argument("--models", metavar="MODELS", help="a model folder (twin train)")
     p.add_argument(
         "--setup", choices=SETUPS, help="monitor setup of the model (default: the model's)"
@@ -148,6 +151,13 @@ def replay_log(
     browser view on `port` when given; prints the summary. Returns (summary, complete)."""
     if out and Path(out).resolve() == Path(log).resolve():
         raise InputError(f"--out {out}: must differ from the input log")
+    with as_log(log) as (path, _imported):  # a ROS bag: imported to a temporary log
+        return _replay(
+            path, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet
+        )
+
+
+def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet):
     source = LogSource.open(log)
     monitor = _replay_monitor(source, models, setup, backend)
     view = None if port is None else _open_view(source, port, {"monitor": monitor.describe()})
@@ -162,7 +172,9 @@ def replay_log(
         if view is not None:
             view.close()
     s = summarize(result)
-    print("\n".join(summary_lines(s)))
+    arms = source.log.trajectory.arms if source.log.trajectory is not None else {}
+    s["skipped"] = jaw_skipped({a: j.jaw_known for a, j in arms.items()})
+    print("\n".join(summary_lines(s) + s["skipped"]))
     return s, result.complete
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,9 @@ from twin.cli.args import COMMANDS, HelpFormatter, add_json
 from twin.fk import batch_poses
 from twin.jsonio import write_json
 from twin.logs import LogWriter
+from twin.logs.trajectory import write_robot_data
 from twin.rosbag import BagRecording, read_bag
+from twin.types import Trajectory
 
 
 def check_robot(rec: BagRecording, fit_seconds: float | None = 2.0) -> dict[str, Any]:
@@ -45,6 +48,7 @@ def check_robot(rec: BagRecording, fit_seconds: float | None = 2.0) -> dict[str,
             if record.measured_cp is not None:  # own stamps: find the cycle offset
                 lag, pose = best_pose_lag(traj.t, twin_T, *record.measured_cp, fit_seconds)
             rule = PoseConsistency(fit_seconds=fit_seconds).fit(traj.t, twin_T, pose)
+            res["paired_pose"] = pose  # at the chosen lag: what the log's measured_pose holds
             res["pose_check"] = pose_check(rule.base_transform_, twin_T, pose)
             res["pose_check"]["pair_lag_s"] = lag
             fired = rule.run(arm, twin_T, pose)
@@ -84,7 +88,7 @@ def summary(rec: BagRecording, checks: dict[str, Any]) -> dict[str, Any]:
             "robot": record.robot,
             "topics": record.topics,
             "jaw": "measured" if known else "unknown",
-            **checks.get(arm, {}),
+            **{k: v for k, v in checks.get(arm, {}).items() if k != "paired_pose"},
         }
     skipped = [n for n in rec.notes if "jaw" in n]
     return {
@@ -102,10 +106,25 @@ def summary(rec: BagRecording, checks: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def write_log(path: Path, rec: BagRecording, result: dict[str, Any]) -> Path:
-    """The project log: /robot/joint_states, plus the bag's state/error texts and rule
-    firings on /monitor/log (the writer has no topic for the robot's own poses)."""
+def with_robot_data(rec: BagRecording, checks: dict[str, Any]) -> Trajectory:
+    """The recording's trajectory with each arm's own poses (paired at the chosen cycle lag)
+    and joint setpoints attached (`ArmJoints.measured_pose`, `setpoint_q`)."""
     traj = rec.trajectory
+    arms = {
+        arm: replace(
+            a,
+            measured_pose=checks.get(arm, {}).get("paired_pose"),
+            setpoint_q=rec.arms[arm].setpoint_q if arm in rec.arms else None,
+        )
+        for arm, a in traj.arms.items()
+    }
+    return replace(traj, arms=arms)
+
+
+def write_log(path: Path, rec: BagRecording, result: dict[str, Any], traj: Trajectory) -> Path:
+    """The project log: /robot/joint_states, the robot's own poses and setpoints
+    (/robot/<arm>/measured_pose, /robot/setpoint_joint_states), the bag's state/error texts
+    and rule firings on /monitor/log."""
     meta = dict(traj.meta)
     meta["robot_checks"] = {a: result["arms"][a] for a in rec.arms}
     robots_by_arm = traj.robots()
@@ -130,6 +149,7 @@ def write_log(path: Path, rec: BagRecording, result: dict[str, Any]) -> Path:
                 {a: float(j.jaw[i]) for a, j in traj.arms.items()},
                 robots_by_arm,
             )
+        write_robot_data(w, traj)
     return path
 
 
@@ -142,8 +162,9 @@ def import_rosbag(
 ) -> dict[str, Any]:
     """Read, check and write one bag; returns the summary."""
     rec = read_bag(bag, robot=robot, arms=arms)
-    result = summary(rec, check_robot(rec, fit_seconds))
-    write_log(Path(out), rec, result)
+    checks = check_robot(rec, fit_seconds)
+    result = summary(rec, checks)
+    write_log(Path(out), rec, result, with_robot_data(rec, checks))
     result["out"] = str(out)
     return result
 

@@ -135,8 +135,9 @@ def field(
     return out
 
 
-def joint_states(path: Path, msgs: list[dict]) -> tuple[np.ndarray, dict[str, ArmJoints]]:
-    topic = JOINT_STATES
+def joint_states(
+    path: Path, msgs: list[dict], topic: str = JOINT_STATES
+) -> tuple[np.ndarray, dict[str, ArmJoints]]:
     t = times(path, topic, msgs, strict=True)
     first = msgs[0].get("arms") if msgs else None
     if not isinstance(first, dict) or not first:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,15 +32,17 @@ from twin.logs.topics import (
     LABELS,
     LOG,
     META_NAME,
+    SETPOINTS,
     TF,
     LogError,
     LogWarning,
     gc_paused,
     kinematics_topic,
+    measured_pose_topic,
     schema_for_topic,
 )
 from twin.logs.topics import where as _where
-from twin.types import Kinematics, Trajectory
+from twin.types import ArmJoints, Kinematics, Trajectory
 
 
 @dataclass(frozen=True)
@@ -186,11 +188,13 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
             labels[n] = D.project(frames, np.zeros(0), [], *_DEFAULTS[n])
             if n in ("gesture", "fault"):
                 labels[n] = labels[n].astype(str)
+    if t_js is not None:
+        arms = _robot_data(path, msgs, arms, meta, frames, epoch)
     traj = Trajectory(frames, arms, meta=meta, **labels) if t_js is not None else None
     poses = {
         topic.split("/")[2]: D.tool_poses(path, topic, m, epoch)
         for topic, m in msgs.items()
-        if schema_for_topic(topic) == "foxglove.PoseInFrame"
+        if schema_for_topic(topic) == "foxglove.PoseInFrame" and topic.endswith("/tool_pose")
     }
     return Log(
         path=path,
@@ -210,6 +214,36 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
         payloads=_frame_payloads(raw, t_js is not None, len(frames)) if keep_payloads else {},
         **labels,
     )
+
+
+def _robot_data(path, msgs, arms, meta, frames, epoch) -> dict[str, ArmJoints]:
+    """Per arm: `jaw_known` from meta["jaw_known"] and the robot's own poses and setpoints
+    (real recordings; on the frame timeline, NaN where a frame has none)."""
+    known = meta.get("jaw_known") if isinstance(meta.get("jaw_known"), dict) else {}
+    setpoints = D.joint_states(path, msgs[SETPOINTS], SETPOINTS) if SETPOINTS in msgs else None
+    out = {}
+    for arm, a in arms.items():
+        extra: dict[str, Any] = {"jaw_known": bool(known.get(arm, True))}
+        topic = measured_pose_topic(arm)
+        if topic in msgs:
+            t, T = D.tool_poses(path, topic, msgs[topic], epoch)
+            extra["measured_pose"] = _on_frames(path, topic, frames, t, T)
+        if setpoints is not None and arm in setpoints[1]:
+            t, sp = setpoints[0], setpoints[1][arm].q
+            extra["setpoint_q"] = _on_frames(path, SETPOINTS, frames, t, sp)
+        out[arm] = replace(a, **extra)
+    return out
+
+
+def _on_frames(path: Path, topic: str, frames: np.ndarray, t: np.ndarray, x: np.ndarray):
+    """Rows x at times t (a subset of the frames, 1 us tolerance) placed on the frames."""
+    out = np.full((len(frames),) + x.shape[1:], np.nan)
+    i = np.clip(np.searchsorted(frames, t - 1e-6), 0, max(len(frames) - 1, 0))
+    bad = np.flatnonzero(np.abs(frames[i] - t) > 1e-6) if len(frames) else np.arange(len(t))
+    if len(bad):
+        raise LogError(f"{_where(path, topic, int(bad[0]))}: time {t[bad[0]]!r} is not a frame")
+    out[i] = x
+    return out
 
 
 _DEFAULTS: dict[str, tuple[Any, Any]] = {

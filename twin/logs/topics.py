@@ -17,6 +17,7 @@ from pathlib import Path
 from robots.errors import InputError
 
 JOINT_STATES = "/robot/joint_states"
+SETPOINTS = "/robot/setpoint_joint_states"  # the robot's own joint setpoints (real arms)
 GESTURE = "/labels/gesture"
 ERROR = "/labels/error"
 FAULTS = "/faults"
@@ -50,10 +51,16 @@ def tool_pose_topic(arm: str) -> str:
     return f"/robot/{arm}/tool_pose"
 
 
+def measured_pose_topic(arm: str) -> str:
+    """The robot's own tool pose (e.g. dVRK measured_cp), in frame '<arm>_robot_base'."""
+    return f"/robot/{arm}/measured_pose"
+
+
 def schema_for_topic(topic: str) -> str | None:
     """The schema name a known topic must carry (None for topics this module does not read)."""
     fixed = {
         JOINT_STATES: "twin.JointStates",
+        SETPOINTS: "twin.JointStates",
         GESTURE: "twin.Gesture",
         ERROR: "twin.ErrorLabel",
         FAULTS: "twin.Fault",
@@ -66,7 +73,11 @@ def schema_for_topic(topic: str) -> str | None:
         return fixed[topic]
     parts = topic.split("/")
     if len(parts) == 4 and parts[1] == "robot" and parts[2]:
-        return {"kinematics": "twin.Kinematics", "tool_pose": "foxglove.PoseInFrame"}.get(parts[3])
+        return {
+            "kinematics": "twin.Kinematics",
+            "tool_pose": "foxglove.PoseInFrame",
+            "measured_pose": "foxglove.PoseInFrame",
+        }.get(parts[3])
     return None
 
 

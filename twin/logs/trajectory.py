@@ -52,7 +52,25 @@ def write_trajectory(
             tool_poses = _poses(traj, pose_hz)
         events = _label_events(traj)
         _write_frames(w, traj, kinematics, tool_poses, events)
+        write_robot_data(w, traj)
     return Path(path)
+
+
+def write_robot_data(w: LogWriter, traj: Trajectory) -> None:
+    """The robot's own poses (/robot/<arm>/measured_pose) and joint setpoints
+    (/robot/setpoint_joint_states) of arms that carry them, at the frames that have them."""
+    robots = traj.robots()
+    tl = traj.t.tolist()
+    for arm, a in traj.arms.items():
+        if a.measured_pose is not None:
+            ok = np.isfinite(a.measured_pose).all(axis=(1, 2))
+            for i in np.flatnonzero(ok).tolist():
+                w.measured_pose(tl[i], arm, a.measured_pose[i])
+    sp = {a: j.setpoint_q for a, j in traj.arms.items() if j.setpoint_q is not None}
+    if sp:
+        ok = np.logical_and.reduce([np.isfinite(x).all(axis=1) for x in sp.values()])
+        for i in np.flatnonzero(ok).tolist():
+            w.setpoint_joint_states(tl[i], {a: x[i] for a, x in sp.items()}, robots)
 
 
 def _label_events(traj: Trajectory) -> list[tuple[float, int, Any]]:

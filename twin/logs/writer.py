@@ -47,10 +47,12 @@ from twin.logs.topics import (
     LIBRARY,
     LOG,
     META_NAME,
+    SETPOINTS,
     SIM_EPOCH_NS,
     TF,
     LogError,
     kinematics_topic,
+    measured_pose_topic,
     schema_for_topic,
     stamp,
     tool_pose_topic,
@@ -339,6 +341,34 @@ class LogWriter:
             ]
         }
         self._emit(TF, "foxglove.FrameTransforms", t, orjson.dumps(tf), False)
+
+    def measured_pose(self, t: float, arm: str, T: Any) -> None:
+        """One /robot/<arm>/measured_pose: the robot's own tool pose (foxglove.PoseInFrame in
+        frame '<arm>_robot_base', its base frame; the twin's base differs by a fitted
+        transform, so no /tf is written for it). Real recordings only, at joint sample times."""
+        T = np.asarray(T, dtype=float)
+        x, y, z, w = quat(T[:3, :3])
+        p = T[:3, 3].tolist()
+        t = float(t)
+        pose = {
+            "position": {"x": p[0], "y": p[1], "z": p[2]},
+            "orientation": {"x": x, "y": y, "z": z, "w": w},
+        }
+        msg = {"timestamp": stamp(t, self.epoch_ns), "frame_id": f"{arm}_robot_base", "pose": pose}
+        self._emit(measured_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
+
+    def setpoint_joint_states(
+        self, t: float, q_by_arm: Mapping[str, Any], robots: Mapping[str, str]
+    ) -> None:
+        """One /robot/setpoint_joint_states sample (twin.JointStates, jaw 0.0: not a setpoint):
+        the robot's own joint setpoints, at joint sample times, arms with a setpoint only."""
+        arms = {}
+        for arm, q in q_by_arm.items():
+            q = np.asarray(q, dtype=float).tolist()
+            self._joint_count(SETPOINTS, arm, robots[arm], len(q))
+            arms[arm] = {"robot": robots[arm], "position": q, "jaw": 0.0}
+        t = float(t)
+        self._emit(SETPOINTS, "twin.JointStates", t, orjson.dumps({"t": t, "arms": arms}), True)
 
     def kinematics_pose(self, t: float, arm: str, vec19: Any) -> None:
         """The tool pose (and /tf) held by one kinematics sample: position and row-major
