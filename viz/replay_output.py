@@ -73,7 +73,7 @@ class ReplayWriter:
             for n in ("gesture", "erroneous", "error_onset", "fault")
             if getattr(source.log, n) is not None
         ]
-        self.w = LogWriter(path, meta, labels=present, info={"rate_hz": f"{source.rate_hz:.9g}"})
+        self.w = self._log_writer(path, meta, present, {"rate_hz": f"{source.rate_hz:.9g}"})
         self.path = Path(path)
         self.classes = (
             [str(c) for c in monitor.classifier.classes_] if monitor.uses_context else None
@@ -84,6 +84,10 @@ class ReplayWriter:
         self._poses = pose_mask(source.t, pose_rate_hz)
         self.pose_rate_hz = pose_rate_hz or None
         self.written = 0
+
+    def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> LogWriter:
+        """Where the messages go: an MCAP file (viz.foxglove_live overrides it: a live server)."""
+        return LogWriter(path, meta, labels=labels, info=info)
 
     def sample(
         self, i: int, s: Sample, out, raw: tuple[tuple[str, bytes], ...] | None = None

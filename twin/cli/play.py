@@ -35,6 +35,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
     p.add_argument("--out", metavar="OUT.mcap", help="write the input + monitor topics here")
     p.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=8765,
+        metavar="PORT",
+        help="serve the live replay to Foxglove over WebSocket on 127.0.0.1:PORT "
+        "(default 8765; 0: any free port)",
+    )
+    p.add_argument(
         "--pose-rate",
         type=pose_rate,
         default=100.0,
@@ -128,7 +137,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     summary, complete = replay_log(
         args.log, args.models, args.setup, args.backend, out=args.out, pose_rate=args.pose_rate,
         speed=args.speed, fast=args.fast, port=args.port if args.view else None,
-        linger=args.linger, quiet=args.quiet,
+        linger=args.linger, quiet=args.quiet, foxglove=args.foxglove,
     )  # fmt: skip
     write_json(args.json, summary)
     return 0 if complete else 130
@@ -146,23 +155,26 @@ def replay_log(
     port: int | None = None,
     linger: float | None = None,
     quiet: bool = False,
+    foxglove: int | None = None,
 ) -> tuple[dict, bool]:
     """Replay `log` through a monitor (the model folder's, else envelope rules), with the
-    browser view on `port` when given; prints the summary. Returns (summary, complete)."""
+    browser view on `port` and the Foxglove WebSocket server on `foxglove` when given; prints
+    the summary. Returns (summary, complete)."""
     if out and Path(out).resolve() == Path(log).resolve():
         raise InputError(f"--out {out}: must differ from the input log")
     with as_log(log) as (path, _imported):  # a ROS bag: imported to a temporary log
-        return _replay(
-            path, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet
-        )
+        args = (models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet)
+        return _replay(path, *args, foxglove)
 
 
-def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet):
+def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet, fox):
     source = LogSource.open(log)
     monitor = _replay_monitor(source, models, setup, backend)
     view = None if port is None else _open_view(source, port, {"monitor": monitor.describe()})
     try:
         writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
+        if fox is not None:
+            writer = _foxglove_writer(fox, port, source, monitor, pose_rate, writer)
         status = StatusLine(enabled=not quiet)
         replay = Replay(
             source, monitor, speed=speed, fast=fast, writer=writer, status=status, view=view
@@ -176,6 +188,19 @@ def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, ling
     s["skipped"] = jaw_skipped({a: j.jaw_known for a, j in arms.items()})
     print("\n".join(summary_lines(s) + s["skipped"]))
     return s, result.complete
+
+
+def _foxglove_writer(fox: int, port: int | None, source, monitor, pose_rate, writer):
+    """The live Foxglove output (beside --out's file when both are asked for)."""
+    from viz.foxglove_live import FoxgloveReplayWriter, Writers
+
+    if not 0 <= fox <= 65535:
+        raise InputError(f"--foxglove must be a port in 0..65535, got {fox}")
+    if port is not None and fox == port and fox:
+        raise InputError(f"--foxglove {fox}: the view's --port uses it; pick another")
+    live = FoxgloveReplayWriter(fox, source, monitor, pose_rate)
+    print(f"foxglove: {live.url}  (open it in Foxglove: Open connection)", flush=True)
+    return live if writer is None else Writers(writer, live)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
