@@ -11,6 +11,8 @@ import numpy as np
 from monitors.envelope import Envelope
 from monitors.envelope_robot import sample_fields
 from monitors.envelope_rules import JAW_RULES
+from scenarios.faults import inject
+from scenarios.schema import load_scenario
 from tests.test_rosbag import dvrk_bag
 from twin.cli import main
 from twin.cli import rosbag as cli_rosbag
@@ -129,3 +131,31 @@ def test_replay_samples_of_an_offset_bag_fire_pose_consistency(tmp_path):
         if any(v.rule == "pose_consistency" for v in stream.step(s).violations)
     ]
     assert fired and ONSET <= fired[0] < ONSET + 0.06 and min(fired) >= ONSET
+
+
+def test_an_encoder_offset_injected_into_an_imported_bag_fires_pose_consistency(tmp_path):
+    """scenarios/faults.py on a healthy imported bag: the measured joints get the offset, the
+    robot's own poses stay (the robot still reports where the tool is), the jaw stays unknown;
+    the replay's stream of the rewritten log fires pose_consistency in the window only."""
+    _bag, traj = _imported(tmp_path)
+    spec = tmp_path / "yaw.yaml"
+    spec.write_text(
+        "id: yaw_encoder\nfaults:\n  - target: joint:outer_yaw\n    arm: right\n"
+        "    window: {start_s: 2.5, end_s: 3.5}\n    value: {offset: 0.05}\n"
+    )
+    faulty = inject(traj, load_scenario(spec), np.random.default_rng(0))
+    arm = faulty.arms["right"]
+    assert arm.jaw_known is False
+    np.testing.assert_array_equal(arm.measured_pose, traj.arms["right"].measured_pose)
+    write_trajectory(tmp_path / "faulty.mcap", faulty)
+    source = LogSource.open(tmp_path / "faulty.mcap")
+    stream = envelope_monitor(source).stream()
+    fired = np.array(
+        [
+            any(v.rule == "pose_consistency" for v in stream.step(s).violations)
+            for _, s in source.samples()
+        ]
+    )
+    t = source.t
+    assert fired.any() and not fired[(t < 2.5) | (t > 3.5 + 0.02)].any()
+    assert fired[(t > 2.55) & (t < 3.45)].all()
