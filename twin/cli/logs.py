@@ -54,7 +54,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         warnings.simplefilter("always", LogWarning)
         log = read_log(path)
         extra = robot_check_lines(log.meta) + jaw_skipped(_jaw_known(log))
-        print("\n".join(info_lines(log) + extra))
+        head = [] if imported is None else [f"bag: {args.log} ({imported['format']}), imported"]
+        print("\n".join(head + info_lines(log) + extra))
         facts = info_dict(log) | {"warnings": [str(w.message) for w in caught]}
     for w in caught:
         print(f"twin info: warning: {w.message}", file=sys.stderr)

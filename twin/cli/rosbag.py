@@ -127,6 +127,8 @@ def write_log(path: Path, rec: BagRecording, result: dict[str, Any], traj: Traje
     and rule firings on /monitor/log."""
     meta = dict(traj.meta)
     meta["robot_checks"] = {a: result["arms"][a] for a in rec.arms}
+    if rec.start_ns > 0:  # absolute time: Foxglove shows the recording's own date
+        meta["epoch_ns"] = int(rec.start_ns)
     robots_by_arm = traj.robots()
     logs = list(rec.events)
     for arm, res in result["arms"].items():
