@@ -367,7 +367,7 @@ class Envelope:
                 V[2 * h :, :, lay.joint_acceleration] = (vh[h:] - vh[:-h]) / dt2
             V[:, :, lay.grasper_range] = J
             V[:, :, lay.pose], V[:, :, lay.tracking] = envelope_robot.rows(
-                self.robots, self.arms, traj, self.config
+                self.robots, self.arms, traj, K, self.config
             )
         f = self._kin_values(t, K)
         V[:, :, lay.tool_speed] = f[:, :, 0]

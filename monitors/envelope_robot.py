@@ -1,7 +1,8 @@
 """The envelope's robot checks of real recordings: `pose_consistency` and `tracking_error` rows.
 
 Where a recording carries the robot's own tool pose (`ArmJoints.measured_pose`, e.g. dVRK
-measured_cp) the twin's FK of the measured joints is compared with it through a base transform
+measured_cp) the twin's FK of the measured joints (the tool pose in its 19 kinematic
+variables) is compared with it through a base transform
 fitted on the recording's first `pose_fit_seconds` (monitors/robot_checks.py): the rows are the
 rise of the position (mm) and orientation (deg) residual over the fitted baseline. Where it
 carries joint setpoints (`setpoint_q`) the rows are |setpoint - measured| per joint. Each
@@ -22,8 +23,7 @@ import numpy as np
 from monitors.envelope_rules import EnvelopeConfig
 from monitors.robot_checks import PoseConsistency, pose_residuals
 from robots import Robot
-from twin.fk import batch_poses
-from twin.types import Trajectory
+from twin.types import POS, ROT, Trajectory
 
 
 def held_min(x: np.ndarray, hold: int) -> np.ndarray:
@@ -48,23 +48,36 @@ def _rises(rule: PoseConsistency, twin_T: np.ndarray, robot_T: np.ndarray) -> np
     return np.stack([dp * 1e3 - rule.baseline_mm_, np.degrees(da) - rule.baseline_deg_], 1)
 
 
-def pose_rows(robot: Robot, t: np.ndarray, q: np.ndarray, pose: np.ndarray, config) -> np.ndarray:
+def kin_poses(K: np.ndarray) -> np.ndarray:
+    """[N, 4, 4] tool poses of [N, 19] kinematic rows (the twin's FK of the joints: the same
+    frame and values as `twin.fk.batch_poses`, tested)."""
+    T = np.zeros((len(K), 4, 4))
+    T[:, :3, :3] = K[:, ROT].reshape(-1, 3, 3)
+    T[:, :3, 3] = K[:, POS]
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def pose_rows(t: np.ndarray, twin_T: np.ndarray, pose: np.ndarray, config) -> np.ndarray:
     """[N, 2] pose_consistency values of one arm (batch)."""
     out = np.full((len(t), 2), np.nan)
     win = t - t[0] <= config.pose_fit_seconds
     after = ~win
     if after.any():
-        twin_T = batch_poses(robot, q)
         rule = _pose_rule(config).fit(t[win], twin_T[win], pose[win])
         out[after] = _rises(rule, twin_T[after], pose[after])
     return held_min(out, config.robot_check_hold)
 
 
 def rows(
-    robots: Mapping[str, Robot], arms: tuple[str, ...], traj: Trajectory, config: EnvelopeConfig
+    robots: Mapping[str, Robot],
+    arms: tuple[str, ...],
+    traj: Trajectory,
+    K: np.ndarray,
+    config: EnvelopeConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """[N, A, 2] pose_consistency and [N, A, nq] tracking_error values (NaN where the
-    recording has no robot pose / setpoint)."""
+    recording has no robot pose / setpoint); K [N, A, 19] the twin's kinematics of traj."""
     t = np.asarray(traj.t, dtype=float)
     nq = next(iter(robots.values())).nq
     P = np.full((len(t), len(arms), 2), np.nan)
@@ -72,7 +85,7 @@ def rows(
     for a, arm in enumerate(arms):
         j = traj.arms[arm]
         if j.measured_pose is not None and len(t):
-            P[:, a] = pose_rows(robots[arm], t, j.q, j.measured_pose, config)
+            P[:, a] = pose_rows(t, kin_poses(K[:, a]), j.measured_pose, config)
         if j.setpoint_q is not None:
             E[:, a] = held_min(np.abs(j.setpoint_q - j.q), config.robot_check_hold)
     return P, E
@@ -96,11 +109,13 @@ class RobotCheckStream:
     def step(
         self,
         t: float,
+        kin_by_arm: Mapping[str, np.ndarray],
         q_by_arm: Mapping[str, np.ndarray] | None,
         pose_by_arm: Mapping[str, np.ndarray] | None,
         setpoint_by_arm: Mapping[str, np.ndarray] | None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One sample: [A, 2] pose and [A, nq] tracking values."""
+        """One sample (the twin's 19 variables, joints, robot poses, setpoints per arm):
+        [A, 2] pose and [A, nq] tracking values."""
         if self._t0 is None:
             self._t0 = t
         slot = self._n % self.config.robot_check_hold
@@ -111,8 +126,9 @@ class RobotCheckStream:
         for a, arm in enumerate(self.arms):
             q = None if q_by_arm is None else q_by_arm.get(arm)
             pose = None if pose_by_arm is None else pose_by_arm.get(arm)
-            if q is not None and pose is not None:
-                self._ring_p[slot, a] = self._pose(arm, t, np.asarray(q, float), pose)
+            if pose is not None:
+                twin_T = kin_poses(np.asarray(kin_by_arm[arm], float)[None])
+                self._ring_p[slot, a] = self._pose(arm, t, twin_T, pose)
             sp = None if setpoint_by_arm is None else setpoint_by_arm.get(arm)
             if q is not None and sp is not None:
                 self._ring_e[slot, a] = np.abs(np.asarray(sp, float) - np.asarray(q, float))
@@ -121,8 +137,7 @@ class RobotCheckStream:
             return self._nan_p, self._nan_e
         return self._ring_p.min(axis=0), self._ring_e.min(axis=0)
 
-    def _pose(self, arm: str, t: float, q: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        twin_T = batch_poses(self.robots[arm], q[None])
+    def _pose(self, arm: str, t: float, twin_T: np.ndarray, pose: np.ndarray) -> np.ndarray:
         if t - self._t0 <= self.config.pose_fit_seconds:
             self._fit[arm].append((t, twin_T[0], np.asarray(pose, float)))
             return np.full(2, np.nan)

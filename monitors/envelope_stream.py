@@ -101,7 +101,7 @@ class EnvelopeStream:
         self._step_kin(n, t, gi)
         lay = self.layout
         V[:, lay.pose], V[:, lay.tracking] = self._checks.step(
-            t, q_by_arm, pose_by_arm, setpoint_by_arm
+            t, kin_by_arm, q_by_arm, pose_by_arm, setpoint_by_arm
         )
         for a, arm in enumerate(self.arms):
             if arm in jaw_unknown:

@@ -8,14 +8,16 @@ import json
 
 import numpy as np
 
+import robots
 from monitors.envelope import Envelope
-from monitors.envelope_robot import sample_fields
+from monitors.envelope_robot import kin_poses, sample_fields
 from monitors.envelope_rules import JAW_RULES
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from tests.test_rosbag import dvrk_bag
 from twin.cli import main
 from twin.cli import rosbag as cli_rosbag
+from twin.fk import batch_poses
 from twin.kinematics import Twin
 from twin.logs import read_log, write_trajectory
 from viz.replay import LogSource, envelope_monitor
@@ -159,3 +161,11 @@ def test_an_encoder_offset_injected_into_an_imported_bag_fires_pose_consistency(
     t = source.t
     assert fired.any() and not fired[(t < 2.5) | (t > 3.5 + 0.02)].any()
     assert fired[(t > 2.55) & (t < 3.45)].all()
+
+
+def test_the_twin_tool_pose_of_the_kinematics_is_batch_poses(tmp_path):
+    """pose_consistency reads the twin's FK from its 19 variables: the same as twin.fk."""
+    _bag, traj = _imported(tmp_path)
+    kin = Twin.for_trajectory(traj).run(traj)
+    T = batch_poses(robots.load("dvrk_psm"), traj.arms["right"].q)
+    np.testing.assert_allclose(kin_poses(kin.arms["right"]), T, rtol=0, atol=1e-12)
