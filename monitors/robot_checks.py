@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monitors.envelope import Verdict
+from monitors.envelope_rules import Verdict
 from twin.kinematics import rotation_angle
 from twin.rosbag_io import pair_nearest, take
 
