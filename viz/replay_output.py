@@ -104,7 +104,7 @@ class ReplayWriter:
         else:
             for arm, k in s.kin.items():
                 w.kinematics(s.t, arm, k)
-        if self._poses is None or self._poses[i]:
+        if self._pose_due(i, s.t):
             for arm, k in out.kin.items():
                 w.tool_pose(s.t, arm, _pose(k))
         if out.tick and self.classes is not None and out.posterior is not None:
@@ -113,6 +113,10 @@ class ReplayWriter:
         self.last_t = s.t
         self.written += 1
         return True
+
+    def _pose_due(self, i: int, t: float) -> bool:
+        """Does sample i (time t) get a tool pose? (viz.live decides by t, online)"""
+        return self._poses is None or self._poses[i]
 
     def _write_labels(self, t: float, labels: tuple) -> None:
         g, err, onset, fault = labels

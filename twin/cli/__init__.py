@@ -3,7 +3,8 @@ layer (robots, twin, scenarios, monitors, viz) and wires them into commands.
 
 One module per command group, each with `register(sub)`: robots (robots, fk), logs (info,
 import-jigsaws), scenarios (simulate, inject, campaign), learn (train, evaluate), play
-(replay, view), rosbag (import-rosbag), bench, demo. Every error a user can cause derives from
+(replay, view), rosbag (import-rosbag), bench, demo, live (monitor). Every error a user can
+cause derives from
 `robots.errors.InputError`; `main` turns it into one line on stderr and exit code 2.
 """
 
@@ -30,6 +31,7 @@ GROUPS = {
     "learn": ("train", "evaluate"),
     "play": ("replay", "view"),
     "bench": ("bench",),
+    "live": ("monitor",),
 }
 
 

@@ -31,6 +31,7 @@ COMMANDS = {  # name -> one-line help (the top-level help lists them without imp
     "replay": "replay a log through the twin and the monitor (alarms, MCAP)",
     "view": "play a log in the browser view (recorded labels and alarms)",
     "bench": "latency per sample and throughput of the monitor (one core)",
+    "monitor": "monitor a robot live on ROS 2 (CRTK topics in, /twin/alarm out), or publish a log",
 }
 
 # One robot vocabulary: the names robots.load knows. A simulated set-up is two arms of one
