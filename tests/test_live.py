@@ -177,3 +177,51 @@ def test_sigterm_stops_publisher_and_monitor_cleanly(faulty, domain, tmp_path):
     log = read_log(out)  # closed and complete although stopped by a signal
     assert 100 < len(log.t) < 1201
     assert status.wait(lambda s: s["state"] == "stopped", 5)
+
+
+def test_joint_state_codec_is_the_bindings_byte_for_byte():
+    from cyclonedds.idl import IdlStruct
+
+    from twin.ros2_dds import Header, JointState, Time, joint_state
+
+    msgs = [
+        JointState(),
+        joint_state(1_500_000_123, ["outer_yaw", "outer_pitch"], np.array([0.1, -2.5])),
+        JointState(Header(Time(3, 4), "base"), ["x"], [1.5], [2.5], [-1.0, 2.0]),
+        joint_state(5, ["jaw"], np.array([])),
+    ]
+    for m in msgs:
+        raw = IdlStruct.serialize(m)  # the binding's generic encoder
+        assert m.serialize() == raw
+        assert JointState.deserialize(raw) == m
+        assert IdlStruct.deserialize.__func__(JointState, raw) == m
+    with pytest.raises(Exception):  # noqa: B017 - a truncated buffer is refused, not misread
+        JointState.deserialize(msgs[1].serialize()[:-12])
+
+
+def test_pairer_pairs_like_the_bag_importer():
+    """Online pairing gives what the importer's batch `pair_nearest` gives on the same stamps:
+    the right arm jittered by up to +-4 ms and missing cycles, the jaw stamped 5 ms early."""
+    from twin.live import Msg, Pairer
+    from twin.rosbag_io import pair_nearest
+
+    rng = np.random.default_rng(3)
+    ms = 1_000_000
+    ref = 100 * ms + 10 * ms * np.arange(60)
+    keep = rng.random(60) > 0.2
+    right = (ref + rng.integers(-4 * ms, 4 * ms, 60))[keep]
+    p = Pairer(("left", "right"), {("left", "jaw")})
+    out, j = [], 0
+    for k, t in enumerate(ref):
+        out += p.push(Msg("left", "js", int(t), np.full(6, float(k)), 0.0))
+        out += p.push(Msg("left", "jaw", int(t) - 5 * ms, float(k), 0.0))
+        while j < len(right) and right[j] <= t + 4 * ms:
+            out += p.push(Msg("right", "js", int(right[j]), np.full(6, float(j)), 0.0))
+            j += 1
+    out += p.flush()
+    idx = pair_nearest(ref, right, 10 * ms)
+    assert [x.stamp for x in out] == ref[idx >= 0].tolist()
+    assert [x.q["right"][0] for x in out] == idx[idx >= 0].tolist()
+    assert p.unpaired == int((idx < 0).sum()) and p.period_ns == 10 * ms
+    jaw = np.interp(ref, ref - 5 * ms, np.arange(60.0))  # the importer's jaw interpolation
+    np.testing.assert_allclose([x.jaw["left"] for x in out], jaw[idx >= 0])

@@ -209,7 +209,8 @@ class Pairer:
         if ref:
             if self._last >= 0:
                 self._steps.append(m.stamp - self._last)
-                self.period_ns = float(np.median(self._steps))
+                if len(self._steps) < 16 or len(self._steps) % 16 == 0:  # a median is ~10 us
+                    self.period_ns = float(np.median(self._steps))
             self._last = m.stamp
             self._pending.append((m.stamp, m.recv))
         out = []
@@ -268,9 +269,17 @@ class Pairer:
 
     @staticmethod
     def _interp(buf: deque, t: int) -> float:
-        st = np.fromiter((b[0] for b in buf), dtype=np.int64, count=len(buf))
-        v = np.fromiter((b[1] for b in buf), dtype=float, count=len(buf))
-        return float(np.interp(t, st, v))  # jaw topics may run at their own rate
+        """np.interp of the jaw at t (held at the ends), as the importer does: jaw topics may
+        run at their own rate. Scans back from the newest message."""
+        after = None
+        for b in reversed(buf):
+            if b[0] <= t:
+                if after is None or b[0] == t:
+                    return float(b[1])
+                w = (t - b[0]) / (after[0] - b[0])
+                return float(b[1] + w * (after[1] - b[1]))
+            after = b
+        return float(buf[0][1])
 
 
 # ---------------------------------------------------------------- publishing

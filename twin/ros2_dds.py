@@ -17,6 +17,7 @@ robot sets CYCLONEDDS_URI itself (docs/live.md).
 # no `from __future__ import annotations`: cyclonedds resolves the field types at run time
 
 import os
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +68,22 @@ class JointState(IdlStruct, typename="sensor_msgs::msg::dds_::JointState_"):
     velocity: sequence[float64] = field(default_factory=list)
     effort: sequence[float64] = field(default_factory=list)
 
+    @classmethod
+    def deserialize(cls, data: bytes, has_header: bool = True, use_version_2=None):
+        """The binding's generic CDR decoder costs ~40 us per JointState; the layout ROS 2
+        sends (XCDR1 little-endian, `_decode_joint_state`) is read with struct in ~5 us."""
+        fast = _decode_joint_state(data) if has_header else None
+        if fast is not None:
+            return fast
+        return super().deserialize(data, has_header=has_header, use_version_2=use_version_2)
+
+    def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
+        """XCDR1 little-endian with struct (`_encode_joint_state`, byte for byte the binding's
+        output, tested); any other request goes to the binding."""
+        if buffer is None and endianness is None and not use_version_2:
+            return _encode_joint_state(self)
+        return super().serialize(buffer, endianness, use_version_2)
+
 
 @dataclass
 class Point(IdlStruct, typename="geometry_msgs::msg::dds_::Point_"):
@@ -98,6 +115,74 @@ class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
 @dataclass
 class String(IdlStruct, typename="std_msgs::msg::dds_::String_"):
     data: str = ""
+
+
+def _align(p: int, n: int) -> int:
+    return p + (-(p - 4)) % n  # CDR aligns relative to the end of the 4-byte encapsulation
+
+
+def _cdr_string(data: bytes, p: int) -> tuple[str, int]:
+    p = _align(p, 4)
+    (n,) = struct.unpack_from("<I", data, p)
+    return data[p + 4 : p + 3 + n].decode(), p + 4 + n  # n counts the closing NUL
+
+
+def _encode_joint_state(m: JointState) -> bytes:
+    out = bytearray(b"\x00\x01\x00\x00")
+    out += struct.pack("<iI", m.header.stamp.sec, m.header.stamp.nanosec)
+
+    def pad(n: int) -> None:
+        out.extend(b"\x00" * ((-(len(out) - 4)) % n))
+
+    def string(text: str) -> None:
+        raw = text.encode() + b"\x00"
+        pad(4)
+        out.extend(struct.pack("<I", len(raw)) + raw)
+
+    string(m.header.frame_id)
+    pad(4)
+    out += struct.pack("<I", len(m.name))
+    for name in m.name:
+        string(name)
+    for seq in (m.position, m.velocity, m.effort):
+        pad(4)
+        out += struct.pack("<I", len(seq))
+        if len(seq):
+            pad(8)
+            out += struct.pack(f"<{len(seq)}d", *seq)
+    pad(4)  # the binding pads the message to a multiple of 4
+    return bytes(out)
+
+
+def _decode_joint_state(data: bytes) -> JointState | None:
+    """A JointState from XCDR1 little-endian bytes (encapsulation 00 01); None for any other
+    encoding or a malformed buffer (the generic decoder then decides)."""
+    if data[:2] != b"\x00\x01":
+        return None
+    try:
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        frame, p = _cdr_string(data, 12)
+        p = _align(p, 4)
+        (count,) = struct.unpack_from("<I", data, p)
+        p += 4
+        names = []
+        for _ in range(count):
+            name, p = _cdr_string(data, p)
+            names.append(name)
+        seqs = []
+        for _ in range(3):
+            p = _align(p, 4)
+            (count,) = struct.unpack_from("<I", data, p)
+            p += 4
+            if count:
+                p = _align(p, 8)
+                seqs.append(list(struct.unpack_from(f"<{count}d", data, p)))
+                p += 8 * count
+            else:
+                seqs.append([])
+    except (struct.error, UnicodeDecodeError):
+        return None
+    return JointState(Header(Time(sec, nanosec), frame), names, *seqs)
 
 
 # ---------------------------------------------------------------- names, QoS, participant

@@ -75,6 +75,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--duration", type=float, metavar="S", help="ros2: stop after S s (default: until a signal)"
     )
+    p.add_argument(
+        "--stall-periods",
+        type=float,
+        default=3.0,
+        metavar="N",
+        help="ros2: stream_stalled when no measured_js arrives for N input periods",
+    )
     add_json(p)
     p.add_argument("--quiet", action="store_true", help="no alarm lines on the terminal")
     add_threads(p, default=1)
@@ -99,8 +106,8 @@ def _stop_on_signals() -> threading.Event:
 def cmd_monitor(args: argparse.Namespace) -> int:
     """Monitor a live ROS 2 stream, or publish a log onto ROS 2."""
     kind, _, rest = args.source.partition(":")
-    if args.rate_scale <= 0 or args.wait < 0:
-        raise InputError("--rate-scale must be > 0 and --wait >= 0")
+    if args.rate_scale <= 0 or args.wait < 0 or not args.stall_periods > 0:
+        raise InputError("--rate-scale and --stall-periods must be > 0, --wait >= 0")
     if kind == "replay":
         if not rest:
             raise InputError("--source replay:LOG.mcap needs a log")
@@ -169,7 +176,7 @@ def monitor_ros2(domain: int, args) -> int:
     view = _view(robots_by_arm, arms, args, monitor) if args.view else None
     loop = LiveMonitor(
         monitor, sub, alarm_pub, status_pub, source, out=args.out, view=view,
-        print_events=not args.quiet,
+        print_events=not args.quiet, stall_periods=args.stall_periods,
     )  # fmt: skip
     topics = ", ".join(f"/{ns}/measured_js" for ns in namespaces)
     print(f"monitoring ROS 2 domain {domain}: {topics} ({monitor.describe()}); "
