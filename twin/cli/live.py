@@ -84,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_json(p)
     p.add_argument("--quiet", action="store_true", help="no alarm lines on the terminal")
-    add_threads(p, default=1)
+    add_threads(p)
 
 
 def _namespaces(spec: str | None) -> dict[str, str]:
@@ -145,6 +145,10 @@ def _monitor(args, robots_by_arm: dict[str, str], arms: tuple[str, ...]):
     from viz.replay import envelope_monitor
 
     if args.models:
+        import torch
+
+        # one stream, small tensors: extra threads only spin (see viz.replay.model_monitor)
+        torch.set_num_threads(args.threads or 1)
         monitor = Monitor.load(args.models, args.setup, backend=args.backend)
         cfg = monitor.config
         if cfg.robots and dict(cfg.robots) != robots_by_arm:
