@@ -225,3 +225,20 @@ def test_pairer_pairs_like_the_bag_importer():
     assert p.unpaired == int((idx < 0).sum()) and p.period_ns == 10 * ms
     jaw = np.interp(ref, ref - 5 * ms, np.arange(60.0))  # the importer's jaw interpolation
     np.testing.assert_allclose([x.jaw["left"] for x in out], jaw[idx >= 0])
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--source", "kafka:x"], "ros2[:DOMAIN] or replay:LOG.mcap"),
+        (["--source", "ros2:999"], "outside 0..232"),
+        (["--source", "ros2:abc"], "not an integer"),
+        (["--source", "replay:/nonexistent.mcap"], "no such file"),
+        (["--source", "ros2", "--robot", "raven2", "--arms", "PSM1=top"], "left and right"),
+        (["--source", "ros2", "--arms", "PSM1=left,PSM2=left"], "named twice"),
+    ],
+)
+def test_bad_flags_are_one_line_errors(argv, message, capsys):
+    assert main(["monitor", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
