@@ -223,8 +223,15 @@ def run_protocol(
     k: int = 5,
     max_folds: int | None = None,
     progress: bool = False,
+    cluster: Any = None,
 ) -> Evaluation:
-    """Cross-validation: train on each fold's training part, evaluate on its held-out part."""
+    """Cross-validation: train on each fold's training part, evaluate on its held-out part.
+    With `cluster` (twin.cluster) each fold is a task (`monitors.evaluate_tasks`)."""
+    if cluster is not None:
+        from monitors.evaluate_tasks import run_protocols  # it imports this module
+
+        return run_protocols(recs, split, cfg, [cfg.seed], setups, k, max_folds, progress,
+                             cluster)[cfg.seed]  # fmt: skip
     ev = Evaluation(cfg.seed, tuple(setups))
     all_folds = list(folds(recs, split, k))
     if max_folds:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cloudpickle
@@ -22,10 +23,19 @@ import numpy as np
 import psutil
 import pytest
 
+from monitors.data import load_folder
+from monitors.evaluate import clean_json, run_protocol, summarize
+from monitors.evaluate_tasks import run_protocols
+from monitors.train import TrainConfig
 from robots.errors import InputError
+from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.campaign import MANIFEST, load_campaign, run_campaign
+from scenarios.consequence import label
+from scenarios.faults import inject
+from scenarios.schema import load_scenario
 from twin.cli.cluster import add_cluster_arg
 from twin.cluster import ClusterError, TaskFailures, map_tasks, open_cluster, parse_cluster
+from twin.logs import write_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -177,6 +187,54 @@ def test_two_fold_evaluation_matches_the_local_map(cluster):
     for k in here.results:
         assert np.array_equal(here.results[k]["w"], there.results[k]["w"])
         assert here.results[k]["mse"] == there.results[k]["mse"] < 0.02
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """4 simulated Raven II demonstrations (100 Hz, 12 s) and a grasper fault in G5 in each,
+    written as MCAP logs and read back as the evaluation reads them."""
+    root = tmp_path_factory.mktemp("eval_data")
+    scn = load_scenario(ROOT / "scenarios/library/grasper_g5.yaml")
+    for k, (s, trial) in enumerate([(1, 1), (1, 2), (2, 1), (2, 2)]):
+        d = simulate_demo("raven2", s, trial, demo_rng(0, s, trial), rate_hz=100.0,
+                          duration_s=12.0, seed=0)  # fmt: skip
+        write_trajectory(root / f"S{s}_T{trial:02d}.mcap", label(d))
+        write_trajectory(root / f"run{k}.mcap", label(inject(d, scn, np.random.default_rng(k))))
+    return load_folder(root, progress=False)
+
+
+TIMINGS = {"train_s", "timings", "compute_ms_per_sample", "compute_ms_per_sample_std"}
+
+
+def _no_timings(x):
+    if isinstance(x, dict):
+        return {k: _no_timings(v) for k, v in x.items() if k not in TIMINGS}
+    if isinstance(x, list):
+        return [_no_timings(v) for v in x]
+    return x
+
+
+def test_two_fold_protocol_on_the_cluster_equals_the_local_run(cluster, recordings):
+    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
+    local = {s: run_protocol(recordings, "kfold", replace(cfg, seed=s), k=2) for s in (0, 1)}
+    there = run_protocols(recordings, "kfold", cfg, [0, 1], k=2, cluster=cluster)
+    assert list(there) == [0, 1]
+    for seed, ev in there.items():
+        assert [f.name for f in ev.folds] == ["fold-1/2", "fold-2/2"]
+        assert [t.name for t in ev.truths] == [t.name for t in local[seed].truths]
+        for a, b in zip(ev.truths, local[seed].truths, strict=True):
+            assert np.array_equal(a.estimated, b.estimated)
+        for setup in ev.setups:
+            for a, b in zip(ev.outputs[setup], local[seed].outputs[setup], strict=True):
+                assert np.array_equal(a.p_unsafe, b.p_unsafe) and np.array_equal(a.alarm, b.alarm)
+        summary = _no_timings(clean_json(summarize(ev)))
+        assert summary == _no_timings(clean_json(summarize(local[seed])))
+    # the seeds differ (so the comparison above could fail), and the cluster path of
+    # run_protocol is the same map
+    assert not np.array_equal(there[0].outputs["learned"][0].p_unsafe,
+                              there[1].outputs["learned"][0].p_unsafe)  # fmt: skip
+    one = run_protocol(recordings, "kfold", replace(cfg, seed=1), k=2, cluster=cluster)
+    assert _no_timings(clean_json(summarize(one))) == _no_timings(clean_json(summarize(there[1])))
 
 
 # ---------------------------------------------------------------- the cluster itself

@@ -15,6 +15,7 @@ import numpy as np
 
 from monitors import evaluate as E
 from monitors.data import load_folder
+from monitors.evaluate_tasks import run_protocols
 from monitors.model_io import fingerprint, load_bundle, save_bundle
 from monitors.splits import validation_split
 from monitors.train import TrainConfig, train
@@ -29,6 +30,7 @@ from twin.cli.args import (
     positive_int,
     write_json,
 )
+from twin.cli.cluster import add_cluster_arg, cluster_from_args
 from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_train_summary
 
 
@@ -53,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-folds", type=positive_int, help="evaluate only the first N folds (default: all)"
     )
     p.add_argument("--decimate", type=positive_int, default=1, help="keep every k-th input sample")
+    add_cluster_arg(p)  # fold x seed trainings as Dask tasks
 
 
 def _add_data_args(p: argparse.ArgumentParser) -> None:
@@ -207,9 +210,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise InputError(f"{args.data}: no recordings")
     per_seed, evals = {}, {}
     bundle = load_bundle(args.models) if args.models else None
+    if bundle is None and args.cluster is not None:  # every fold of every seed: one task map
+        with cluster_from_args(args) as cluster:
+            evals = run_protocols(recs, args.split, cfg, seeds, setups, args.folds,
+                                  args.max_folds, True, cluster)  # fmt: skip
     for seed in seeds:
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
+        elif seed in evals:
+            ev = evals[seed]
         else:
             ev = E.run_protocol(
                 recs, args.split, replace(cfg, seed=seed), setups, args.folds, args.max_folds, True
