@@ -176,6 +176,7 @@ class _CausalGestureClassifier:
         rng = np.random.default_rng(self.seed)
         torch.manual_seed(self.seed)  # weight init and dropout draw from torch's generator
         val, train = self._split(len(Xs), groups, rng)
+        self.val_groups_ = [int(i) for i in val]  # arrays held out for early stopping
         self.model_ = self._build(self.n_features_in_, len(self.classes_))
         self._train(Xs, ys, train, val, rng)
         return self

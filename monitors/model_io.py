@@ -2,7 +2,8 @@
 
 Layout of a model folder:
 - `monitor.json`: format and version, the MonitorConfig (robots, arms, rates, features,
-  detector groups, gesture set), the Markov prior, the envelope's bounds, the thresholds per
+  detector groups, gesture set), the gesture prior (its "kind": markov or duration; none
+  given = markov), the envelope's bounds, the thresholds per
   setup, training information and a fingerprint of the training data;
 - `classifier.json` + `classifier.pt`: the gesture classifier;
 - `detectors.json/.pt` and `non_context.json/.pt`: the error detectors (when the training
@@ -24,9 +25,11 @@ import numpy as np
 from monitors.context import ContextError, load_classifier
 from monitors.data import Recording
 from monitors.detectors import DetectorError, ErrorDetectors
+from monitors.duration import DurationError
 from monitors.envelope import Envelope, EnvelopeError
-from monitors.markov import MarkovError, MarkovPrior
+from monitors.markov import MarkovError
 from monitors.monitor import MonitorConfig
+from monitors.priors import prior_from_dict, prior_to_dict
 from monitors.train import MonitorBundle
 from robots.errors import InputError
 
@@ -69,7 +72,7 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
         "format": FORMAT,
         "version": VERSION,
         "config": bundle.config.to_dict(),
-        "prior": bundle.prior.to_dict() if bundle.prior is not None else None,
+        "prior": prior_to_dict(bundle.prior) if bundle.prior is not None else None,
         "envelope": bundle.envelope.to_dict() if bundle.envelope is not None else None,
         "thresholds": bundle.thresholds,
         "parts": parts,
@@ -111,7 +114,7 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         )
     try:
         config = MonitorConfig(**doc["config"])
-        prior = MarkovPrior.from_dict(doc["prior"]) if doc.get("prior") else None
+        prior = prior_from_dict(doc["prior"]) if doc.get("prior") else None
         envelope = Envelope.from_dict(doc["envelope"]) if doc.get("envelope") else None
         classifier = load_classifier(folder / "classifier")
         # "fast" takes what the folder has: ONNX files only when save_bundle(onnx=True) wrote
@@ -127,7 +130,7 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
     except ValueError as exc:  # e.g. an unknown setup in the config
         raise ModelError(f"{path}: {exc}") from None
-    except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:
+    except (ContextError, DetectorError, EnvelopeError, MarkovError, DurationError) as exc:
         raise ModelError(f"{folder}: {exc}") from None
     except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as exc:
         # torch.load(weights_only=True) on a damaged or foreign .pt file

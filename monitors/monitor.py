@@ -30,7 +30,7 @@ from monitors.detectors import ErrorDetectors, select_sample
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, FeatureStream
 from monitors.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusion
-from monitors.markov import MarkovPrior
+from monitors.priors import GesturePrior, prior_kind
 from monitors.trace import Trace, fuse, trace
 from monitors.types import TICK_EPS, MonitorConfig, MonitorOutput, MonitorRun, Sample, tick_mask
 from twin.kinematics import Twin
@@ -52,7 +52,7 @@ class Monitor:
         config: MonitorConfig,
         envelope: Envelope | None = None,
         classifier=None,
-        prior: MarkovPrior | None = None,
+        prior: GesturePrior | None = None,
         detectors: ErrorDetectors | None = None,
         fusion: Fusion | None = None,
         backend: str = "torch",
@@ -92,7 +92,7 @@ class Monitor:
     def describe(self) -> str:
         parts = []
         if self.uses_context:
-            prior = " + Markov prior" if self.uses_prior else ""
+            prior = f" + {prior_kind(self.prior)} prior" if self.uses_prior else ""
             parts.append(f"context {type(self.classifier).__name__}{prior}")
         if self.uses_detectors:
             parts.append("non-context detector" if not self.detectors.context else "detectors")

@@ -3,7 +3,7 @@
 
 A `Trace` holds everything about a recording that does not depend on the setup or the alarm
 thresholds, each computed once and vectorised: the kinematics, the model ticks, the gesture
-posteriors with and without the Markov prior (and the gestures they choose), the detectors'
+posteriors with and without the gesture prior (and the gestures they choose), the detectors'
 p_unsafe on the estimated and on the true gestures (perfect boundaries) and of the
 non-context detector, and the envelope verdicts under the estimated and the true gestures.
 `fuse` then picks the setup's gesture, score and verdicts and runs the fusion. Training's
@@ -28,7 +28,7 @@ from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope, EnvelopeResult
 from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Fusion
-from monitors.markov import MarkovPrior
+from monitors.priors import GesturePrior
 from monitors.types import MonitorConfig, MonitorRun, tick_mask
 from twin.kinematics import Twin
 from twin.types import Kinematics, gesture_array
@@ -94,7 +94,7 @@ def trace(
     *,
     envelope: Envelope | None = None,
     classifier=None,
-    prior: MarkovPrior | None = None,
+    prior: GesturePrior | None = None,
     detectors: ErrorDetectors | None = None,
     non_context: ErrorDetectors | None = None,
     setups: Sequence[str] = SETUPS,

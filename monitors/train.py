@@ -28,8 +28,8 @@ from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, Fusion, check_setup, choose_thresholds
-from monitors.markov import MarkovPrior
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
+from monitors.priors import DEFAULT_PRIOR, GesturePrior, fit_prior
 from monitors.trace import Trace, detector_key, gesture_source, trace
 from robots.errors import InputError
 from twin.types import gesture_key
@@ -69,6 +69,7 @@ class TrainConfig:
     context_epochs: int = 60
     detector_epochs: int = 15
     use_prior: bool = True
+    prior: str = DEFAULT_PRIOR  # "duration", "markov" or "none" (monitors/priors.py)
     threshold_mode: str = "f1"  # "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
     seed: int = 0
     progress: bool = True
@@ -83,7 +84,7 @@ class MonitorBundle:
     config: MonitorConfig
     envelope: Envelope | None
     classifier: Any
-    prior: MarkovPrior | None
+    prior: GesturePrior | None
     detectors: ErrorDetectors | None
     non_context: ErrorDetectors | None
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -199,8 +200,11 @@ def train(
     t0 = time.perf_counter()
     classifier = _classifier(cfg, model_rate)
     classifier.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
-    prior = MarkovPrior(**cfg.extra.get("prior", {}))  # e.g. freq_power
-    prior.fit([k.gesture for k in ticked], model_rate, classifier.classes_)
+    gestures_ticked, x_ticked = [k.gesture for k in ticked], [k.x_context for k in ticked]
+    prior = fit_prior(
+        cfg.prior, gestures_ticked, model_rate, classifier.classes_, cfg.extra.get("prior"),
+        classifier, x_ticked,
+    )  # fmt: skip
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

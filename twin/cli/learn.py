@@ -17,6 +17,7 @@ from monitors import evaluate as E
 from monitors.data import load_folder
 from monitors.evaluate_tasks import run_protocols
 from monitors.model_io import fingerprint, load_bundle, save_bundle
+from monitors.priors import DEFAULT_PRIOR, PRIORS
 from monitors.splits import validation_split
 from monitors.train import TrainConfig, train
 from robots.errors import InputError
@@ -87,7 +88,14 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
         "--context-epochs", type=positive_int, default=60, help="gesture classifier epochs"
     )
     p.add_argument("--detector-epochs", type=positive_int, default=15, help="error detector epochs")
-    p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
+    p.add_argument(
+        "--prior",
+        choices=PRIORS,
+        default=DEFAULT_PRIOR,
+        help=f"gesture prior: duration (explicit-duration filter), markov, or none "
+        f"(default {DEFAULT_PRIOR}; docs/context_prior.md)",
+    )
+    p.add_argument("--no-prior", action="store_true", help="the same as --prior none")
     p.add_argument(
         "--threshold-mode",
         choices=("f1", "segment", "tpr"),
@@ -118,7 +126,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         detector_groups=args.groups,
         context_epochs=args.context_epochs,
         detector_epochs=args.detector_epochs,
-        use_prior=not args.no_prior,
+        use_prior=not args.no_prior and args.prior != "none",
+        prior="none" if args.no_prior else args.prior,
         threshold_mode=args.threshold_mode,
         seed=args.seed,
         progress=True,
