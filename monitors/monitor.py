@@ -30,7 +30,7 @@ from monitors.detectors import ErrorDetectors, select_sample
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, FeatureStream
 from monitors.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusion
-from monitors.priors import GesturePrior, prior_kind
+from monitors.priors import PriorModel, prior_kind
 from monitors.trace import Trace, fuse, trace
 from monitors.types import TICK_EPS, MonitorConfig, MonitorOutput, MonitorRun, Sample, tick_mask
 from twin.kinematics import Twin
@@ -52,7 +52,7 @@ class Monitor:
         config: MonitorConfig,
         envelope: Envelope | None = None,
         classifier=None,
-        prior: GesturePrior | None = None,
+        prior: PriorModel | None = None,
         detectors: ErrorDetectors | None = None,
         fusion: Fusion | None = None,
         backend: str = "torch",

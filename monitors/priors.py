@@ -34,11 +34,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "duration": {"freq_power": 0.25, "temperature": 0.33},  # docs/context_prior.md
     "markov": {},
 }
-GesturePrior = MarkovPrior | DurationPrior
+PriorModel = MarkovPrior | DurationPrior  # (on main both now derive from markov.GesturePrior)
 _CLASSES = {"markov": MarkovPrior, "duration": DurationPrior}
 
 
-def prior_kind(prior: GesturePrior | None) -> str:
+def prior_kind(prior: PriorModel | None) -> str:
     """ "markov", "duration" or "none"."""
     if prior is None:
         return "none"
@@ -59,7 +59,7 @@ def fit_prior(
     options: Mapping[str, Any] | None = None,
     classifier: Any = None,
     inputs: Sequence[np.ndarray] | None = None,
-) -> GesturePrior | None:
+) -> PriorModel | None:
     """The prior of `kind` fitted on per-recording label sequences at `rate_hz` (None for
     "none"). `options` override the kind's DEFAULTS; a duration prior's
     `temperature="calibrated"` needs the fitted `classifier` and its training `inputs`."""
@@ -88,12 +88,12 @@ def calibrated_temperature(
     return float(scaler.temperature_)
 
 
-def prior_to_dict(prior: GesturePrior) -> dict[str, Any]:
+def prior_to_dict(prior: PriorModel) -> dict[str, Any]:
     """The prior's JSON record with its "kind"."""
     return {"kind": prior_kind(prior), **prior.to_dict()}
 
 
-def prior_from_dict(d: Mapping[str, Any]) -> GesturePrior:
+def prior_from_dict(d: Mapping[str, Any]) -> PriorModel:
     """A prior from its record; a record without "kind" (older model folders) is markov."""
     d = dict(d)
     kind = d.pop("kind", "markov")

@@ -28,7 +28,7 @@ from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope, EnvelopeResult
 from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Fusion
-from monitors.priors import GesturePrior
+from monitors.priors import PriorModel
 from monitors.types import MonitorConfig, MonitorRun, tick_mask
 from twin.kinematics import Twin
 from twin.types import Kinematics, gesture_array
@@ -94,7 +94,7 @@ def trace(
     *,
     envelope: Envelope | None = None,
     classifier=None,
-    prior: GesturePrior | None = None,
+    prior: PriorModel | None = None,
     detectors: ErrorDetectors | None = None,
     non_context: ErrorDetectors | None = None,
     setups: Sequence[str] = SETUPS,

@@ -29,7 +29,7 @@ from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, Fusion, check_setup, choose_thresholds
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
-from monitors.priors import DEFAULT_PRIOR, GesturePrior, fit_prior
+from monitors.priors import DEFAULT_PRIOR, PriorModel, fit_prior
 from monitors.trace import Trace, detector_key, gesture_source, trace
 from robots.errors import InputError
 from twin.types import gesture_key
@@ -84,7 +84,7 @@ class MonitorBundle:
     config: MonitorConfig
     envelope: Envelope | None
     classifier: Any
-    prior: GesturePrior | None
+    prior: PriorModel | None
     detectors: ErrorDetectors | None
     non_context: ErrorDetectors | None
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)
