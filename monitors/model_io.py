@@ -6,7 +6,8 @@ Layout of a model folder:
   setup, training information and a fingerprint of the training data;
 - `classifier.json` + `classifier.pt`: the gesture classifier;
 - `detectors.json/.pt` and `non_context.json/.pt`: the error detectors (when the training
-  data had errors); optional `*.onnx` files for onnxruntime inference.
+  data had errors); optional `*.onnx` files for onnxruntime inference; with the shared
+  detector (the default) `shared_detector.json/.pt` in place of `detectors.*`.
 Every `.pt` is read with `torch.load(weights_only=True)`. A folder that is missing, damaged,
 or made for other robots, features or gestures gives a `ModelError` with one clear message.
 """
@@ -27,6 +28,8 @@ from monitors.detectors import DetectorError, ErrorDetectors
 from monitors.envelope import Envelope, EnvelopeError
 from monitors.markov import MarkovError, MarkovPrior
 from monitors.monitor import MonitorConfig
+from monitors.shared_detector import SharedDetectorError
+from monitors.shared_training import GestureDetector
 from monitors.train import MonitorBundle
 from robots.errors import InputError
 
@@ -58,7 +61,10 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
     bundle.classifier.save(folder / "classifier")
     parts = {}
     for name, det in (("detectors", bundle.detectors), ("non_context", bundle.non_context)):
-        if det is not None:
+        if getattr(det, "inputs", "window") == "gesture":  # the shared detector
+            det.save(folder, "shared_detector")
+            parts[name] = "shared_detector"
+        elif det is not None:
             det.save(folder, name)
             if onnx:
                 det.export_onnx(folder, name)
@@ -121,13 +127,13 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
             classifier.attach_onnx(folder / "classifier.onnx")
         parts = doc.get("parts", {})
         dbe = "onnx" if onnx else "torch"  # the detectors' backend
-        det = ErrorDetectors.load(folder, "detectors", dbe) if "detectors" in parts else None
+        det = _load_detectors(folder, parts.get("detectors"), dbe)
         nc = ErrorDetectors.load(folder, "non_context", dbe) if "non_context" in parts else None
     except (KeyError, TypeError) as exc:
         raise ModelError(f"{path}: incomplete ({type(exc).__name__}: {exc})") from None
     except ValueError as exc:  # e.g. an unknown setup in the config
         raise ModelError(f"{path}: {exc}") from None
-    except (ContextError, DetectorError, EnvelopeError, MarkovError) as exc:
+    except (ContextError, DetectorError, EnvelopeError, MarkovError, SharedDetectorError) as exc:
         raise ModelError(f"{folder}: {exc}") from None
     except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as exc:
         # torch.load(weights_only=True) on a damaged or foreign .pt file
@@ -135,6 +141,13 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
     thresholds, info = doc.get("thresholds", {}), doc.get("info", {})
     return MonitorBundle(config, envelope, classifier, prior, det, nc, thresholds, info, backend)
+
+
+def _load_detectors(folder: Path, part: str | None, backend: str):
+    """The context detectors a folder holds: the shared one, the library, or none."""
+    if part == "shared_detector":
+        return GestureDetector.load(folder, part)
+    return ErrorDetectors.load(folder, "detectors", backend) if part else None
 
 
 def check_compatible(config: MonitorConfig, rec: Recording, model: str = "model") -> None:

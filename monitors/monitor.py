@@ -138,6 +138,7 @@ class MonitorStream:
         self._filter = m.prior.stream() if m.uses_prior else None
         det_backend = "onnx" if backend in ("onnx", "fast") and _has_onnx(m.detectors) else "torch"
         self._det = m.detectors.stream(det_backend) if m.uses_detectors else None
+        self._shared = getattr(m.detectors, "inputs", "window") == "gesture"  # kin + gesture
         self._env = m.envelope.stream() if m.uses_envelope else None
         self.fusion = m.fusion.stream()
         self._classes = m.classifier.classes_ if m.uses_context else None
@@ -199,6 +200,9 @@ class MonitorStream:
     def detector_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
         """The current gesture's detector on the newest sample (timed alone by the bench)."""
         g = s.gesture_truth if self._perfect else self._gesture
+        if self._shared:  # its gesture features step here, once per tick
+            self._p = self._det.step(kin, g)
+            return
         x = select_sample(kin, self.config.detector_groups, self.config.arms, s.q)
         self._p = float(self._det.step(x, g))
 

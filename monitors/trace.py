@@ -128,9 +128,13 @@ def trace(
         det = non_context if key == "non-context" else detectors
         if det is None:
             continue
-        if Xd is None:
+        if Xd is None and getattr(det, "inputs", "window") == "window":
             Xd = select_features(kin, config.detector_groups, config.arms, rec.traj)
         g = tr.gestures(TRUTH if key == TRUTH else ESTIMATED)
+        if getattr(det, "inputs", "window") == "gesture":  # the shared detector
+            arms = {a: np.asarray(k)[ti] for a, k in kin.arms.items()}
+            tr.p[key] = _hold(np.asarray(det.predict_ticks(arms, g[ti])), tick)
+            continue
         tr.p[key] = _hold(np.asarray(det.predict_proba(Xd[ti], g[ti])), tick)
     if envelope is not None:
         for src in dict.fromkeys(gesture_source(s) for s in setups if s in USES_ENVELOPE):

@@ -30,6 +30,7 @@ from monitors.features import FeatureConfig, features
 from monitors.fusion import SETUPS, Fusion, check_setup, choose_thresholds
 from monitors.markov import MarkovPrior
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
+from monitors.shared_training import fit_gesture_detector, has_gesture_arms
 from monitors.trace import Trace, detector_key, gesture_source, trace
 from robots.errors import InputError
 from twin.types import gesture_key
@@ -69,6 +70,7 @@ class TrainConfig:
     context_epochs: int = 60
     detector_epochs: int = 15
     use_prior: bool = True
+    detector: str = "shared"  # "shared" (one gesture-conditioned model) or "library" (method)
     threshold_mode: str = "f1"  # "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
     seed: int = 0
     progress: bool = True
@@ -154,6 +156,8 @@ class _Ticked:
     x_detect: np.ndarray
     gesture: np.ndarray
     erroneous: np.ndarray
+    arms: dict[str, np.ndarray] = field(default_factory=dict)  # kinematics at the ticks
+    name: str = ""
 
 
 def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked:
@@ -161,7 +165,8 @@ def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked
     joints = {a: rec.traj.arms[a].q for a in rec.traj.arms} if rec.traj and fcfg.joints else None
     xc = features(rec.kin, fcfg, joints)[tick]
     xd = select_features(rec.kin, mcfg.detector_groups, mcfg.arms, rec.traj)[tick]
-    return _Ticked(xc, xd, rec.gesture[tick], rec.erroneous[tick])
+    arms = {a: np.asarray(k)[tick] for a, k in rec.kin.arms.items()}
+    return _Ticked(xc, xd, rec.gesture[tick], rec.erroneous[tick], arms, rec.name)
 
 
 def train(
@@ -174,6 +179,8 @@ def train(
     cfg = cfg or TrainConfig()
     if not recs:
         raise TrainError("no training recordings")
+    if cfg.detector not in ("shared", "library"):
+        raise TrainError(f"unknown detector {cfg.detector!r} (shared or library)")
     if not any(r.gesture.any() for r in recs):
         raise TrainError("the training recordings have no gesture labels")
     timings: dict[str, float] = {}
@@ -204,7 +211,15 @@ def train(
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    detectors, non_context = _fit_detectors(ticked, cfg, window)
+    shared = cfg.detector == "shared" and has_gesture_arms(fcfg.arms)
+    detectors, non_context = _fit_detectors(ticked, cfg, window, library=not shared)
+    shared_info = {}
+    if shared and non_context is not None:  # (None: no erroneous examples to learn from)
+        g = [k.gesture for k in ticked]
+        detectors, shared_info = fit_gesture_detector(
+            [k.arms for k in ticked], g, [k.erroneous for k in ticked],
+            [k.name for k in ticked], model_rate, cfg.seed,
+        )  # fmt: skip
     timings["detectors_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -223,18 +238,19 @@ def train(
         "n_val": len(val),
         "train_names": [r.name for r in recs] + [r.name for r in val],  # both are "seen"
         "timings": timings,
+        "shared_detector": shared_info,
         "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
     }
     return bundle
 
 
-def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int):
+def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int, library: bool = True):
     if not any(k.erroneous.any() for k in ticked):
         return None, None  # no erroneous examples: learned detectors would always say safe
     X = [k.x_detect for k in ticked]
     y = [k.erroneous for k in ticked]
     g = [k.gesture for k in ticked]
-    det = _detectors(cfg, window, context=True).fit(X, y, g)
+    det = _detectors(cfg, window, context=True).fit(X, y, g) if library else None
     nc = _detectors(cfg, window, context=False).fit(X, y, g)
     return det, nc
 

@@ -46,10 +46,16 @@ def recordings():
     return recs
 
 
-@pytest.fixture(scope="module")
-def bundle(recordings):
-    cfg = TrainConfig(size="tiny", context_epochs=3, detector_epochs=2, progress=False)
-    return train(recordings[:6], recordings[6:], cfg)
+@pytest.fixture(scope="module", params=["shared", "library"])
+def bundle(recordings, request):
+    """Both detectors: the shared gesture-conditioned one (default) and the method's library."""
+    cfg = TrainConfig(
+        size="tiny", context_epochs=3, detector_epochs=2, progress=False, detector=request.param
+    )
+    b = train(recordings[:6], recordings[6:], cfg)
+    shared = getattr(b.detectors, "inputs", "window") == "gesture"
+    assert shared == (request.param == "shared")
+    return b
 
 
 def samples(rec) -> list[Sample]:

@@ -85,6 +85,9 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--detector-epochs", type=positive_int, default=15, help="error detector epochs")
     p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
+    p.add_argument("--detector", choices=("shared", "library"), default="shared",
+                   help="error detector: shared (one gesture-conditioned model, default) or "
+                   "library (the method's per-gesture CNNs)")  # fmt: skip
     p.add_argument(
         "--threshold-mode",
         choices=("f1", "segment", "tpr"),
@@ -116,6 +119,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         context_epochs=args.context_epochs,
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior,
+        detector=args.detector,
         threshold_mode=args.threshold_mode,
         seed=args.seed,
         progress=True,
