@@ -28,31 +28,48 @@ import torch
 
 from monitors.gesture_features import feature_names, gesture_features
 from monitors.metrics import roc_auc
+from monitors.nearest_reference import NearestReference
 from monitors.shared_detector import SharedDetector, identity_scores
+from monitors.shared_training import GRID as SHARED_GRID
+from monitors.shared_training import selection_score, within_auc
 from monitors.trial_metrics import auc_trial_mean, best_threshold, f1_weighted_trial
 from twin.jigsaws import read_task
 
-# A compact set of the most telling "since the gesture began" columns (chosen by the nested
-# selection against all columns, never on a held-out fold).
-COMPACT = [
-    "log_elapsed",
-    "left.path",
-    "right.path",
-    "left.jaw_cycles",
-    "right.jaw_cycles",
-    "left.d0",
-    "right.d0",
-    "n_same",
-    "pace",
-    "lr.dist_rel",
-]
-_LOG = dict(kind="logistic", epochs=300, lr=0.05)
+# Candidates with the nearest-reference columns (monitors/nearest_reference.py) added.
 GRID = {
-    "logistic-compact": dict(_LOG, weight_decay=1e-4, cols=COMPACT),
-    "logistic-compact-interact": dict(_LOG, weight_decay=1e-3, interact=True, cols=COMPACT),
-    "logistic-all": dict(_LOG, weight_decay=1e-2),
-    "mlp32-all": dict(kind="mlp", hidden=32, dropout=0.2, weight_decay=1e-3),
+    **SHARED_GRID,
+    "logistic-compact-ref": dict(SHARED_GRID["logistic-compact"], ref=True),
+    "logistic-all-ref": dict(SHARED_GRID["logistic-all"], ref=True),
 }
+DEFAULT_GRID = ",".join(SHARED_GRID)
+
+
+class RefDetector:
+    """A SharedDetector over chosen columns plus the nearest-reference columns."""
+
+    def __init__(self, idx: list[int] | slice, model: SharedDetector) -> None:
+        self.idx, self.model = idx, model
+        self.ref = NearestReference(feature_names())
+
+    def _x(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return np.hstack([x[:, self.idx], r])
+
+    def fit(self, x, g, y) -> RefDetector:
+        self.model.fit(self._x(x, self.ref.fit_transform(x, g, y)), g, y)
+        return self
+
+    def decision_function(self, x, g) -> np.ndarray:
+        return self.model.decision_function(self._x(x, self.ref.transform(x, g)), g)
+
+    def calibrate(self, z, g, y) -> RefDetector:
+        self.model.calibrate(z, g, y)
+        return self
+
+    def calibrated(self, z, g) -> np.ndarray:
+        return self.model.calibrated(z, g)
+
+    def predict_proba(self, x, g) -> np.ndarray:
+        return self.calibrated(self.decision_function(x, g), g)
 
 
 @dataclass
@@ -84,11 +101,14 @@ def load(
     return out
 
 
-def _model(params: dict, seed: int) -> tuple[list[int] | slice, SharedDetector]:
-    """The feature columns a grid entry uses and its (unfitted) detector."""
+def _model(params: dict, seed: int):
+    """The feature columns a grid entry uses and its (unfitted) detector (a RefDetector
+    takes every column and picks its own)."""
     p = dict(params)
-    cols = p.pop("cols", None)
+    cols, ref = p.pop("cols", None), p.pop("ref", False)
     idx = [feature_names().index(c) for c in cols] if cols else slice(None)
+    if ref:
+        return slice(None), RefDetector(idx, SharedDetector(**p, seed=seed))
     return idx, SharedDetector(**p, seed=seed)
 
 
@@ -103,19 +123,10 @@ def _stack(
     )
 
 
-def within_auc(y: np.ndarray, s: np.ndarray, g: np.ndarray) -> dict[str, float]:
-    return {str(k): roc_auc(y[g == k], s[g == k]) for k in np.unique(g)}
-
-
 def weighted_within(aucs: dict[str, float], n_segments: dict[str, int]) -> float:
     ok = {k: v for k, v in aucs.items() if np.isfinite(v)}
     w = np.array([n_segments.get(k, 0) for k in ok], float)
     return float(np.sum(w * np.array(list(ok.values()))) / w.sum()) if w.sum() else float("nan")
-
-
-def _select_score(y: np.ndarray, s: np.ndarray, g: np.ndarray) -> float:
-    w = [v for v in within_auc(y, s, g).values() if np.isfinite(v)]
-    return roc_auc(y, s) + float(np.mean(w))
 
 
 def oof_logits(train: list[Trial], params: dict, seed: int, stride: int) -> list[np.ndarray]:
@@ -137,7 +148,7 @@ def outer_fold(train: list[Trial], test: list[Trial], seed: int, stride: int, gr
     gs = [t.g[::stride] for t in train]
     for name, params in grid.items():
         oofs[name] = oof_logits(train, params, seed, stride)
-        scores[name] = _select_score(
+        scores[name] = selection_score(
             np.concatenate(ys), np.concatenate(oofs[name]), np.concatenate(gs)
         )
     best = max(scores, key=scores.get)
@@ -245,7 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--stride", type=int, default=6, help="train on every k-th tick (30 Hz)")
-    ap.add_argument("--grid", default=",".join(GRID), help="candidate names, comma-separated")
+    ap.add_argument(
+        "--grid", default=DEFAULT_GRID, help=f"candidates, comma-separated, from {', '.join(GRID)}"
+    )
     ap.add_argument("--samples", choices=("labelled", "transcribed"), default="labelled")
     ap.add_argument("--json", help="write the per-seed results here")
     a = ap.parse_args(argv)
