@@ -151,7 +151,8 @@ class SharedDetector:
         onehot[np.flatnonzero(known), gi[known]] = 1.0
         cols = [z.astype(np.float32), onehot]
         if self.interact:  # gesture x feature products: a slope per gesture and feature
-            cols.append((onehot[:, :, None] * cols[0][:, None, :]).reshape(len(x), -1))
+            prod = onehot[:, :, None] * cols[0][:, None, :]
+            cols.append(prod.reshape(len(x), prod.shape[1] * prod.shape[2]))  # (N may be 0)
         return torch.from_numpy(np.concatenate(cols, axis=1))
 
     def _normaliser(self, x: np.ndarray, gesture: np.ndarray, y: np.ndarray) -> None:

@@ -130,10 +130,36 @@ class GestureDetectorStream:
     def __init__(self, det: GestureDetector) -> None:
         self.det = det
         self._features = GestureFeatureStream(det.feature_config)
+        m = det.model
+        self._linear = None
+        if m.kind == "logistic":  # one sample through torch costs more than the features
+            lin = m.net_[0]
+            w = lin.weight.detach().double().numpy()[0]
+            self._linear = (
+                w,
+                float(lin.bias.detach()[0]),
+                {g: i for i, g in enumerate(m.gestures_)},
+            )
 
     def step(self, kin: Mapping[str, np.ndarray], gesture: str) -> float:
         x = self._features.step({a: kin[a] for a in ARMS}, gesture)[self.det._idx]
-        return float(self.det.model.predict_proba(x[None, :], np.array([gesture]))[0])
+        if self._linear is None:
+            return float(self.det.model.predict_proba(x[None, :], np.array([gesture]))[0])
+        return self._logistic(x, gesture)
+
+    def _logistic(self, x: np.ndarray, gesture: str) -> float:
+        """SharedDetector.predict_proba of one sample in numpy (the same inputs)."""
+        m, (w, b, index) = self.det.model, self._linear
+        gi = index.get(gesture, len(m.gestures_))
+        z = np.clip((x - m.mean_[gi]) / m.std_[gi], -m.clip, m.clip).astype(np.float32)
+        n_f, n_g = len(z), len(m.gestures_)
+        v = b + float(w[:n_f] @ z)
+        if gi < n_g:
+            v += w[n_f + gi]
+            if m.interact:
+                v += float(w[n_f + n_g + gi * n_f : n_f + n_g + (gi + 1) * n_f] @ z)
+        a, c = m.calib_.get(gesture, (1.0, 0.0))
+        return float(0.5 * (1.0 + np.tanh(0.5 * (a * v + c))))
 
 
 # ---- training ----------------------------------------------------------------------------

@@ -76,6 +76,18 @@ def test_stream_equals_batch_and_files_round_trip(fitted, tmp_path):
         GestureDetector.load(tmp_path)
 
 
+def test_mlp_stream_equals_batch():
+    from monitors.gesture_features import gesture_features
+    from monitors.shared_detector import SharedDetector
+
+    arms, g, y = _trial(5)
+    x = gesture_features(arms, g, GestureDetector(None, None, RATE).feature_config)
+    det = GestureDetector(SharedDetector(kind="mlp", epochs=20).fit(x, g, y), None, RATE)
+    st = det.stream()
+    streamed = [st.step({a: arms[a][i] for a in arms}, g[i]) for i in range(len(g))]
+    np.testing.assert_allclose(streamed, det.predict_ticks(arms, g), atol=1e-5)
+
+
 def test_inner_groups_and_arm_check():
     keys = _group_keys(["Needle_Passing_B001", "Needle_Passing_C001", "Needle_Passing_B002"])
     assert keys[0] == keys[1] != keys[2]  # the super-trial is the group
