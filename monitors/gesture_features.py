@@ -373,9 +373,8 @@ class GestureFeatureStream:
         st.speeds.append(speed)
         st.jaws.append(jaw)
         rel = [k[i] - st.p0[i] for i in range(3)]
-        r = np.array(k[ROT]).reshape(3, 3)
-        tr = float(np.sum(st.r0.reshape(3, 3) * r))
-        angle = math.acos(min(1.0, max(-1.0, (tr - 1.0) / 2.0)))
+        # the batch path's formula (exact near 0, where arccos is not)
+        angle = float(rotation_angle(st.r0.reshape(1, 3, 3), np.reshape(k[ROT], (1, 3, 3)))[0])
         out = [speed, st.path, st.speed_sum / n, st.speed_max, st.jerk_sum / n, st.jerk_max]
         out += [*rel, math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2), angle]
         out += [jaw, jaw - st.jaw0, st.jmin - st.jaw0, st.jmax - st.jaw0]

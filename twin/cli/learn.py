@@ -96,6 +96,9 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
         f"(default {DEFAULT_PRIOR}; docs/context_prior.md)",
     )
     p.add_argument("--no-prior", action="store_true", help="the same as --prior none")
+    p.add_argument("--detector", choices=("shared", "library"), default="shared",
+                   help="error detector: shared (one gesture-conditioned model, default) or "
+                   "library (the method's per-gesture CNNs)")  # fmt: skip
     p.add_argument(
         "--threshold-mode",
         choices=("f1", "segment", "tpr"),
@@ -128,6 +131,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior and args.prior != "none",
         prior="none" if args.no_prior else args.prior,
+        detector=args.detector,
         threshold_mode=args.threshold_mode,
         seed=args.seed,
         progress=True,
