@@ -19,6 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
+from twin.labels import fault_active_from, unsafe_labels
 from twin.types import LABEL_NAMES, ArmJoints, Kinematics, Trajectory, gesture_array
 
 
@@ -43,6 +44,17 @@ class Recording:
     meta: dict[str, Any] = field(default_factory=dict)
     path: str = ""  # the log it was read from, if any
     kin_is_twin: bool = True  # `kin` is the twin's output for `traj` (or there is no traj)
+    # the causal truth (docs/alarms.md), bool per sample; None = derived from the labels
+    fault_active: np.ndarray | None = None
+    unsafe: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.kin.t)
+        if self.fault_active is None:
+            object.__setattr__(self, "fault_active", np.zeros(n, dtype=bool))
+        if self.unsafe is None:  # no fault information: unsafe from the error's time on
+            uns, _ = unsafe_labels(self.kin.t, self.fault_active, self.erroneous, self.error_onset)
+            object.__setattr__(self, "unsafe", uns)
 
     @property
     def t(self) -> np.ndarray:
@@ -64,6 +76,18 @@ def _labels(n: int, gesture, erroneous, onset) -> tuple[np.ndarray, np.ndarray, 
     return g, e, o
 
 
+def causal_labels(
+    t: np.ndarray, fault, erroneous: np.ndarray, onset: np.ndarray, given=None, given_unsafe=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(fault_active, unsafe) per sample: the log's own labels when it has them, else derived
+    from the fault ids and the method's labels (`twin.labels`, the consequence model's rule)."""
+    n = len(t)
+    active = np.asarray(given, bool) if given is not None else fault_active_from(fault, n)
+    if given_unsafe is not None:
+        return active, np.asarray(given_unsafe, bool)
+    return active, unsafe_labels(t, active, erroneous, onset)[0]
+
+
 def _source(meta: dict) -> str:
     """The fault-free demonstration a stream derives from: subject and trial of the demo."""
     if "subject" in meta and "trial" in meta:
@@ -78,7 +102,7 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
     kin = kin if given else Twin.for_trajectory(traj).run(traj)
     g, e, o = _labels(len(traj), traj.gesture, traj.erroneous, traj.error_onset)
     meta = dict(traj.meta)
-    faulty = traj.fault is not None and bool(np.any(np.asarray(traj.fault) != ""))
+    active, unsafe = causal_labels(traj.t, traj.fault, e, o, traj.fault_active, traj.unsafe)
     return Recording(
         name=name or str(meta.get("name", "")),
         kin=kin,
@@ -89,9 +113,11 @@ def from_trajectory(traj: Trajectory, name: str = "", kin: Kinematics | None = N
         subject=str(meta.get("subject", "")),
         trial=int(meta.get("trial", 0) or 0),
         source=_source(meta),
-        faulty=faulty,
+        faulty=bool(active.any()),
         meta=meta,
         kin_is_twin=not given,
+        fault_active=active,
+        unsafe=unsafe,
     )
 
 
@@ -105,6 +131,7 @@ def from_log(path: str | Path, name: str | None = None) -> Recording:
         return replace(from_trajectory(log.trajectory, name), path=str(path))
     g, e, o = _labels(len(log.t), log.gesture, log.erroneous, log.error_onset)
     meta = dict(log.meta)
+    active, unsafe = causal_labels(log.t, log.fault, e, o)
     return Recording(
         name=name,
         kin=log.kinematics,
@@ -115,24 +142,29 @@ def from_log(path: str | Path, name: str | None = None) -> Recording:
         subject=str(meta.get("subject", meta.get("user", ""))),
         trial=int(meta.get("trial", 0) or 0),
         source=_source(meta),
-        faulty=log.fault is not None and bool(np.any(np.asarray(log.fault) != "")),
+        faulty=bool(active.any()),
         meta=meta,
         path=str(path),
+        fault_active=active,
+        unsafe=unsafe,
     )
 
 
 def from_jigsaws_trial(trial) -> Recording:
-    """A Recording of a twin.jigsaws.JigsawsTrial (kinematics-level, 30 Hz)."""
+    """A Recording of a twin.jigsaws.JigsawsTrial (kinematics-level, 30 Hz; no faults, so
+    `unsafe` == `erroneous`: no error time inside a gesture)."""
+    err = np.asarray(trial.erroneous, dtype=bool)
     return Recording(
         name=trial.name,
         kin=trial.kinematics,
         traj=None,
         gesture=gesture_array(trial.gesture),
-        erroneous=np.asarray(trial.erroneous, dtype=bool),
+        erroneous=err,
         error_onset=np.asarray(trial.error_onset, dtype=float),
         subject=trial.user,
         trial=int(trial.trial),
         meta={"task": trial.task, "rate_hz": 30.0, "user": trial.user, "trial": trial.trial},
+        unsafe=err.copy(),
     )
 
 
@@ -198,6 +230,8 @@ def decimate(rec: Recording, k: int) -> Recording:
         erroneous=rec.erroneous[s],
         error_onset=rec.error_onset[s],
         meta=meta,
+        fault_active=rec.fault_active[s],
+        unsafe=rec.unsafe[s],
     )
 
 

@@ -187,8 +187,12 @@ class ErrorDetectors:
         y: np.ndarray | Sequence[np.ndarray],
         gestures: np.ndarray | Sequence[np.ndarray] | None = None,
         feature_names: Sequence[str] | None = None,
+        sample_weight: np.ndarray | Sequence[np.ndarray] | None = None,
     ) -> ErrorDetectors:
         """Fit one classifier per gesture (or one over all with context=False).
+
+        `sample_weight` (shaped like y) multiplies each window's loss; weight 0 leaves a
+        window out of the loss and of the class counts (monitors.targets.training_weights).
 
         X: windows [M, w, F] with y [M] / gestures [M] (the label of a window is that of its
         last sample), or per-trial features [N_i, F] with per-sample labels (windows are made
@@ -214,6 +218,9 @@ class ErrorDetectors:
         Y = np.concatenate(ys)
         G = np.concatenate(gs)
         T = np.concatenate([np.full(len(x), val_trial[i]) for i, x in enumerate(Xw)])
+        S = _weights(sample_weight, [len(x) for x in Xw])
+        keep = S > 0  # weight 0: in neither class (e.g. a fault-free prefix, docs/alarms.md)
+        W, Y, G, T, S = W[keep], Y[keep], G[keep], T[keep], S[keep]
         W = self._standardise(W)
         names = sorted({str(g) for g in G}, key=gesture_key)
         self.gestures_ = names
@@ -228,7 +235,7 @@ class ErrorDetectors:
             it = tqdm(names, desc="detectors", unit="gesture")
         for g in it:
             m = G == g
-            self._fit_one(g, W[m], Y[m], T[m], rng)
+            self._fit_one(g, W[m], Y[m], T[m], rng, S[m])
         self.onnx_ = None  # graphs of earlier weights never score these
         return self
 
@@ -240,7 +247,7 @@ class ErrorDetectors:
             out[rng.permutation(n_trials)[:k]] = True
         return out
 
-    def _fit_one(self, g: str, W: np.ndarray, Y: np.ndarray, V: np.ndarray, rng) -> None:
+    def _fit_one(self, g: str, W: np.ndarray, Y: np.ndarray, V: np.ndarray, rng, S=None) -> None:
         n_pos, n_neg = int(Y.sum()), int((~Y).sum())
         hist = {"n_pos": n_pos, "n_neg": n_neg}
         if n_pos < self.min_errors or n_neg == 0:
@@ -255,7 +262,7 @@ class ErrorDetectors:
         self.class_weights_[g] = wts
         torch.manual_seed(int(rng.integers(2**31)))
         net = self._new_net()
-        epochs, best = self._train(net, W, Y, tr, va, wts, rng)
+        epochs, best = self._train(net, W, Y, tr, va, wts, rng, S)
         self.models_[g] = net.eval()
         self.history_[g] = hist | {"detector": True, "epochs": epochs, "best_val_loss": best}
 
@@ -280,11 +287,13 @@ class ErrorDetectors:
             self.dropout,
         )  # fmt: skip
 
-    def _train(self, net, W, Y, tr, va, wts, rng) -> tuple[int, float]:
+    def _train(self, net, W, Y, tr, va, wts, rng, S=None) -> tuple[int, float]:
         opt = torch.optim.Adam(net.parameters(), lr=self.lr)
         Xt = torch.from_numpy(np.ascontiguousarray(W))
         Yt = torch.from_numpy(Y.astype(np.float32))
         Wt = torch.where(Yt > 0.5, wts[1], wts[0])
+        if S is not None:
+            Wt = Wt * torch.from_numpy(np.asarray(S, dtype=np.float32))
         best, best_state, stale, done = math.inf, None, 0, 0
         for epoch in range(1, self.epochs + 1):
             done = epoch
@@ -562,3 +571,15 @@ class DetectorStream:
 
 def _file_key(g: str) -> str:
     return "all" if g == ALL else "".join(c if c.isalnum() else "_" for c in g)
+
+
+def _weights(sample_weight, lengths: list[int]) -> np.ndarray:
+    """Per-window weights, concatenated over trials (1 everywhere without weights)."""
+    n = sum(lengths)
+    if sample_weight is None:
+        return np.ones(n)
+    parts = [sample_weight] if isinstance(sample_weight, np.ndarray) else list(sample_weight)
+    w = np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts]) if parts else []
+    if len(w) != n or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise DetectorError(f"sample_weight: {len(w)} finite weights >= 0 needed for {n} windows")
+    return np.asarray(w)

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from monitors import metrics as M
+from monitors import safety_report as SR
 from monitors.data import DataError, Recording, decimate, iter_progress, load_recordings  # noqa: F401 - names the CLI uses
 from monitors.envelope import EnvelopeResult
 from monitors.fusion import SETUP_TITLES, SETUPS
@@ -87,6 +88,8 @@ class Truth:
     estimated: np.ndarray  # gestures with the Markov prior (if the model has one)
     estimated_raw: np.ndarray  # gestures without the prior
     identity: np.ndarray  # gesture-identity baseline score with the true gesture
+    fault_active: np.ndarray | None = None  # the causal truth (docs/alarms.md)
+    unsafe: np.ndarray | None = None
 
 
 @dataclass
@@ -99,6 +102,7 @@ class Output:
     alarm: np.ndarray
     identity: np.ndarray  # identity baseline with the acted-on gesture
     compute_s: float
+    events: np.ndarray | None = None  # True where an alarm event starts (the safety view)
 
 
 @dataclass
@@ -124,6 +128,7 @@ class Evaluation:
     outputs: dict[str, list[Output]] = field(default_factory=dict)
     folds: list[FoldInfo] = field(default_factory=list)
     model: dict[str, Any] = field(default_factory=dict)
+    tests: dict[str, Evaluation] = field(default_factory=dict)  # separate test sets
 
 
 def anomaly_rates(recs: Sequence[Recording]) -> dict[str, float]:
@@ -188,7 +193,7 @@ def evaluate_fold(
     for rec in iter_progress(test, f"{fold}: held-out", progress):
         tr = bundle.trace(rec, setups)
         for setup in setups:
-            run = fuse(tr, setup, bundle.thresholds.get(setup, {}))
+            run = fuse(tr, setup, fusion=bundle.fusion(setup))
             ev.outputs.setdefault(setup, []).append(
                 Output(
                     run.gesture.copy(),
@@ -197,6 +202,7 @@ def evaluate_fold(
                     run.alarm.copy(),
                     _identity(run.gesture, rates),
                     run.compute_s,
+                    _event_flags(run.t, run.events),
                 )
             )
         ev.truths.append(
@@ -211,8 +217,18 @@ def evaluate_fold(
                 tr.estimated,
                 tr.estimated_raw,
                 _identity(rec.gesture, rates),
+                rec.fault_active,
+                rec.unsafe,
             )
         )
+
+
+def _event_flags(t: np.ndarray, events) -> np.ndarray:
+    """True at the sample where each alarm event starts."""
+    out = np.zeros(len(t), dtype=bool)
+    idx = np.searchsorted(t, [a.start for a in events])
+    out[idx[idx < len(t)]] = True
+    return out
 
 
 def run_protocol(
@@ -223,8 +239,10 @@ def run_protocol(
     k: int = 5,
     max_folds: int | None = None,
     progress: bool = False,
+    tests: dict[str, Sequence[Recording]] | None = None,
 ) -> Evaluation:
-    """Cross-validation: train on each fold's training part, evaluate on its held-out part."""
+    """Cross-validation: train on each fold's training part, evaluate on its held-out part.
+    `tests` (name -> recordings) are separate test sets scored by the first fold's model."""
     ev = Evaluation(cfg.seed, tuple(setups))
     all_folds = list(folds(recs, split, k))
     if max_folds:
@@ -253,7 +271,23 @@ def run_protocol(
             )
         )
         evaluate_fold(bundle, test, setups, rates, name, ev, progress)
+        if len(ev.folds) == 1:
+            evaluate_tests(bundle, tests or {}, ev, progress, rates)
     return ev
+
+
+def evaluate_tests(
+    bundle: MonitorBundle,
+    tests: dict[str, Sequence[Recording]],
+    ev: Evaluation,
+    progress: bool = False,
+    rates: dict[str, float] | None = None,
+) -> None:
+    """Score a trained model on separate test sets (e.g. another campaign) into `ev.tests`."""
+    for name, recs in tests.items():
+        tev = ev.tests[name] = Evaluation(ev.seed, ev.setups)
+        r = rates or bundle.info.get("anomaly_rate") or anomaly_rates(recs)
+        evaluate_fold(bundle, recs, ev.setups, r, name, tev, progress)
 
 
 def evaluate_bundle(
@@ -337,6 +371,8 @@ def setup_summary(ev: Evaluation, setup: str) -> dict[str, Any]:
     g = [t.gesture[m] for t, m in zip(truths, lab, strict=True)]
     d["per_gesture_auc"] = M.auc_by_group(y, score, g)
     d["per_gesture"] = _per_gesture(truths, outs, react)
+    d["safety"] = SR.setup_safety(truths, outs)  # issue 12's safety view (docs/alarms.md)
+    d |= {k: d["safety"][k] for k in SR.SAFETY_KEYS}  # (FA/min: policy events now)
     return d
 
 
@@ -435,6 +471,15 @@ def summarize(ev: Evaluation) -> dict[str, Any]:
             }
             for f in ev.folds
         ],
+        "causal_bound": SR.bound(ev.truths),
+        "test_sets": {
+            name: {
+                "setups": {s: setup_summary(tev, s) for s in tev.setups},
+                "causal_bound": SR.bound(tev.truths),
+                "n_test_recordings": len(tev.truths),
+            }
+            for name, tev in ev.tests.items()
+        },
         "n_test_recordings": len(ev.truths),
         "n_test_samples": int(sum(len(t.t) for t in ev.truths)),
     }
@@ -463,12 +508,23 @@ def aggregate(per_seed: dict[int, dict[str, Any]], protocol: dict[str, Any]) -> 
     for s in runs[0]["setups"]:
         mean, std = _mean_std([r["setups"][s] for r in runs])
         out["setups"][s] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+        out["setups"][s]["safety_std"] = std.get("safety")
     mean, std = _mean_std([r["gesture"] for r in runs])
     out["gesture"] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
     out["gesture"]["raw_std"] = std["raw"]
     bmean, bstd = _mean_std([r["baselines"] for r in runs])
     out["baselines"] = bmean | {f"{k}_std": v for k, v in bstd.items()}
     out["sizes"] = runs[0]["sizes"]
+    out["causal_bound"] = runs[0].get("causal_bound")  # the data's, the same for every seed
+    out["test_sets"] = {}
+    for name, first in runs[0].get("test_sets", {}).items():
+        block = {"setups": {}, "causal_bound": first["causal_bound"]}
+        block["n_test_recordings"] = first["n_test_recordings"]
+        for s in first["setups"]:
+            mean, std = _mean_std([r["test_sets"][name]["setups"][s] for r in runs])
+            block["setups"][s] = mean | {"safety_std": std.get("safety")}
+            block["setups"][s] |= {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+        out["test_sets"][name] = block
     out["seeds"] = {str(k): {"folds": v["folds"]} for k, v in per_seed.items()}
     for k, v in per_seed.items():
         out["seeds"][str(k)] |= {"setups": v["setups"], "gesture": v["gesture"]}

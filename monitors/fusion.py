@@ -14,6 +14,14 @@ true gestures instead of the estimated ones); the last two differ upstream, not 
 
 `Fusion` is configuration only (setup, thresholds, debouncing); `Fusion.stream()` gives the
 per-stream `FusionStream` (debouncers, open alarms, events) and `Fusion.run` the batch form.
+
+With an `AlarmPolicy` (monitors/alarm_policy.py, what `monitors.train` fits now: per-gesture
+levels for a false-alarm budget, hysteresis, a minimum alarm duration, one event per episode)
+the policy replaces the thresholds and the debouncers: its effective score is p_unsafe for
+setups that use the learned detector, +inf while an envelope rule is violated (setups that
+use the envelope), and each policy event is one `Alarm` (source "envelope" when a rule was
+violated at its start, else "learned"), ended where the flag first falls. Models without a
+policy (older folders) keep the debounced thresholds.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from monitors.alarm_policy import AlarmPolicy
 from robots.errors import InputError
 from twin.types import true_runs
 
@@ -164,8 +173,10 @@ class Fusion:
         default_threshold: float = 0.5,
         envelope_debounce: tuple[int, int] = (3, 5),
         learned_debounce: tuple[int, int] = (2, 3),
+        policy: AlarmPolicy | None = None,
     ) -> None:
         self.setup = check_setup(setup)
+        self.policy = policy
         self.thresholds = dict(thresholds or {})
         self.default_threshold = default_threshold
         self.envelope_debounce = tuple(envelope_debounce)
@@ -190,6 +201,8 @@ class Fusion:
     ) -> FusedRun:
         """The whole stream at once (vectorised): the fused alarm flag per sample and the
         events `stream().step` would have produced by the last sample."""
+        if self.policy is not None:
+            return self._run_policy(t, gesture, p_unsafe, violation, arm)
         n = len(t)
         env_on = np.zeros(n, dtype=bool)
         learned_on = np.zeros(n, dtype=bool)
@@ -217,6 +230,37 @@ class Fusion:
         events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
         return FusedRun(env_on | learned_on, events)
 
+    def policy_inputs(self, p_unsafe, violation) -> tuple:
+        """(scores or None, envelope violated flags or None) the policy sees for this setup."""
+        scores = np.asarray(p_unsafe, float) if self.setup in USES_LEARNED else None
+        env = None
+        if self.setup in USES_ENVELOPE:
+            env = np.array([v is not None for v in violation], dtype=bool)
+        return scores, env
+
+    def _run_policy(self, t, gesture, p_unsafe, violation, arm) -> FusedRun:
+        scores, env = self.policy_inputs(p_unsafe, violation)
+        alarm, event = self.policy.run(t, gesture, scores, env)
+        events = []
+        starts = np.flatnonzero(event)
+        for k, i in enumerate(starts):
+            a = self._policy_alarm(t[i], str(gesture[i]), p_unsafe[i], violation[i], arm)
+            off = np.flatnonzero(~alarm[i:])  # it ends where the flag falls or the next begins
+            ends = [i + int(off[0])] if len(off) else []
+            ends += [int(starts[k + 1])] if k + 1 < len(starts) else []
+            a.end = float(t[min(ends)]) if ends else None
+            events.append(a)
+        return FusedRun(alarm, events)
+
+    def _policy_alarm(self, t, gesture, p, violation, arm) -> Alarm:
+        """The Alarm of a policy event at one sample (source and reason from that sample)."""
+        if violation is not None and self.setup in USES_ENVELOPE:
+            return Alarm(float(t), gesture, "envelope", violation, 1.0, arm)
+        on = self.policy.threshold(gesture)
+        held = self.policy.min_duration_s
+        reason = f"p_unsafe {p:.2f} >= level {on:.2f} in {gesture} (held {held:g} s)"
+        return Alarm(float(t), gesture, "learned", reason, float(p), arm)
+
 
 class FusionStream:
     """One stream through a fusion: `step(...) -> fused alarm flag`; `events` so far."""
@@ -234,6 +278,8 @@ class FusionStream:
         self._env_on = self._learned_on = False
         self._open: dict[str, Alarm] = {}
         self.events: list[Alarm] = []
+        self._policy = self.fusion.policy.stream() if self.fusion.policy is not None else None
+        self._policy_open: Alarm | None = None
 
     def step(
         self,
@@ -246,6 +292,8 @@ class FusionStream:
     ) -> bool:
         """One input sample. `violation` is the first violated rule's explanation (or None);
         `tick` says whether the learned model produced a new output at this sample."""
+        if self._policy is not None:
+            return self._step_policy(t, gesture, p_unsafe, violation, arm)
         if self._use_env:
             self._env_on = self._env.step(violation is not None)
             self._edge("envelope", self._env_on, t, gesture, violation or "", 1.0, arm)
@@ -255,6 +303,20 @@ class FusionStream:
             reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
             self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
         return self._env_on or self._learned_on
+
+    def _step_policy(self, t, gesture, p_unsafe, violation, arm) -> bool:
+        score = float(p_unsafe) if self._use_learned else None
+        env = self._use_env and violation is not None
+        on, new = self._policy.step(t, gesture, score, env)
+        if self._policy_open is not None and not on:
+            self._policy_open.end, self._policy_open = float(t), None
+        if new:
+            if self._policy_open is not None:
+                self._policy_open.end = float(t)
+            alarm = self.fusion._policy_alarm(t, gesture, p_unsafe, violation, arm)
+            self.events.append(alarm)
+            self._policy_open = alarm
+        return on
 
     def _edge(self, source, on, t, gesture, reason, score, arm) -> None:
         if on and source not in self._open:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monitors.alarm_policy import AlarmPolicy
 from monitors.context import ContextError, load_classifier
 from monitors.data import Recording
 from monitors.detectors import DetectorError, ErrorDetectors
@@ -72,6 +73,7 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
         "prior": bundle.prior.to_dict() if bundle.prior is not None else None,
         "envelope": bundle.envelope.to_dict() if bundle.envelope is not None else None,
         "thresholds": bundle.thresholds,
+        "policies": {k: p.to_dict() for k, p in bundle.policies.items()},
         "parts": parts,
         "onnx": bool(onnx),
         "info": bundle.info,
@@ -134,7 +136,13 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
     thresholds, info = doc.get("thresholds", {}), doc.get("info", {})
-    return MonitorBundle(config, envelope, classifier, prior, det, nc, thresholds, info, backend)
+    try:  # folders written before the alarm policy (issue 12) have none: thresholds then
+        policies = {k: AlarmPolicy.from_dict(v) for k, v in (doc.get("policies") or {}).items()}
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ModelError(f"{path}: bad alarm policy ({type(exc).__name__}: {exc})") from None
+    return MonitorBundle(
+        config, envelope, classifier, prior, det, nc, thresholds, info, backend, policies
+    )
 
 
 def check_compatible(config: MonitorConfig, rec: Recording, model: str = "model") -> None:

@@ -86,10 +86,46 @@ def report_markdown(results: dict[str, Any], plots: Sequence[str] = ()) -> str:
         DEFINITIONS,
     ]
     lines += _gesture_table(results) + _detection_table(setups) + _pipeline_table(results)
+    lines += _safety_section(results)
     lines += _per_gesture_table(results) + _effects_table(results) + _fold_table(results)
     if plots:
         lines += ["## Plots", ""] + [f"![{Path(x).stem}]({Path(x).name})" for x in plots] + [""]
     return "\n".join(lines) + "\n"
+
+
+def _safety_section(r: dict) -> list[str]:
+    """Issue 12's safety view per setup against its targets, and the causal bound."""
+    from monitors.safety_report import safety_table
+
+    setups = r.get("setups", {})
+    if not any(d.get("safety") for d in setups.values()):
+        return []
+    lines = ["## Safety view (docs/alarms.md)", ""] + safety_table(setups, SETUP_TITLES) + [""]
+    b = r.get("causal_bound") or {}
+    if b.get("tpr_bound") is not None:
+        lines += [
+            f"Causal bound on the method's labels: per-sample TPR <= {b['tpr_bound']:.3f}, "
+            f"F1 <= {b['f1_bound']:.3f}, best causal f1_weighted_trial "
+            f"{_f(b.get('f1_weighted_trial_oracle'))}: a causal monitor exceeds it only by "
+            "alarming on fault-free prefixes.",
+            "",
+        ]
+    for name, block in (r.get("test_sets") or {}).items():
+        n = block.get("n_test_recordings")
+        lines += [f"### Separate test set: {name} ({n} recordings, the first fold's model)", ""]
+        lines += safety_table(block["setups"], SETUP_TITLES) + [""]
+        lines += [
+            "| setup | AUC | F1 | TPR | TNR | % early (all erroneous gestures) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for s, d in block["setups"].items():
+            early = (d.get("safety") or {}).get("early_pct_all_gestures")
+            lines.append(
+                f"| {SETUP_TITLES.get(s, s)} | {_pm(d, 'auc')} | {_pm(d, 'f1')} | "
+                f"{_pm(d, 'tpr')} | {_pm(d, 'tnr')} | {_f(early, 1)} |"
+            )
+        lines.append("")
+    return lines
 
 
 def _gesture_table(r: dict) -> list[str]:

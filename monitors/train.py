@@ -6,7 +6,13 @@
 4. the gesture-specific detectors and the non-context detector on the detector features,
    the erroneous flags and the true gestures;
 5. the envelope's learned bounds on the fault-free, error-free samples;
-6. per-setup, per-gesture alarm thresholds on held-out validation recordings.
+6. per setup an alarm policy (monitors/alarm_policy.py: per-gesture levels for a false-alarm
+   budget, hysteresis, minimum duration, one event per episode) fitted on the fault-free
+   validation recordings (`fit_setup_policies`); the older per-tick thresholds
+   (`threshold_mode` f1 / tpr / segment) remain for comparison.
+
+Detectors are taught with `monitors.targets.training_weights` (`target_mode`): a fault-free
+prefix of an erroneous gesture is never a training positive (docs/alarms.md).
 
 The result is a `MonitorBundle`: all parts, from which a Monitor of any setup is made
 (`bundle.monitor(setup)`), so one training serves every setup of an evaluation.
@@ -22,14 +28,23 @@ from typing import Any
 
 import numpy as np
 
+from monitors.alarm_policy import AlarmPolicy
 from monitors.context import LSTMGestureClassifier, TCNGestureClassifier
 from monitors.data import Recording, iter_progress
 from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, features
-from monitors.fusion import SETUPS, Fusion, check_setup, choose_thresholds
+from monitors.fusion import (
+    SETUPS,
+    USES_ENVELOPE,
+    USES_LEARNED,
+    Fusion,
+    check_setup,
+    choose_thresholds,
+)
 from monitors.markov import MarkovPrior
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
+from monitors.targets import MODES, training_weights
 from monitors.trace import Trace, detector_key, gesture_source, trace
 from robots.errors import InputError
 from twin.types import gesture_key
@@ -69,7 +84,13 @@ class TrainConfig:
     context_epochs: int = 60
     detector_epochs: int = 15
     use_prior: bool = True
-    threshold_mode: str = "f1"  # "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
+    # "policy" (an AlarmPolicy per setup on fault-free validation recordings), or the older
+    # per-tick thresholds: "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
+    threshold_mode: str = "policy"
+    fa_per_min: float = 0.2  # the policy's false-alarm budget on fault-free recordings
+    min_alarm_s: float = 0.1  # the policy's minimum alarm duration
+    off_ratio: float = 0.8  # the policy's hysteresis: off level = off_ratio * on level
+    target_mode: str = "masked"  # detector targets: "masked", "unsafe" or "method"
     seed: int = 0
     progress: bool = True
     # constructor options passed through: {"context": {...}, "detectors": {...}, "prior": {...}}
@@ -89,14 +110,19 @@ class MonitorBundle:
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
     backend: str = "torch"  # default inference backend of the monitors' streams
+    policies: dict[str, AlarmPolicy] = field(default_factory=dict)  # per setup; else thresholds
 
     def monitor(self, setup: str | None = None) -> Monitor:
         """A Monitor of one setup sharing these fitted parts (its streams hold the state)."""
         setup = check_setup(setup or self.config.setup)
         cfg = MonitorConfig(**{**self.config.to_dict(), "setup": setup})
         det = self.non_context if setup == "non-context" else self.detectors
-        fusion = Fusion(setup, self.thresholds.get(setup, {}))
+        fusion = self.fusion(setup)
         return Monitor(cfg, self.envelope, self.classifier, self.prior, det, fusion, self.backend)
+
+    def fusion(self, setup: str) -> Fusion:
+        """The setup's fusion: its alarm policy when it has one, else its thresholds."""
+        return Fusion(setup, self.thresholds.get(setup, {}), policy=self.policies.get(setup))
 
     def trace(self, rec: Recording, setups: Sequence[str] = SETUPS) -> Trace:
         """Every stage the setups need on one recording, computed once (`monitors.trace`)."""
@@ -154,6 +180,7 @@ class _Ticked:
     x_detect: np.ndarray
     gesture: np.ndarray
     erroneous: np.ndarray
+    unsafe: np.ndarray
 
 
 def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked:
@@ -161,7 +188,7 @@ def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked
     joints = {a: rec.traj.arms[a].q for a in rec.traj.arms} if rec.traj and fcfg.joints else None
     xc = features(rec.kin, fcfg, joints)[tick]
     xd = select_features(rec.kin, mcfg.detector_groups, mcfg.arms, rec.traj)[tick]
-    return _Ticked(xc, xd, rec.gesture[tick], rec.erroneous[tick])
+    return _Ticked(xc, xd, rec.gesture[tick], rec.erroneous[tick], rec.unsafe[tick])
 
 
 def train(
@@ -172,6 +199,8 @@ def train(
 ) -> MonitorBundle:
     """Train every part on `recs`; choose thresholds on `val` (held-out recordings)."""
     cfg = cfg or TrainConfig()
+    if cfg.target_mode not in MODES:
+        raise TrainError(f"unknown target mode {cfg.target_mode!r} (one of {', '.join(MODES)})")
     if not recs:
         raise TrainError("no training recordings")
     if not any(r.gesture.any() for r in recs):
@@ -216,7 +245,10 @@ def train(
     if not val:
         msg = "no validation recordings: alarm thresholds chosen on the training data"
         warnings.warn(msg, stacklevel=2)
-    bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
+    if cfg.threshold_mode == "policy":
+        bundle.policies = fit_setup_policies(bundle, val or recs, cfg)
+    else:
+        bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
     timings["thresholds_s"] = time.perf_counter() - t0
     bundle.info = {
         "n_train": len(recs),
@@ -232,10 +264,11 @@ def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int):
     if not any(k.erroneous.any() for k in ticked):
         return None, None  # no erroneous examples: learned detectors would always say safe
     X = [k.x_detect for k in ticked]
-    y = [k.erroneous for k in ticked]
+    tw = [training_weights(k.erroneous, k.unsafe, cfg.target_mode) for k in ticked]
+    y, w = [a for a, _ in tw], [b for _, b in tw]
     g = [k.gesture for k in ticked]
-    det = _detectors(cfg, window, context=True).fit(X, y, g)
-    nc = _detectors(cfg, window, context=False).fit(X, y, g)
+    det = _detectors(cfg, window, context=True).fit(X, y, g, sample_weight=w)
+    nc = _detectors(cfg, window, context=False).fit(X, y, g, sample_weight=w)
     return det, nc
 
 
@@ -249,6 +282,49 @@ def _fit_envelope(recs: Sequence[Recording], mcfg: MonitorConfig, rate: float) -
         exclude=[r.erroneous for r in clean],
     )
     return env
+
+
+def fault_free(recs: Sequence[Recording]) -> list[Recording]:
+    """The recordings with no injected fault and no erroneous sample."""
+    return [r for r in recs if not r.fault_active.any() and not r.erroneous.any()]
+
+
+def fit_setup_policies(
+    bundle: MonitorBundle, val: Sequence[Recording], cfg: TrainConfig
+) -> dict[str, AlarmPolicy]:
+    """Per setup an AlarmPolicy fitted on the fault-free validation recordings (docs/alarms.md):
+    per-gesture levels for `cfg.fa_per_min`, the hybrid's jointly with the envelope (its
+    violations spend the budget first); the non-context baseline keeps one pooled level."""
+    clean = fault_free(val)
+    if not clean:
+        msg = "no fault-free validation recordings: alarm levels fitted on all of them"
+        warnings.warn(msg, stacklevel=3)
+        clean = list(val)
+    traces = [bundle.trace(rec) for rec in clean]  # one computation per recording
+    out: dict[str, AlarmPolicy] = {}
+    for setup in SETUPS:
+        learned = setup in USES_LEARNED and detector_key(setup) in traces[0].p
+        ts, gs, ss, es, ids = [], [], [], [], []
+        for i, tr in enumerate(traces):
+            src = gesture_source(setup)
+            ts.append(tr.t)
+            gs.append(tr.gestures(src))
+            ids.append(np.full(len(tr.t), i))
+            ss.append(tr.p[detector_key(setup)] if learned else np.zeros(len(tr.t)))
+            env = tr.envelope.get(src) if setup in USES_ENVELOPE else None
+            es.append(env.any if env is not None else np.zeros(len(tr.t), dtype=bool))
+        pol = AlarmPolicy(cfg.fa_per_min, cfg.off_ratio, cfg.min_alarm_s)
+        pol.fit(
+            np.concatenate(ss) if learned else None,
+            np.concatenate(gs),
+            np.concatenate(ts),
+            np.concatenate(ids),
+            np.concatenate(es) if setup in USES_ENVELOPE else None,
+        )
+        if setup == "non-context":  # one detector for all gestures: one level for all
+            pol.thresholds_ = {k: v for k, v in pol.thresholds_.items() if k == "*"}
+        out[setup] = pol
+    return out
 
 
 def choose_setup_thresholds(

@@ -94,7 +94,7 @@ def test_streaming_equals_trace_and_fuse(bundle, recordings, setup):
     envelope verdicts, alarms and alarm events; `bundle.trace` once + `fuse` per setup."""
     rec = recordings[7]
     tr = bundle.trace(rec)  # every setup's stages, computed once
-    run = fuse(tr, setup, bundle.thresholds.get(setup, {}))
+    run = fuse(tr, setup, fusion=bundle.fusion(setup))
     outs = stream(bundle.monitor(setup), rec)
     assert [o.tick for o in outs] == run.tick.tolist()
     for arm, k in tr.kin.arms.items():  # the twin: streamed FK == the batch kinematics

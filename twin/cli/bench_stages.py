@@ -317,7 +317,7 @@ def paper_monitor(bundle: MonitorBundle, recs: Sequence[Recording], seed: int = 
         ).fit([k.x_detect for k in ticked], [k.erroneous for k in ticked],
               [k.gesture for k in ticked])  # fmt: skip
     mcfg = MonitorConfig(**{**cfg.to_dict(), "setup": "hybrid", "model_rate_hz": rate})
-    fusion = Fusion("hybrid", bundle.thresholds.get("hybrid", {}))
+    fusion = bundle.fusion("hybrid")
     return Monitor(mcfg, bundle.envelope, clf, prior, det, fusion)
 
 
@@ -448,7 +448,8 @@ def run_bench(
         result["monitor_step_detail"] = ms
         if ours_b.non_context is not None:
             _stage(opts.progress, "Monitor.step, a detector CNN on every tick")
-            fusion = Fusion("hybrid", ours_b.thresholds.get("non-context", {}))
+            nc = ours_b.fusion("non-context")
+            fusion = Fusion("hybrid", nc.thresholds, policy=nc.policy)
             worst = Monitor(ours.config, ours.envelope, ours.classifier, ours.prior,
                             ours_b.non_context, fusion, ours.backend)  # fmt: skip
             wm = bench_monitor_step(worst, rec, None, w)

@@ -17,6 +17,7 @@ from monitors import evaluate as E
 from monitors.data import load_folder
 from monitors.model_io import fingerprint, load_bundle, save_bundle
 from monitors.splits import validation_split
+from monitors.targets import MODES
 from monitors.train import TrainConfig, train
 from robots.errors import InputError
 from twin.cli.args import (
@@ -53,6 +54,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-folds", type=positive_int, help="evaluate only the first N folds (default: all)"
     )
     p.add_argument("--decimate", type=positive_int, default=1, help="keep every k-th input sample")
+    p.add_argument(
+        "--test",
+        action="append",
+        metavar="DIR",
+        help="a separate test set (repeatable; e.g. the generalisation campaign, "
+        "fault-free demos): scored by the first fold's model, reported on its own",
+    )
 
 
 def _add_data_args(p: argparse.ArgumentParser) -> None:
@@ -87,9 +95,36 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
     p.add_argument(
         "--threshold-mode",
-        choices=("f1", "segment", "tpr"),
-        default="f1",
-        help="alarm thresholds: max F1 per tick (default), over gesture segments, or a TPR",
+        choices=("policy", "f1", "segment", "tpr"),
+        default="policy",
+        help="alarms: a false-alarm-budgeted policy per setup on fault-free validation "
+        "recordings (default, docs/alarms.md), or the older per-tick thresholds: max F1 per "
+        "tick, over gesture segments, or a TPR",
+    )
+    p.add_argument(
+        "--fa-per-min",
+        type=positive_float,
+        default=0.2,
+        help="policy: false alarms per minute allowed on fault-free recordings",
+    )
+    p.add_argument(
+        "--min-alarm-s",
+        type=nonneg_float,
+        default=0.1,
+        help="policy: seconds the alarm condition must hold before it is raised",
+    )
+    p.add_argument(
+        "--off-ratio",
+        type=ratio,
+        default=0.8,
+        help="policy hysteresis: the alarm clears below off-ratio x its level",
+    )
+    p.add_argument(
+        "--target-mode",
+        choices=MODES,
+        default="masked",
+        help="detector targets: erroneous with fault-free prefixes masked (default), "
+        "the causal unsafe label, or the method's labels",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of training and splits")
     for part, example in (
@@ -117,6 +152,10 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior,
         threshold_mode=args.threshold_mode,
+        fa_per_min=args.fa_per_min,
+        min_alarm_s=args.min_alarm_s,
+        off_ratio=args.off_ratio,
+        target_mode=args.target_mode,
         seed=args.seed,
         progress=True,
         extra={
@@ -125,6 +164,40 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
             "prior": parse_options(args.prior_option, "--prior-option"),
         },
     )
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = _float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = _float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
+def ratio(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    v = _float(text)
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v
+
+
+def _float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return v
 
 
 def parse_options(items: list[str] | None, flag: str) -> dict:
@@ -205,15 +278,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     recs = E.load_recordings(args.data, kind, path, args.decimate, True)
     if not recs:
         raise InputError(f"{args.data}: no recordings")
+    tests = {
+        Path(d).name: E.load_recordings(d, kind, path, args.decimate, True) for d in args.test or []
+    }
     per_seed, evals = {}, {}
     bundle = load_bundle(args.models) if args.models else None
     for seed in seeds:
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
+            E.evaluate_tests(bundle, tests, ev, True)
         else:
             ev = E.run_protocol(
-                recs, args.split, replace(cfg, seed=seed), setups, args.folds, args.max_folds, True
-            )
+                recs, args.split, replace(cfg, seed=seed), setups, args.folds, args.max_folds, True,
+                tests,
+            )  # fmt: skip
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
     protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
     results = E.aggregate(per_seed, protocol)

@@ -26,6 +26,9 @@ def print_train_summary(bundle: MonitorBundle, path: Path, seconds: float) -> No
     for setup, thr in bundle.thresholds.items():
         shown = ", ".join(f"{g} {v:.2f}" for g, v in thr.items()) or "defaults"
         print(f"  thresholds {setup}: {shown}")
+    for setup, pol in bundle.policies.items():
+        shown = ", ".join(f"{g} {v:.2f}" for g, v in pol.thresholds_.items()) or "envelope only"
+        print(f"  alarm levels {setup} ({pol.fa_per_min:g} FA/min): {shown}")
     print(f"wrote {path} in {seconds:.0f} s")
 
 
