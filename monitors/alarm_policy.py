@@ -18,7 +18,9 @@ n_g fault-free episodes lasting M_g minutes in total, the expected events per mi
 P(level >= on_g) n_g / M_g. Setting on_g to the (1 - p_g) quantile of its episode levels with
 p_g = fa_per_min * M_g / n_g gives fa_per_min for every gesture, hence fa_per_min overall
 (sum_g p_g n_g / sum_g M_g). The quantile is linear between order statistics; when p_g < 1 /
-n_g it lies between the two largest levels, and the rate is extrapolated, not measured.
+n_g it lies between the two largest levels, and the rate is extrapolated, not measured. A
+level that lands on tied episode levels (a gesture without a detector scores a constant)
+moves just above them when they would exceed the budget.
 Joint tuning (the hybrid): episodes where the envelope alone would alarm have an infinite
 level, so they spend the gesture's budget first and the learned level only gets what is left
 (infinite when the envelope already exceeds the budget). Gestures absent from validation use
@@ -81,6 +83,8 @@ class AlarmPolicy:
             minutes = sum(x[1] for x in items)
             p = self.fa_per_min * minutes / len(levels) if len(levels) else 0.0
             on = upper_quantile(levels, p)
+            if np.any(levels == on) and np.sum(levels >= on) > p * len(levels):
+                on = float(np.nextafter(on, np.inf))  # ties (e.g. a constant score): above them
             self.thresholds_[g] = on
             self.report_[g] = {
                 "episodes": len(levels),

@@ -202,7 +202,7 @@ def evaluate_fold(
                     run.alarm.copy(),
                     _identity(run.gesture, rates),
                     run.compute_s,
-                    _event_flags(run.t, run.events),
+                    _event_flags(run.t, run.alarms),
                 )
             )
         ev.truths.append(
@@ -265,7 +265,7 @@ def run_protocol(
                 [r.name for r in test],
                 train_s,
                 dict(bundle.info.get("timings", {})),
-                bundle.thresholds,
+                _levels(bundle),
                 rates,
                 gesture_sizes(train_part),
             )
@@ -274,6 +274,13 @@ def run_protocol(
         if len(ev.folds) == 1:
             evaluate_tests(bundle, tests or {}, ev, progress, rates)
     return ev
+
+
+def _levels(bundle: MonitorBundle) -> dict[str, dict[str, float | None]]:
+    """The alarm levels per setup: the policies' (null = never on the score), else thresholds."""
+    if not bundle.policies:
+        return bundle.thresholds
+    return {s: p.to_dict()["thresholds"] for s, p in bundle.policies.items()}
 
 
 def evaluate_tests(

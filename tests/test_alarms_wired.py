@@ -1,0 +1,201 @@
+"""Issue 12 wired in: the causal labels survive the MCAP round trip and never make a fault-free
+prefix a training positive; `twin train` fits the false-alarm-budgeted policy it is asked
+for (and older model folders still load); the Monitor stream holds an alarm by hysteresis
+and raises at most one event per gesture episode."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from monitors.alarm_policy import AlarmPolicy, episodes
+from monitors.data import from_log
+from monitors.fusion import Fusion
+from monitors.model_io import load_bundle
+from monitors.monitor import Monitor, Sample
+from monitors.train import TrainConfig, _fit_detectors, _ticked, train
+from scenarios.block_transfer import demo_rng, simulate_demo
+from scenarios.consequence import label
+from scenarios.faults import inject
+from scenarios.schema import parse_scenario
+from twin.cli import main
+from twin.logs.trajectory import write_trajectory
+
+RATE = 100.0
+FAULT = {
+    "id": "grasper_g5",
+    "faults": [
+        {
+            "id": "grasper",
+            "target": "grasper_angle",
+            "arm": "transfer",
+            "window": {"at": "G5", "offset_ms": 300, "duration_ms": 2000},
+            "value": {"ramp": [1.2, 1.3], "theta": 0.001},
+        }
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    """A small campaign folder on disk: 4 fault-free demos (demos/) and their faulty runs."""
+    root = tmp_path_factory.mktemp("camp")
+    (root / "demos").mkdir()
+    (root / "runs").mkdir()
+    scn = parse_scenario(FAULT, "test")
+    trajs = {}
+    for s, k in ((1, 1), (2, 1), (1, 2), (2, 2)):
+        demo = simulate_demo("raven2", s, k, demo_rng(0, s, k), rate_hz=RATE, duration_s=12, seed=0)
+        faulty = label(inject(demo, scn, np.random.default_rng(k)))
+        write_trajectory(root / "demos" / f"S{s}_T{k}.mcap", label(demo))
+        write_trajectory(root / "runs" / f"S{s}_T{k}_fault.mcap", faulty)
+        trajs[f"S{s}_T{k}_fault"] = faulty
+    return root, trajs
+
+
+def test_causal_labels_survive_the_mcap_round_trip(campaign):
+    root, trajs = campaign
+    for name, traj in trajs.items():
+        rec = from_log(root / "runs" / f"{name}.mcap")
+        assert rec.faulty
+        np.testing.assert_array_equal(rec.fault_active, traj.fault_active)
+        np.testing.assert_array_equal(rec.unsafe, traj.unsafe)
+        if traj.erroneous.any():  # the erroneous gesture began before the fault: a prefix
+            first_fault = np.flatnonzero(traj.fault_active)[0]
+            assert not rec.unsafe[:first_fault].any()
+    demo = from_log(root / "demos" / "S1_T1.mcap")
+    assert not demo.faulty and not demo.fault_active.any() and not demo.unsafe.any()
+
+
+def test_a_fault_free_prefix_is_never_a_training_positive(campaign):
+    """Through train's own detector fit: with the masked and the unsafe targets the positives
+    the detectors count are exactly the erroneous ticks at or after the causal fault onset;
+    the method's labels would count the fault-free prefix too."""
+    root, trajs = campaign
+    recs = [from_log(root / "runs" / f"{n}.mcap") for n in trajs]
+    prefix = sum(int(np.sum(r.erroneous & ~r.unsafe)) for r in recs)
+    assert prefix > 0, "the fault must start inside the erroneous gesture"
+    cfg = TrainConfig(size="tiny", detector_epochs=1, progress=False)
+    bundle = train(recs[:3], recs[3:], cfg)
+    ticked = [_ticked(r, bundle.config, _feature_config(bundle)) for r in recs]
+    n_prefix = sum(int(np.sum(k.erroneous & ~k.unsafe)) for k in ticked)
+    n_causal = sum(int(np.sum(k.erroneous & k.unsafe)) for k in ticked)
+    assert n_prefix > 0
+    counts = {}
+    for mode in ("masked", "unsafe", "method"):
+        cfg_m = TrainConfig(size="tiny", detector_epochs=1, progress=False, target_mode=mode)
+        det, _ = _fit_detectors(ticked, cfg_m, 2)
+        counts[mode] = sum(h["n_pos"] for h in det.history_.values())
+    assert counts["masked"] == counts["unsafe"] == n_causal
+    assert counts["method"] == n_causal + n_prefix
+
+
+def _feature_config(bundle):
+    from monitors.features import FeatureConfig
+
+    return FeatureConfig.from_dict(bundle.config.features)
+
+
+def _events(bundle, recs, setup) -> int:
+    mon = bundle.monitor(setup)
+    return sum(len(mon.run(r).alarms) for r in recs)
+
+
+def test_twin_train_fits_the_asked_false_alarm_budget(campaign, tmp_path):
+    """The CLI path: the policy in monitor.json has the asked rate and, on the fault-free
+    validation recordings it was fitted on, raises no more events than the budget allows; a
+    larger budget lowers the levels. A folder without policies (before issue 12) still loads
+    and alarms by its thresholds."""
+    root, _ = campaign
+    docs = {}
+    for fa in (0.2, 30.0):
+        out = tmp_path / f"m{fa:g}"
+        args = [str(root), "--out", str(out), "--size", "tiny", "--context-epochs", "2"]
+        args += ["--detector-epochs", "1", "--fa-per-min", f"{fa:g}", "--min-alarm-s", "0.05"]
+        assert main(["train", *args, "--quiet"]) == 0
+        docs[fa] = json.loads((out / "monitor.json").read_text())
+        pol = docs[fa]["policies"]["learned"]
+        assert pol["fa_per_min"] == fa and pol["min_duration_s"] == 0.05
+        assert load_bundle(out).policies["hybrid"].fa_per_min == fa
+    lo = docs[0.2]["policies"]["learned"]["thresholds"]
+    hi = docs[30.0]["policies"]["learned"]["thresholds"]
+    finite = [g for g in lo if lo[g] is not None and hi.get(g) is not None]
+    assert finite and all(hi[g] <= lo[g] for g in finite)
+    # an older folder: no "policies" key; it loads and fuses with the thresholds
+    d = docs[0.2]
+    d.pop("policies")
+    d["thresholds"] = {"learned": {"G5": 0.5}}
+    (tmp_path / "m0.2" / "monitor.json").write_text(json.dumps(d))
+    old = load_bundle(tmp_path / "m0.2")
+    assert old.policies == {} and old.monitor("learned").fusion.policy is None
+    assert old.monitor("learned").fusion.threshold("G5") == 0.5
+
+
+def test_budget_rule_on_validation_recordings(campaign):
+    """The levels fitted for a budget, run through the Monitor on the fault-free validation
+    recordings they were fitted on, raise exactly the events the fit counted, never more than
+    the budget allows per gesture (rounded up: the quantile interpolates between episodes),
+    and a gesture whose score is constant (no detector) never alarms on it."""
+    root, _ = campaign
+    demos = [from_log(p) for p in sorted((root / "demos").glob("*.mcap"))]
+    runs = [from_log(p) for p in sorted((root / "runs").glob("*.mcap"))]
+    counts = []
+    for fa in (2.0, 60.0):
+        cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
+        cfg.fa_per_min = fa
+        bundle = train(demos[:2] + runs[:2], demos[2:], cfg)
+        for setup in ("learned", "non-context"):
+            rep = bundle.policies[setup].report_
+            fitted = sum(v["validation_events"] for g, v in rep.items() if g != "*")
+            if setup == "non-context":
+                fitted = rep["*"]["validation_events"]
+            assert _events(bundle, demos[2:], setup) == fitted
+            for v in rep.values():
+                assert v["validation_events"] <= math.ceil(v["allowed_events"])
+        counts.append(_events(bundle, demos[2:], "learned"))
+    assert counts[0] <= counts[1]
+
+
+def test_monitor_stream_hysteresis_and_one_event_per_episode(campaign):
+    """A policy with a low level on the learned score: the alarm, once raised, stays on
+    while p_unsafe >= off_ratio x level; each gesture episode raises at most one event, and
+    the stream's events are those of the batch fusion."""
+    root, trajs = campaign
+    recs = [from_log(root / "runs" / f"{n}.mcap") for n in trajs]
+    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=2, progress=False)
+    bundle = train(recs[:3], recs[3:], cfg)
+    rec = recs[3]
+    p = bundle.monitor("learned").run(rec).p_unsafe
+    policy = AlarmPolicy(fa_per_min=1.0, off_ratio=0.5, min_duration_s=0.05)
+    level = float(np.quantile(p, 0.6))
+    policy.thresholds_ = {"*": level}
+    base = bundle.monitor("learned")
+    mon = Monitor(base.config, base.envelope, base.classifier, base.prior, base.detectors,
+                  Fusion("learned", policy=policy))  # fmt: skip
+    st = mon.stream()
+    outs = []
+    for i in range(len(rec.t)):
+        q = {a: rec.traj.arms[a].q[i] for a in rec.traj.arms}
+        jaw = {a: rec.traj.arms[a].jaw[i] for a in rec.traj.arms}
+        outs.append(st.step(Sample(rec.t[i], q, jaw, gesture_truth=str(rec.gesture[i]))))
+    alarm = np.array([o.alarm for o in outs])
+    ps = np.array([o.p_unsafe for o in outs])
+    g = np.array([o.gesture for o in outs])
+    new = np.array([len(o.new_alarms) for o in outs])
+    assert alarm.any() and new.sum() >= 1
+    for a, b in episodes(g, np.zeros(len(g))):
+        assert new[a:b].sum() <= 1  # one event per episode
+        for i in range(a + 1, b):  # hysteresis: on stays on until below the off level
+            if alarm[i - 1] and ps[i] >= 0.5 * level:
+                assert alarm[i]
+            if alarm[i] and not alarm[i - 1]:  # raised only on a sustained level
+                held = np.flatnonzero(ps[a : i + 1] < level)
+                since = a + (held[-1] + 1 if len(held) else 0)
+                assert rec.t[i] - rec.t[since] >= 0.05 - 1e-9 and ps[i] >= level
+    batch = mon.run(rec)
+    assert alarm.tolist() == batch.alarm.tolist()
+    assert [a.start for a in st.events] == [a.start for a in batch.alarms]
+    assert all(math.isfinite(a.start) for a in batch.alarms)
