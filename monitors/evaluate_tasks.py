@@ -12,13 +12,12 @@ workers import it by name.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Sequence
 
 from monitors import evaluate as E
 from monitors.data import Recording
-from monitors.splits import folds, validation_split
-from monitors.train import TrainConfig, train
+from monitors.splits import folds
+from monitors.train import TrainConfig
 from twin.cluster import Cluster, TaskFailures, map_tasks
 
 FoldItem = tuple[int, str, tuple[int, ...], tuple[int, ...]]  # seed, fold, train idx, test idx
@@ -51,31 +50,10 @@ def fold_task(
     """One fold of one seed: validation split, training, held-out evaluation (as the local
     loop of run_protocol), returned as an Evaluation holding that fold only."""
     seed, name, train_idx, test_idx = item
-    cfg = dataclasses.replace(cfg, seed=seed, progress=False)
-    train_part = [recs[i] for i in train_idx]
-    test = [recs[i] for i in test_idx]
-    fit, val = validation_split(train_part, split)
-    if not any(r.erroneous.any() for r in train_part):
-        fit, val = list(train_part), []  # gestures only: no thresholds to choose (as local)
-    t0 = time.perf_counter()
-    bundle = train(fit, val, cfg)
-    train_s = time.perf_counter() - t0
-    rates = E.anomaly_rates(train_part)
     ev = E.Evaluation(seed, tuple(setups))
-    ev.folds.append(
-        E.FoldInfo(
-            name,
-            [r.name for r in fit],
-            [r.name for r in val],
-            [r.name for r in test],
-            train_s,
-            dict(bundle.info.get("timings", {})),
-            bundle.thresholds,
-            rates,
-            E.gesture_sizes(train_part),
-        )
-    )
-    E.evaluate_fold(bundle, test, setups, rates, name, ev)
+    part = dataclasses.replace(cfg, seed=seed)
+    E.evaluate_one_fold(ev, name, [recs[i] for i in train_idx], [recs[i] for i in test_idx],
+                        split, part)  # fmt: skip
     return ev
 
 
