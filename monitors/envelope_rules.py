@@ -302,6 +302,18 @@ class EnvelopeResult:
             out[i] = self.table.explanation(k, V[j], L[j], H[j], g)
         return out
 
+    def first_violation_arms(self) -> list[str]:
+        """Per sample, the arm of the first violated rule ("" where all hold): the arm an
+        envelope alarm starting there names (as the stream's first Verdict does)."""
+        out = [""] * len(self.values)
+        idx = np.flatnonzero(self.any)
+        if len(idx):
+            V, L, H = self.values[idx], self.lower[idx], self.upper[idx]
+            first = (self.table.enabled & ((V < L) | (V > H))).argmax(axis=1)
+            for i, k in zip(idx.tolist(), first.tolist(), strict=True):
+                out[i] = self.table.rows[k].arm
+        return out
+
     def sample(self, i: int) -> EnvelopeSample:
         g = str(self.gestures[i]) if len(self.gestures) else ""
         return EnvelopeSample(

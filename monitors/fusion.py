@@ -19,6 +19,7 @@ per-stream `FusionStream` (debouncers, open alarms, events) and `Fusion.run` the
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -186,7 +187,7 @@ class Fusion:
         p_unsafe: np.ndarray,
         violation: list[str | None],
         tick: np.ndarray,
-        arm: str = "",
+        arm: str | Sequence[str] = "",
     ) -> FusedRun:
         """The whole stream at once (vectorised): the fused alarm flag per sample and the
         events `stream().step` would have produced by the last sample."""
@@ -211,7 +212,8 @@ class Fusion:
                     thr_s = self.threshold(gesture[start])
                     score = float(p_unsafe[start])
                     reason = f"p_unsafe {score:.2f} >= threshold {thr_s:.2f} in {gesture[start]}"
-                alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, arm)
+                who = arm if isinstance(arm, str) else (arm[start] if source == "envelope" else "")
+                alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, who)
                 alarm.end = float(t[end]) if end < n else None
                 opened.append((start, order, alarm))
         events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
@@ -253,7 +255,7 @@ class FusionStream:
             thr = self.fusion.threshold(gesture)
             self._learned_on = self._learned.step(p_unsafe >= thr)
             reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
-            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
+            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, "")
         return self._env_on or self._learned_on
 
     def _edge(self, source, on, t, gesture, reason, score, arm) -> None:

@@ -174,15 +174,15 @@ class MonitorStream:
             if self._det is not None:
                 self.detector_tick(s, kin)
         gesture = s.gesture_truth if self._perfect else self._gesture
-        violations, reason = [], None
+        violations, reason, arm = [], None, ""
         if self._env is not None:
             v = self._env.step(s.t, kin, s.q, s.jaw, gesture=gesture or None)
             if v.violated.any():  # explanations are built once, only at violated samples
                 violations = v.violations()
-                reason = violations[0].explanation
+                reason, arm = violations[0].explanation, violations[0].arm
         events = self.fusion.events
         n_events = len(events)
-        alarm = self.fusion.step(s.t, gesture, self._p, reason, tick)
+        alarm = self.fusion.step(s.t, gesture, self._p, reason, tick, arm)
         new = events[n_events:] if len(events) > n_events else []
         return MonitorOutput(
             s.t, tick, gesture, self._posterior, self._p, violations, alarm, new, kin

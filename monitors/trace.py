@@ -157,7 +157,8 @@ def fuse(
     violation: list[str | None] = [None] * n
     if setup in USES_ENVELOPE and src in tr.envelope:
         env, violation = tr.envelope[src].any, tr.violations(src)
-    fused = fusion.run(tr.t, gesture, p, violation, tr.tick)
+    arms = tr.envelope[src].first_violation_arms() if any(violation) else ""
+    fused = fusion.run(tr.t, gesture, p, violation, tr.tick, arms)
     return MonitorRun(
         tr.t,
         tr.tick,

@@ -3,12 +3,13 @@
 `LogSource` reads and checks a whole log once (`read_log`: a corrupt one is refused before
 anything runs), then streams its frames sample by sample from the checked arrays — joint-level
 logs frame by frame, kinematics-level logs (JIGSAWS) row by row — and, for the output file,
-the frames' original message bytes (`twin.logs.iter_payloads`), which are copied verbatim
-instead of being decoded and encoded again. `Replay` feeds each sample to a `MonitorStream`
-(`Monitor.stream().step`, the real-time path), paced at wall-clock speed times `speed` or as
-fast as possible, and sends what it computes to three optional sinks: an MCAP file
-(`ReplayWriter`), the live status line (`StatusLine`) — both in `viz.replay_output`, with the
-summary — and the browser view (`viz.view.View`, whose playback controls it obeys).
+the frames' original message bytes (kept by that one read: `read_log(keep_payloads=True)`),
+copied verbatim instead of being decoded and encoded again. `Replay` feeds each sample to a
+`MonitorStream` (`Monitor.stream().step`, the real-time path), paced at wall-clock speed
+times `speed` or as fast as possible, and sends what it computes to three optional sinks: an
+MCAP file (`ReplayWriter`), the live status line (`StatusLine`) — both in
+`viz.replay_output`, with the summary — and the browser view (`viz.view.View`, whose
+playback controls it obeys).
 `viz.playback.Playback` shows a recorded log's own labels, context and alarms (`twin view`).
 
 Whatever stops a replay (the end, Ctrl-C, a bad message half-way), the output file is closed
@@ -21,7 +22,6 @@ import math
 import threading
 import time
 import warnings
-from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -38,7 +38,6 @@ from twin.logs import (
     JOINT_STATES,
     LogError,
     LogWarning,
-    iter_payloads,
     kinematics_topic,
     read_log,
 )
@@ -74,7 +73,7 @@ class LogSource:
         """Read and check the whole log (LogError when it is corrupt)."""
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", LogWarning)
-            log = read_log(path)
+            log = read_log(path, keep_payloads=True)  # the output copies them: one read
         return cls(Path(path), log, [str(w.message) for w in caught])
 
     @property
@@ -191,15 +190,9 @@ class LogSource:
         """Per frame, in step with `samples()`: the ((topic, message bytes), ...) of the frame
         as the file holds them (one joint-state message, or one kinematics message per arm)."""
         topics = self.frame_topics
-        stream = iter_payloads(self.path, topics, warn=False)  # open() reported truncation
-        if len(topics) == 1:
-            yield from zip(stream)  # 1-tuples, made in C
-            return
-        pending = {tp: deque() for tp in topics}
-        for tp, data in stream:
-            pending[tp].append(data)
-            if all(pending.values()):
-                yield tuple((x, pending[x].popleft()) for x in topics)
+        kept = [self.log.payloads.get(tp, []) for tp in topics]
+        for row in zip(*kept, strict=True):  # the reader keeps one per frame and topic
+            yield tuple(zip(topics, row, strict=True))
 
     def label_changes(self) -> list[bool]:
         """Per frame: does any label (gesture, error, onset, fault) differ from the frame
