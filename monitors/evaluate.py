@@ -262,17 +262,21 @@ def evaluate_bundle(
     setups: Sequence[str] = SETUPS,
     progress: bool = False,
 ) -> Evaluation:
-    """A fixed model on recordings it was not trained on (names in its training set are
-    left out; DataError if nothing is left)."""
-    seen = set(bundle.info.get("train_names", []))
-    test = [r for r in recs if r.name not in seen]
+    """A fixed model on recordings it was not trained on (those in its training data are
+    left out, by content fingerprint: `monitors.model_fit.split_seen`; DataError if nothing
+    is left)."""
+    from monitors.model_fit import split_seen
+
+    split = split_seen(bundle.info, recs)
+    test, seen = split.test, bundle.info.get("train_names", [])
     if not test:
-        raise DataError("every recording of DATA is in the model's training set")
+        raise DataError(f"every recording of DATA is in the model's training set ({split.reason})")
     train_cfg = bundle.info.get("train_config", {})
     ev = Evaluation(int(train_cfg.get("seed", 0)), tuple(setups))
     rates = bundle.info.get("anomaly_rate") or anomaly_rates(test)
     ev.model = {
         "left_out_as_trained_on": len(recs) - len(test),
+        "left_out_reason": split.reason,
         "anomaly_rate_source": "model" if bundle.info.get("anomaly_rate") else "test data",
     }
     names = [r.name for r in test]

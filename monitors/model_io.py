@@ -39,13 +39,17 @@ class ModelError(InputError):
 
 
 def fingerprint(recs: Sequence[Recording]) -> dict:
-    """What the model was trained on: counts and a hash of the recording names."""
+    """What the model was trained on: counts, a hash of the recording names and each
+    recording's content fingerprint (`monitors.model_fit.recording_fingerprint`)."""
+    from monitors.model_fit import recording_fingerprint  # (it imports this module)
+
     names = sorted(r.name for r in recs)
     digest = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]
     return {
         "n_recordings": len(recs),
         "names_sha256": digest,
         "n_samples": int(sum(len(r.t) for r in recs)),
+        "recordings": sorted(recording_fingerprint(r) for r in recs),
     }
 
 

@@ -80,6 +80,7 @@ def report_markdown(results: dict[str, Any], plots: Sequence[str] = ()) -> str:
         f"evaluations, {p.get('n_test_samples')} samples), input rate {p.get('input_rate_hz')} Hz"
         f"{' (decimated by ' + str(p['decimate']) + ')' if p.get('decimate', 1) > 1 else ''}",
         f"- training: {p.get('train_config')}",
+        *([f"- model: {p['left_out_reason']}"] if p.get("left_out_reason") else []),
         f"- training time per fold: mean {_f(p.get('train_s_mean'), 1)} s, max "
         f"{_f(p.get('train_s_max'), 1)} s; whole evaluation {_f(p.get('elapsed_s'), 0)} s",
         "",

@@ -15,7 +15,7 @@ import numpy as np
 
 from monitors import evaluate as E
 from monitors.data import load_folder
-from monitors.model_io import fingerprint, load_bundle, save_bundle
+from monitors.model_io import fingerprint, save_bundle
 from monitors.splits import validation_split
 from monitors.train import TrainConfig, train
 from robots.errors import InputError
@@ -29,6 +29,7 @@ from twin.cli.args import (
     positive_int,
     write_json,
 )
+from twin.cli.fallback import add_fallback, load_model, model_protocol
 from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_train_summary
 
 
@@ -47,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
     add_json(p, "results.json (also written to REPORT_DIR)")
     p.add_argument("--models", metavar="M", help="evaluate this model folder on all of DATA")
+    add_fallback(p)
     p.add_argument("--seeds", help="comma list of seeds (mean ± std) (default: --seed)")
     p.add_argument("--folds", type=int, default=5, help="k of the kfold split")
     p.add_argument(
@@ -206,16 +208,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if not recs:
         raise InputError(f"{args.data}: no recordings")
     per_seed, evals = {}, {}
-    bundle = load_bundle(args.models) if args.models else None
+    bundle = load_model(args, recs) if args.models else None
+    setups = parse_setups(args.setups)  # (a fallback to the envelope narrows them)
     for seed in seeds:
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
+            print(f"--models {args.models}: {ev.model['left_out_reason']}", flush=True)
         else:
             ev = E.run_protocol(
                 recs, args.split, replace(cfg, seed=seed), setups, args.folds, args.max_folds, True
             )
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
     protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
+    if bundle is not None:  # how the model was trained, not this command's training flags
+        protocol |= model_protocol(bundle, evals[seeds[0]].model)
     results = E.aggregate(per_seed, protocol)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

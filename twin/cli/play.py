@@ -11,6 +11,7 @@ from pathlib import Path
 from monitors.fusion import SETUPS
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_threads, write_json
+from twin.cli.fallback import add_fallback, replay_monitor
 from viz.playback import Playback
 from viz.replay import (
     LogSource,
@@ -18,7 +19,6 @@ from viz.replay import (
     ReplayWriter,
     StatusLine,
     envelope_monitor,
-    model_monitor,
     summarize,
     summary_lines,
 )
@@ -63,6 +63,7 @@ def _add_playback_args(p: argparse.ArgumentParser) -> None:
         help="how the model's learned parts run (default fast: numpy TCN, onnxruntime "
         "detectors where the folder has ONNX files; see docs/performance.md)",
     )
+    add_fallback(p)
     p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
     p.add_argument(
         "--linger",
@@ -106,10 +107,12 @@ def _open_view(source: LogSource, port: int, info: dict) -> View:
     return view
 
 
-def _replay_monitor(source: LogSource, models, setup: str | None, backend: str):
+def _replay_monitor(
+    source: LogSource, models, setup: str | None, backend: str, fallback=None, cmd="replay"
+):
     """The model folder's monitor, or (no folder) the robot envelope rules only."""
     if models:
-        return model_monitor(models, setup, source, backend)
+        return replay_monitor(source, models, setup, backend, fallback, cmd)
     if setup not in (None, "envelope"):
         raise InputError(f"--setup {setup} needs --models (without it: envelope rules only)")
     print(
@@ -125,7 +128,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     summary, complete = replay_log(
         args.log, args.models, args.setup, args.backend, out=args.out, pose_rate=args.pose_rate,
         speed=args.speed, fast=args.fast, port=args.port if args.view else None,
-        linger=args.linger, quiet=args.quiet,
+        linger=args.linger, quiet=args.quiet, fallback=args.fallback,
     )  # fmt: skip
     write_json(args.json, summary)
     return 0 if complete else 130
@@ -143,13 +146,14 @@ def replay_log(
     port: int | None = None,
     linger: float | None = None,
     quiet: bool = False,
+    fallback: str | None = None,
 ) -> tuple[dict, bool]:
     """Replay `log` through a monitor (the model folder's, else envelope rules), with the
     browser view on `port` when given; prints the summary. Returns (summary, complete)."""
     if out and Path(out).resolve() == Path(log).resolve():
         raise InputError(f"--out {out}: must differ from the input log")
     source = LogSource.open(log)
-    monitor = _replay_monitor(source, models, setup, backend)
+    monitor = _replay_monitor(source, models, setup, backend, fallback)
     view = None if port is None else _open_view(source, port, {"monitor": monitor.describe()})
     try:
         writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
@@ -173,7 +177,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     for w in source.warnings:
         print(f"twin view: warning: {w}", file=sys.stderr)
     monitor = (
-        _replay_monitor(source, args.models, args.setup, args.backend) if args.models else None
+        _replay_monitor(source, args.models, args.setup, args.backend, args.fallback, "view")
+        if args.models
+        else None
     )
     what = monitor.describe() if monitor else source.meta.get("replay", {}).get("monitor", "")
     view = _open_view(source, args.port, {"monitor": what or "recorded labels and alarms"})
