@@ -17,6 +17,7 @@ import json
 import multiprocessing as mp
 import os
 import shutil
+import signal
 import uuid
 from collections import Counter
 from dataclasses import dataclass, field
@@ -331,6 +332,13 @@ def _write_demos(demos: list[Trajectory], folder: Path) -> None:
         _write_atomic(folder / f"{demo_name(demo, i)}.mcap", label(demo))
 
 
+def _worker_signals() -> None:
+    """A worker leaves Ctrl-C to the parent (whose `with Pool` ends the pool) and dies at
+    once on the SIGTERM of `Pool.terminate` (not through a handler inherited by the fork)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _pool_map(func, items: list, workers: int, desc: str, progress: bool):
     bar = dict(
         desc=desc, unit="run" if desc == "campaign" else "demo", total=len(items), enabled=progress
@@ -338,7 +346,7 @@ def _pool_map(func, items: list, workers: int, desc: str, progress: bool):
     if workers <= 1:
         yield from (func(x) for x in show_progress(items, **bar))
         return
-    with mp.get_context("fork").Pool(workers) as pool:
+    with mp.get_context("fork").Pool(workers, initializer=_worker_signals) as pool:
         yield from show_progress(pool.imap(func, items, chunksize=1), **bar)
 
 

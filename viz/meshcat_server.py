@@ -6,7 +6,8 @@ made to listen on 127.0.0.1 before the bridge starts, in a child process of its 
 view never shares an event loop or a core's time slice with the monitor).
 
 `start_server()` runs `python -m viz.meshcat_server` and returns the process with its zmq and
-web URLs; the child prints them as meshcat's own server does.
+web URLs; the child prints them as meshcat's own server does. The child gets SIGTERM when
+its parent dies (Linux `PR_SET_PDEATHSIG`), and `stop()` ends it within 2 s.
 """
 
 from __future__ import annotations
@@ -28,12 +29,14 @@ class MeshcatServer:
     web_url: str
 
     def stop(self) -> None:
+        """End the child and wait for it (its ports are closed when this returns)."""
         if self.process.poll() is None:
             self.process.terminate()
             try:
-                self.process.wait(timeout=5)
+                self.process.wait(timeout=1.0)  # a shutdown has 2 s in all
             except subprocess.TimeoutExpired:
                 self.process.kill()
+                self.process.wait(timeout=1.0)
 
 
 class ViewError(OSError):
@@ -49,6 +52,8 @@ def start_server(timeout: float = 20.0) -> MeshcatServer:
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
+        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        start_new_session=True,  # a terminal's Ctrl-C reaches the view, which ends us in order
     )
     urls: dict[str, str] = {}
 
@@ -67,6 +72,16 @@ def start_server(timeout: float = 20.0) -> MeshcatServer:
         proc.kill()
         raise ViewError(f"meshcat server did not start within {timeout:g} s (rc {proc.poll()})")
     return MeshcatServer(proc, urls["zmq_url"], urls["web_url"])
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: the kernel sends SIGTERM when the parent dies, however it
+    dies (even SIGKILL), so no server outlives the view that started it."""
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _serve() -> None:

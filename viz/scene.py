@@ -91,6 +91,12 @@ class TwinScene:
         meta: Mapping | None = None,
         arms: Sequence[str] = (),
     ) -> None:
+        import zmq
+        from meshcat.visualizer import ViewerWindow
+
+        # meshcat's sockets (one per connect, in its class-wide context) must not linger: a
+        # message pending to a server that has gone holds up the interpreter's exit by seconds
+        ViewerWindow.context.setsockopt(zmq.LINGER, 0)
         with contextlib.redirect_stdout(io.StringIO()):  # it prints the URL: we print ours
             self.vis = meshcat.Visualizer(zmq_url=zmq_url)
         self.vis.delete()
@@ -226,4 +232,5 @@ class TwinScene:
             )
 
     def close(self) -> None:
-        self.vis.close()
+        """Close the zmq socket to the meshcat server at once (linger 0)."""
+        self.vis.window.zmq_socket.close(linger=0)

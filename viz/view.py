@@ -132,7 +132,10 @@ class View:
         )
 
     def close(self) -> None:
+        """Stop the update thread, the dashboard and the meshcat child (its ports closed)
+        within about 2 s, whatever stopped the view (the end, Ctrl-C, SIGTERM)."""
         self._stop.set()
-        self._thread.join(timeout=2)
+        self._thread.join(timeout=1.0)
         self.dashboard.stop()
+        self.scene.close()
         self.meshcat.stop()

@@ -15,6 +15,7 @@ import sys
 from collections.abc import Iterable
 
 from robots.errors import InputError
+from twin.cli import shutdown
 from twin.cli.args import COMMANDS, HelpFormatter, Parser, apply_common
 from twin.cluster import TaskFailures
 
@@ -65,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    old = shutdown.install()  # SIGTERM ends a command as Ctrl-C does (children, files closed)
+    return shutdown.finish(_run(args), old)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         apply_common(args)
         return int(args.func(args) or 0)
@@ -78,9 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except FileNotFoundError as exc:  # a path the user named (an OSError, not an InputError)
         return _fail(args.command, f"no such file: {exc.filename or exc}")
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"twin {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, shutdown.Terminated) else 130
 
 
 def _fail(command: str, message: str) -> int:
