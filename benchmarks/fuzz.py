@@ -12,6 +12,7 @@ duplicated range, a huge number written over 8 bytes) and reads the result in-pr
     slow      over 20x the unmutated input's read time (and over 0.5 s)
 
     .venv/bin/python benchmarks/fuzz.py [--cases 10000] [--seed 0] [--json out.json]
+    .venv/bin/python benchmarks/fuzz.py --parser scenario|campaign|jigsaws|model|rosbag ...
 
 Exit status 1 when any case crashed or broke the memory/time bounds (the first few are
 printed with their seed and mutation, so that each can be replayed alone with --only).
@@ -227,7 +228,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runner", choices=[*RUNNERS, "all"], default="all")
     ap.add_argument("--only", type=int, default=None, help="run this one case (replay)")
     ap.add_argument("--json", metavar="PATH", help="write the counts as JSON")
+    ap.add_argument(
+        "--parser",
+        default="mcap",
+        help="mcap (logs, this file), or scenario, campaign, jigsaws, model, rosbag "
+        "(benchmarks/fuzz_inputs.py)",
+    )
     args = ap.parse_args(argv)
+    if args.parser != "mcap":
+        return _main_inputs(args)
     runners = list(RUNNERS) if args.runner == "all" else [args.runner]
     t0 = time.perf_counter()
     res = fuzz(args.cases, args.seed, runners, args.only)
@@ -241,6 +250,24 @@ def main(argv: list[str] | None = None) -> int:
             f"FAIL case {f['case']} ({f['runner']}, {f['input']}, {f['mutation']}): "
             f"{f['outcome']}: {f['detail']}"
         )
+    print(f"{args.cases} cases in {res['seconds']} s (seed {args.seed})")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    return 1 if res["failures"] else 0
+
+
+def _main_inputs(args: argparse.Namespace) -> int:
+    """--parser other than mcap: benchmarks/fuzz_inputs.py's harness, printed alike."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    import fuzz_inputs
+
+    res = fuzz_inputs.fuzz_parser(args.parser, args.cases, args.seed)
+    print(f"{args.parser:9s} " + ", ".join(f"{k} {v}" for k, v in sorted(res["counts"].items())))
+    for m, c in res["by_mutation"].items():
+        print(f"  {m:10s} " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    for f in res["failures"][:10]:
+        print(f"FAIL case {f['case']} ({f['input']}/{f['file']}, {f['mutation']}): "
+              f"{f['outcome']}: {f['detail']}")  # fmt: skip
     print(f"{args.cases} cases in {res['seconds']} s (seed {args.seed})")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))

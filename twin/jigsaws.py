@@ -23,6 +23,7 @@ import csv
 import gzip
 import re
 import warnings
+import zlib
 from collections import Counter
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -120,7 +121,7 @@ def _open_text(path: Path) -> str:
             with gzip.open(path, "rt", encoding="utf-8") as f:
                 return f.read()
         return path.read_text(encoding="utf-8")
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, UnicodeDecodeError, zlib.error) as exc:  # zlib: a damaged .gz
         raise JigsawsError(f"{path}: cannot read ({exc})") from exc
 
 
@@ -590,7 +591,7 @@ def _is_empty(path: Path) -> bool:
         try:
             with gzip.open(path, "rb") as f:
                 return not f.read(4096).strip()
-        except (OSError, EOFError) as exc:
+        except (OSError, EOFError, zlib.error) as exc:
             raise JigsawsError(f"{path}: cannot read ({exc})") from exc
     return False
 

@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 import robots
 from robots.errors import InputError
 from twin import rosbag_msgs as M
+from twin.rosbag_check import check_ros1_lengths
 
 
 class BagError(InputError):
@@ -42,6 +43,8 @@ class Bag:
         ros = 1 if self.format == "ros1" else 2
         self._store = M.typestore(ros)
         try:
+            if self.format == "ros1" and path.is_file():
+                check_ros1_lengths(path)  # rosbags trusts them (a GB allocation on damage)
             self.reader = AnyReader([path], default_typestore=self._store)
             self.reader.open()
         except FileNotFoundError as exc:

@@ -1,0 +1,51 @@
+"""A short seeded sample of benchmarks/fuzz_inputs.py: mutated scenario and campaign YAML,
+JIGSAWS folders, model folders and ROS bags never crash their parser.
+
+260 cases in all (truncation, bit flips, zeroed and duplicated ranges, huge numbers, values
+of another type): each parses or ends in the parser's InputError (exit 2 in the CLI), within
+2x the unmutated input's memory. The full counts are in docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+_BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name: str):
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, _BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # its dataclasses look themselves up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_load("fuzz")
+fuzz_inputs = _load("fuzz_inputs")
+
+
+@pytest.mark.parametrize(
+    "parser,cases",
+    [("scenario", 100), ("campaign", 40), ("jigsaws", 80), ("model", 20), ("rosbag", 20)],
+)
+def test_seeded_sample_has_no_crash(parser, cases):
+    res = fuzz_inputs.fuzz_parser(parser, cases, seed=3, timed=False)
+    assert res["failures"] == []
+    counts = res["counts"]
+    assert sum(counts.values()) == cases
+    assert counts.get("error", 0) > cases // 4  # the mutations do reach the checks
+
+
+def test_retype_replaces_a_value_deterministically():
+    import numpy as np
+
+    data = b"id: a\nfaults:\n  - {target: grasper_angle, value: 1.0}\n"
+    a = fuzz_inputs.retype(data, np.random.default_rng([1, 2]))
+    assert a == fuzz_inputs.retype(data, np.random.default_rng([1, 2])) and a != data
