@@ -27,6 +27,7 @@ policy (older folders) keep the debounced thresholds.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -197,7 +198,7 @@ class Fusion:
         p_unsafe: np.ndarray,
         violation: list[str | None],
         tick: np.ndarray,
-        arm: str = "",
+        arm: str | Sequence[str] = "",
     ) -> FusedRun:
         """The whole stream at once (vectorised): the fused alarm flag per sample and the
         events `stream().step` would have produced by the last sample."""
@@ -224,7 +225,8 @@ class Fusion:
                     thr_s = self.threshold(gesture[start])
                     score = float(p_unsafe[start])
                     reason = f"p_unsafe {score:.2f} >= threshold {thr_s:.2f} in {gesture[start]}"
-                alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, arm)
+                who = arm if isinstance(arm, str) else (arm[start] if source == "envelope" else "")
+                alarm = Alarm(float(t[start]), str(gesture[start]), source, reason, score, who)
                 alarm.end = float(t[end]) if end < n else None
                 opened.append((start, order, alarm))
         events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
@@ -244,7 +246,8 @@ class Fusion:
         events = []
         starts = np.flatnonzero(event)
         for k, i in enumerate(starts):
-            a = self._policy_alarm(t[i], str(gesture[i]), p_unsafe[i], violation[i], arm)
+            who = arm if isinstance(arm, str) else arm[i]  # one arm, or one per sample
+            a = self._policy_alarm(t[i], str(gesture[i]), p_unsafe[i], violation[i], who)
             off = np.flatnonzero(~alarm[i:])  # it ends where the flag falls or the next begins
             ends = [i + int(off[0])] if len(off) else []
             ends += [int(starts[k + 1])] if k + 1 < len(starts) else []
@@ -259,7 +262,7 @@ class Fusion:
         on = self.policy.threshold(gesture)
         held = self.policy.min_duration_s
         reason = f"p_unsafe {p:.2f} >= level {on:.2f} in {gesture} (held {held:g} s)"
-        return Alarm(float(t), gesture, "learned", reason, float(p), arm)
+        return Alarm(float(t), gesture, "learned", reason, float(p), "")  # no one arm's rule
 
 
 class FusionStream:
@@ -301,7 +304,7 @@ class FusionStream:
             thr = self.fusion.threshold(gesture)
             self._learned_on = self._learned.step(p_unsafe >= thr)
             reason = f"p_unsafe {p_unsafe:.2f} >= threshold {thr:.2f} in {gesture}"
-            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, arm)
+            self._edge("learned", self._learned_on, t, gesture, reason, p_unsafe, "")
         return self._env_on or self._learned_on
 
     def _step_policy(self, t, gesture, p_unsafe, violation, arm) -> bool:

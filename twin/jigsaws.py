@@ -16,6 +16,7 @@ from __future__ import annotations
 import gzip
 import re
 import warnings
+import zlib
 from collections import Counter
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -349,7 +350,7 @@ def _is_empty(path: Path) -> bool:
         try:
             with gzip.open(path, "rb") as f:
                 return not f.read(4096).strip()
-        except (OSError, EOFError) as exc:
+        except (OSError, EOFError, zlib.error) as exc:
             raise JigsawsError(f"{path}: cannot read ({exc})") from exc
     return False
 

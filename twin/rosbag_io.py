@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 import robots
 from robots.errors import InputError
 from twin import rosbag_msgs as M
+from twin.rosbag_check import check_ros1_lengths
 
 
 class BagError(InputError):
@@ -42,6 +43,8 @@ class Bag:
         ros = 1 if self.format == "ros1" else 2
         self._store = M.typestore(ros)
         try:
+            if self.format == "ros1" and path.is_file():
+                check_ros1_lengths(path)  # rosbags trusts them (a GB allocation on damage)
             self.reader = AnyReader([path], default_typestore=self._store)
             self.reader.open()
         except FileNotFoundError as exc:
@@ -52,6 +55,10 @@ class Bag:
                 "a ROS 1 bag cut short can be repaired with `rosbag reindex`"
             ) from exc
         self.types = {c.topic: c.msgtype for c in self.reader.connections}
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in self.types.items()):
+            # e.g. a ROS 2 metadata.yaml whose topic name is a number (found by fuzzing)
+            self.reader.close()
+            raise BagError(f"{path}: damaged bag (a topic name or type that is not text)")
         self._raven = ""  # the raven_state variant found in a bag without definitions
 
     def close(self) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 from monitors import evaluate as E
 from monitors.data import load_folder
 from monitors.evaluate_tasks import run_protocols
-from monitors.model_io import fingerprint, load_bundle, save_bundle
+from monitors.model_io import fingerprint, save_bundle
 from monitors.priors import DEFAULT_PRIOR, PRIORS
 from monitors.splits import validation_split
 from monitors.targets import MODES
@@ -33,6 +33,7 @@ from twin.cli.args import (
     write_json,
 )
 from twin.cli.cluster import add_cluster_arg, cluster_from_args
+from twin.cli.fallback import add_fallback, load_model, model_protocol
 from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_train_summary
 
 
@@ -51,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="REPORT_DIR", help="report folder to write")
     add_json(p, "results.json (also written to REPORT_DIR)")
     p.add_argument("--models", metavar="M", help="evaluate this model folder on all of DATA")
+    add_fallback(p)
     p.add_argument("--seeds", help="comma list of seeds (mean ± std) (default: --seed)")
     p.add_argument("--folds", type=int, default=5, help="k of the kfold split")
     p.add_argument(
@@ -298,7 +300,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         Path(d).name: E.load_recordings(d, kind, path, args.decimate, True) for d in args.test or []
     }
     per_seed, evals = {}, {}
-    bundle = load_bundle(args.models) if args.models else None
+    bundle = load_model(args, recs) if args.models else None
+    setups = parse_setups(args.setups)  # (a fallback to the envelope narrows them)
     if bundle is None and args.cluster is not None:  # every fold of every seed: one task map
         with cluster_from_args(args) as cluster:
             evals = run_protocols(recs, args.split, cfg, seeds, setups, args.folds,
@@ -306,6 +309,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for seed in seeds:
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
+            print(f"--models {args.models}: {ev.model['left_out_reason']}", flush=True)
             E.evaluate_tests(bundle, tests, ev, True)
         elif seed in evals:
             ev = evals[seed]
@@ -316,6 +320,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )  # fmt: skip
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
     protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
+    if bundle is not None:  # how the model was trained, not this command's training flags
+        protocol |= model_protocol(bundle, evals[seeds[0]].model)
     results = E.aggregate(per_seed, protocol)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,7 @@ from monitors.fusion import SETUPS
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_threads, write_json
 from twin.cli.bagged import as_log, jaw_skipped
+from twin.cli.fallback import add_fallback, replay_monitor
 from viz.playback import Playback
 from viz.replay import (
     LogSource,
@@ -19,7 +20,6 @@ from viz.replay import (
     ReplayWriter,
     StatusLine,
     envelope_monitor,
-    model_monitor,
     summarize,
     summary_lines,
 )
@@ -75,6 +75,7 @@ def _add_playback_args(p: argparse.ArgumentParser) -> None:
         help="how the model's learned parts run (default fast: numpy TCN, onnxruntime "
         "detectors where the folder has ONNX files; see docs/performance.md)",
     )
+    add_fallback(p)
     p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
     p.add_argument(
         "--linger",
@@ -118,10 +119,12 @@ def _open_view(source: LogSource, port: int, info: dict) -> View:
     return view
 
 
-def _replay_monitor(source: LogSource, models, setup: str | None, backend: str):
+def _replay_monitor(
+    source: LogSource, models, setup: str | None, backend: str, fallback=None, cmd="replay"
+):
     """The model folder's monitor, or (no folder) the robot envelope rules only."""
     if models:
-        return model_monitor(models, setup, source, backend)
+        return replay_monitor(source, models, setup, backend, fallback, cmd)
     if setup not in (None, "envelope"):
         raise InputError(f"--setup {setup} needs --models (without it: envelope rules only)")
     print(
@@ -137,7 +140,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     summary, complete = replay_log(
         args.log, args.models, args.setup, args.backend, out=args.out, pose_rate=args.pose_rate,
         speed=args.speed, fast=args.fast, port=args.port if args.view else None,
-        linger=args.linger, quiet=args.quiet, foxglove=args.foxglove,
+        linger=args.linger, quiet=args.quiet, foxglove=args.foxglove, fallback=args.fallback,
     )  # fmt: skip
     write_json(args.json, summary)
     return 0 if complete else 130
@@ -156,6 +159,7 @@ def replay_log(
     linger: float | None = None,
     quiet: bool = False,
     foxglove: int | None = None,
+    fallback: str | None = None,
 ) -> tuple[dict, bool]:
     """Replay `log` through a monitor (the model folder's, else envelope rules), with the
     browser view on `port` and the Foxglove WebSocket server on `foxglove` when given; prints
@@ -164,12 +168,13 @@ def replay_log(
         raise InputError(f"--out {out}: must differ from the input log")
     with as_log(log) as (path, _imported):  # a ROS bag: imported to a temporary log
         args = (models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet)
-        return _replay(path, *args, foxglove)
+        return _replay(path, *args, foxglove, fallback)
 
 
-def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet, fox):
+def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, linger, quiet, fox,
+            fallback):  # fmt: skip
     source = LogSource.open(log)
-    monitor = _replay_monitor(source, models, setup, backend)
+    monitor = _replay_monitor(source, models, setup, backend, fallback)
     view = None if port is None else _open_view(source, port, {"monitor": monitor.describe()})
     try:
         writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
@@ -210,7 +215,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     for w in source.warnings:
         print(f"twin view: warning: {w}", file=sys.stderr)
     monitor = (
-        _replay_monitor(source, args.models, args.setup, args.backend) if args.models else None
+        _replay_monitor(source, args.models, args.setup, args.backend, args.fallback, "view")
+        if args.models
+        else None
     )
     what = monitor.describe() if monitor else source.meta.get("replay", {}).get("monitor", "")
     view = _open_view(source, args.port, {"monitor": what or "recorded labels and alarms"})
