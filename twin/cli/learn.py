@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from monitors import evaluate as E
-from monitors.data import load_folder
 from monitors.model_io import fingerprint, load_bundle, save_bundle
 from monitors.splits import validation_split
 from monitors.train import TrainConfig, train
@@ -30,6 +29,7 @@ from twin.cli.args import (
     write_json,
 )
 from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_train_summary
+from twin.cli.presets import add_preset, apply_preset, preset_help
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +52,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-folds", type=positive_int, help="evaluate only the first N folds (default: all)"
     )
-    p.add_argument("--decimate", type=positive_int, default=1, help="keep every k-th input sample")
 
 
 def _add_data_args(p: argparse.ArgumentParser) -> None:
@@ -68,22 +67,24 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     add_labels(p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH")
     add_quiet(p)
     add_threads(p)
+    add_preset(p)
+    p.add_argument("--decimate", type=positive_int,
+                   help=f"keep every k-th input sample {preset_help(1)}")  # fmt: skip
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--classifier", choices=("tcn", "lstm"), default="tcn",
                    help="gesture classifier: tcn (ours) or lstm (the method's)")  # fmt: skip
-    p.add_argument("--size", choices=("tiny", "small", "full"), default="full",
-                   help="size of the learned models")  # fmt: skip
-    p.add_argument(
-        "--model-rate", type=float, help="model rate in Hz (default: 30 Hz data as is, else 20)"
-    )
+    p.add_argument("--size", choices=("tiny", "small", "full"),
+                   help=f"size of the learned models {preset_help('full')}")  # fmt: skip
+    p.add_argument("--model-rate", type=float,
+                   help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}")  # fmt: skip
     p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
     p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
-    p.add_argument(
-        "--context-epochs", type=positive_int, default=60, help="gesture classifier epochs"
-    )
-    p.add_argument("--detector-epochs", type=positive_int, default=15, help="error detector epochs")
+    p.add_argument("--context-epochs", type=positive_int,
+                   help=f"gesture classifier epochs {preset_help(60)}")  # fmt: skip
+    p.add_argument("--detector-epochs", type=positive_int,
+                   help=f"error detector epochs {preset_help(15)}")  # fmt: skip
     p.add_argument("--no-prior", action="store_true", help="no Markov prior on the gestures")
     p.add_argument(
         "--threshold-mode",
@@ -173,9 +174,10 @@ def parse_seeds(args: argparse.Namespace) -> list[int]:
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a monitor (every part) on a data folder and write a model folder."""
     t0 = time.perf_counter()
+    apply_preset(args)
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
-    recs = load_folder(args.data, kind, path, progress=True)
+    recs = E.load_recordings(args.data, kind, path, args.decimate, True)
     if not recs:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
@@ -183,6 +185,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)
     bundle.info["split"] = args.split
+    bundle.info["preset"] = args.preset_used
     path = save_bundle(bundle, args.out, onnx=args.onnx)
     print_train_summary(bundle, path, time.perf_counter() - t0)
     write_json(args.json, {"model": str(path), **bundle.info})
@@ -200,6 +203,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args)
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
+    apply_preset(args)
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
     recs = E.load_recordings(args.data, kind, path, args.decimate, True)
@@ -246,6 +250,7 @@ def _protocol(args, cfg, recs, seeds, evals, per_seed, kind) -> dict:
         "n_test_samples": per_seed[seeds[0]]["n_test_samples"],
         "input_rate_hz": float(np.median([r.rate_hz for r in recs])),
         "decimate": args.decimate,
+        "preset": args.preset_used,
         "train_config": {k: v for k, v in vars(cfg).items() if k != "progress"},
         "train_s_mean": float(np.mean(train_s)) if train_s else None,
         "train_s_max": float(np.max(train_s)) if train_s else None,

@@ -1,0 +1,124 @@
+"""Presets: the best measured training settings per input kind, chosen from the data.
+
+Two kinds of data reach `twin train` and `twin evaluate`: ~30 Hz tool kinematics
+(JIGSAWS-like, e.g. a JIGSAWS task folder) and ~1 kHz joint logs (Raven-like, e.g. a
+simulated campaign). Each preset holds the settings docs/results.md measured best for its
+kind (docs/context.md for the gesture classifier), so the documented commands need no flags.
+`detect(path)` looks at the data (the folder layout, one log's rate and whether it carries
+joints) and names the preset; explicit flags override a preset's values (twin/cli/presets.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robots.errors import InputError
+
+LOW_RATE_HZ = 60.0  # below: kinematics-like (JIGSAWS 30 Hz); at or above: joint-log-like
+JOINT_MODEL_INPUT_HZ = 100.0  # joint logs are read at ~100 Hz (docs/results.md --decimate 10)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Named settings: flag destinations -> values, and options per trained part."""
+
+    name: str
+    description: str
+    values: dict[str, Any] = field(default_factory=dict)
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)  # context/detector/prior
+
+
+# docs/context.md's best TCN on JIGSAWS (docs/results.md "$CTX"): 128 x 6 layers at 10 Hz.
+JIGSAWS_30HZ = Preset(
+    "jigsaws-30hz",
+    "~30 Hz tool kinematics (JIGSAWS): TCN 128x6 at 10 Hz, 12 context epochs, prior 0.5",
+    values={
+        "size": "full",
+        "model_rate": 10.0,
+        "context_epochs": 12,
+        "detector_epochs": 15,
+        "decimate": 1,
+        "threads": 1,
+    },  # fmt: skip
+    options={
+        "context": {
+            "channels": 128,
+            "layers": 6,
+            "dropout": 0.5,
+            "chunk": 150,
+            "batch_size": 8,
+            "lr_step": 5,
+            "smooth_weight": 0.15,
+            "noise_std": 0.05,
+            "time_warp": 0.1,
+            "patience": 4,
+            "label_smoothing": 0.0,
+        },
+        "prior": {"freq_power": 0.5},
+    },
+)
+# docs/results.md's simulated Raven II runs: input at 100 Hz, small models, few epochs.
+RAVEN_1KHZ = Preset(
+    "raven-1khz",
+    "~1 kHz joint logs (Raven II / dVRK): input at 100 Hz, size small, 10 + 5 epochs",
+    values={
+        "size": "small",
+        "context_epochs": 10,
+        "detector_epochs": 5,
+        "decimate": 10,
+        "threads": 1,
+    },  # fmt: skip
+)
+NONE = Preset("none", "no preset: the built-in defaults of every flag")
+PRESETS: dict[str, Preset] = {p.name: p for p in (JIGSAWS_30HZ, RAVEN_1KHZ, NONE)}
+
+
+@dataclass(frozen=True)
+class DataKind:
+    """What `detect` saw: the input rate, and whether the recordings carry joint angles."""
+
+    rate_hz: float
+    joints: bool
+
+    def describe(self) -> str:
+        return f"{self.rate_hz:g} Hz {'joint logs' if self.joints else 'kinematics'}"
+
+
+def choose(kind: DataKind | None, name: str | None = None) -> Preset:
+    """The preset for a kind of data (or the one named); raven-1khz decimates to ~100 Hz."""
+    if name is not None and name != RAVEN_1KHZ.name:
+        return PRESETS[name]
+    if name is None and kind.rate_hz < LOW_RATE_HZ:
+        return JIGSAWS_30HZ
+    k = max(1, int(round(kind.rate_hz / JOINT_MODEL_INPUT_HZ)))
+    return Preset(RAVEN_1KHZ.name, RAVEN_1KHZ.description, {**RAVEN_1KHZ.values, "decimate": k})
+
+
+def detect(path: str | Path) -> DataKind:
+    """The kind of data in a folder: a JIGSAWS task folder (30 Hz kinematics), or the first
+    MCAP log (its rate, and whether it holds joints or only kinematics)."""
+    path = Path(path)
+    if (path / "kinematics").is_dir():
+        return DataKind(30.0, False)  # JIGSAWS kinematics are recorded at 30 Hz
+    logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
+    logs += sorted(path.glob("runs/*.mcap"))
+    if not path.is_dir() or not logs:
+        raise InputError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+    from twin.logs import read_log  # loaded on use, as monitors.data does
+
+    log = read_log(logs[0])
+    t = log.trajectory.t if log.trajectory is not None else log.t
+    return DataKind(rate_of(np.asarray(t, float)), log.trajectory is not None)
+
+
+def rate_of(t: np.ndarray) -> float:
+    """Sample rate (Hz) from timestamps in seconds: the median step."""
+    dt = np.diff(t)
+    dt = dt[dt > 0]
+    if not len(dt):
+        raise InputError("cannot tell the sample rate: fewer than two distinct timestamps")
+    return float(round(1.0 / float(np.median(dt)), 3))
