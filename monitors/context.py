@@ -48,6 +48,7 @@ from monitors.context_nets import (
     _TCNNet,
     _TCNStep,
 )
+from twin.progress import Meter
 from twin.types import gesture_key
 
 __all__ = [
@@ -83,6 +84,7 @@ class _CausalGestureClassifier:
         chunk: int = 0,
         seed: int = 0,
         verbose: bool = False,
+        progress: bool = False,
     ) -> None:
         self.epochs = epochs
         self.lr = lr
@@ -100,6 +102,7 @@ class _CausalGestureClassifier:
         self.chunk = chunk
         self.seed = seed
         self.verbose = verbose
+        self.progress = progress  # epoch lines (twin.progress): loss, val_acc, ETA
 
     # -- configuration ------------------------------------------------------------
     def get_params(self) -> dict[str, Any]:
@@ -260,6 +263,7 @@ class _CausalGestureClassifier:
         self.history_: list[dict[str, float]] = []
         best, best_state, since = -1.0, None, 0
         t0 = time.perf_counter()
+        meter = Meter(f"context {self.kind}", self.epochs, "epoch", self.progress)
         for epoch in range(self.epochs):
             self.model_.train()
             losses = []
@@ -285,10 +289,12 @@ class _CausalGestureClassifier:
                     since += 1
             rec["time_s"] = time.perf_counter() - t0
             self.history_.append(rec)
+            meter.step(**{k: rec[k] for k in ("loss", "val_acc") if k in rec})
             if self.verbose:
                 print(rec, flush=True)
             if len(val) and since > self.patience:
                 break
+        meter.close()
         if best_state is not None:
             self.model_.load_state_dict(best_state)
         self.model_.eval()

@@ -19,6 +19,7 @@ import numpy as np
 
 from robots.errors import InputError
 from twin.kinematics import Twin
+from twin.progress import progress as _progress
 from twin.types import LABEL_NAMES, ArmJoints, Kinematics, Trajectory, gesture_array
 
 
@@ -161,14 +162,10 @@ def load_folder(
     ]
 
 
-def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator:
-    """tqdm over items when progress is on (stderr), plain iteration otherwise."""
-    if not progress:
-        yield from items
-        return
-    from tqdm import tqdm
-
-    yield from tqdm(items, desc=desc, unit="rec", leave=False)
+def iter_progress(items: Sequence, desc: str, progress: bool = True, unit: str = "rec") -> Iterator:
+    """`twin.progress.progress` over items when progress is on (a bar on a terminal, one
+    plain line per step otherwise), plain iteration when it is off."""
+    yield from _progress(items, desc, unit=unit, enabled=progress)
 
 
 # ---------------------------------------------------------------- decimation

@@ -49,6 +49,7 @@ from monitors.detector_features import (
     select_features,
     select_sample,
 )
+from twin.progress import Meter
 from twin.types import gesture_key
 
 __all__ = [
@@ -221,14 +222,13 @@ class ErrorDetectors:
         self.constant_: dict[str, float] = {}
         self.class_weights_: dict[str, list[float]] = {}
         self.history_: dict[str, dict[str, Any]] = {}
-        it = names
-        if self.progress:
-            from tqdm import tqdm
-
-            it = tqdm(names, desc="detectors", unit="gesture")
-        for g in it:
+        desc = "detectors" if self.context else "non-context detector"
+        meter = Meter(desc, len(names), "gesture", self.progress)
+        for g in names:
             m = G == g
             self._fit_one(g, W[m], Y[m], T[m], rng)
+            meter.step(**_epoch_values(self.history_[g]))
+        meter.close()
         self.onnx_ = None  # graphs of earlier weights never score these
         return self
 
@@ -562,3 +562,10 @@ class DetectorStream:
 
 def _file_key(g: str) -> str:
     return "all" if g == ALL else "".join(c if c.isalnum() else "_" for c in g)
+
+
+def _epoch_values(hist: dict[str, Any]) -> dict[str, float | int]:
+    """What a detector's progress line shows: epochs trained and the best validation loss."""
+    if not hist.get("detector"):
+        return {}
+    return {"epochs": int(hist["epochs"]), "val_loss": float(hist["best_val_loss"])}

@@ -229,7 +229,8 @@ def run_protocol(
     all_folds = list(folds(recs, split, k))
     if max_folds:
         all_folds = all_folds[:max_folds]
-    for name, train_part, test in iter_progress(all_folds, f"folds (seed {cfg.seed})", progress):
+    shown = iter_progress(all_folds, f"folds (seed {cfg.seed})", progress, "fold")
+    for name, train_part, test in shown:
         fit, val = validation_split(train_part, split)
         if not any(r.erroneous.any() for r in train_part):
             # gestures only (no error labels): no detector, so no thresholds to choose; the

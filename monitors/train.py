@@ -121,7 +121,7 @@ def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, i
 
 def _classifier(cfg: TrainConfig, model_rate: float):
     s = SIZES[cfg.size]
-    common = {"epochs": cfg.context_epochs, "seed": cfg.seed, "verbose": False}
+    common = {"epochs": cfg.context_epochs, "seed": cfg.seed, "progress": cfg.progress}
     extra = cfg.extra.get("context", {})  # further classifier options, e.g. dropout, chunk
     if cfg.classifier == "lstm":
         return LSTMGestureClassifier(
@@ -142,6 +142,7 @@ def _detectors(cfg: TrainConfig, window: int, context: bool) -> ErrorDetectors:
         context=context,
         epochs=cfg.detector_epochs,
         seed=cfg.seed,
+        progress=cfg.progress,
         **cfg.extra.get("detectors", {}),  # further detector options, e.g. patience
     )
 

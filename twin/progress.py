@@ -65,3 +65,53 @@ def _lines(
         yield item
         done += 1
         print(step_line(desc, unit, done, total, time.perf_counter() - t0), file=stream, flush=True)
+
+
+def values_text(values: dict[str, float | int]) -> str:
+    """`epochs 8, loss 0.512`: what a step reports (integers as such, else 3 decimals)."""
+    shown = (f"{k} {v}" if isinstance(v, int) else f"{k} {v:.3f}" for k, v in values.items())
+    return ", ".join(shown)
+
+
+class Meter:
+    """Progress of a loop whose steps report numbers (training epochs with their loss): a
+    tqdm bar with the numbers as postfix on a terminal, else one plain line per step
+    (`step_line` followed by the numbers)."""
+
+    def __init__(
+        self,
+        desc: str,
+        total: int | None,
+        unit: str = "epoch",
+        enabled: bool = True,
+        stream: TextIO | None = None,
+    ) -> None:
+        self.desc, self.total, self.unit, self.enabled = desc, total, unit, enabled
+        self.stream = stream or sys.stderr
+        self.done, self.t0 = 0, time.perf_counter()
+        plain = plain_mode(self.stream)
+        self._bar = None
+        if enabled and not plain:
+            self._bar = tqdm(total=total, desc=desc, unit=unit, file=self.stream, leave=False)
+
+    def step(self, **values: float | int) -> None:
+        """One step done; `values` (e.g. loss=0.5) are shown with it."""
+        self.done += 1
+        if not self.enabled:
+            return
+        if self._bar is not None:
+            self._bar.set_postfix_str(values_text(values), refresh=False)
+            self._bar.update(1)
+            return
+        line = step_line(self.desc, self.unit, self.done, self.total, self.elapsed())
+        extra = values_text(values)
+        print(f"{line}, {extra}" if extra else line, file=self.stream, flush=True)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def close(self) -> None:
+        """End the bar (a loop that stops early, e.g. early stopping, ends it here)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
