@@ -92,22 +92,25 @@ def choose(kind: DataKind | None, name: str | None = None) -> Preset:
     """The preset for a kind of data (or the one named); raven-1khz decimates to ~100 Hz."""
     if name is not None and name != RAVEN_1KHZ.name:
         return PRESETS[name]
+    if kind is None:
+        return RAVEN_1KHZ
     if name is None and kind.rate_hz < LOW_RATE_HZ:
         return JIGSAWS_30HZ
     k = max(1, int(round(kind.rate_hz / JOINT_MODEL_INPUT_HZ)))
     return Preset(RAVEN_1KHZ.name, RAVEN_1KHZ.description, {**RAVEN_1KHZ.values, "decimate": k})
 
 
-def detect(path: str | Path) -> DataKind:
+def detect(path: str | Path) -> DataKind | None:
     """The kind of data in a folder: a JIGSAWS task folder (30 Hz kinematics), or the first
-    MCAP log (its rate, and whether it holds joints or only kinematics)."""
+    MCAP log (its rate, and whether it holds joints or only kinematics); None when the folder
+    holds neither (the loader then says what is wrong)."""
     path = Path(path)
     if (path / "kinematics").is_dir():
         return DataKind(30.0, False)  # JIGSAWS kinematics are recorded at 30 Hz
     logs = sorted(path.glob("*.mcap")) + sorted(path.glob("demos/*.mcap"))
     logs += sorted(path.glob("runs/*.mcap"))
     if not path.is_dir() or not logs:
-        raise InputError(f"{path}: no .mcap logs and no JIGSAWS kinematics/ folder")
+        return None
     from twin.logs import read_log  # loaded on use, as monitors.data does
 
     log = read_log(logs[0])

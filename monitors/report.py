@@ -173,7 +173,7 @@ def _per_gesture_table(r: dict) -> list[str]:
         "",
         f"| gesture | train samples (segments) | train % err | test samples (segments) | "
         f"test % err | test erroneous segments | {head} |",
-        "|---|---|---|---|---|---|---|" + "---|" * len(setups),
+        "|---|---|---|---|---|---|" + "---|" * len(setups),  # 6 fixed columns + setups
     ]
     for g in sorted(set(tr) | set(te), key=gesture_key):
         a, b = tr.get(g, {}), te.get(g, {})

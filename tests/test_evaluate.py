@@ -78,6 +78,32 @@ def test_writes_report_plots_and_stable_keys(evaluated):
     assert "(5) hybrid" in report and "roc_curves.png" in report
 
 
+def markdown_tables(text: str) -> list[list[str]]:
+    """The markdown tables of a text: each a list of its row lines (header first)."""
+    tables, rows = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            rows.append(line)
+        elif rows:
+            tables.append(rows)
+            rows = []
+    return tables
+
+
+def cells(row: str) -> int:
+    return len(row.strip().strip("|").split("|"))
+
+
+def test_every_report_table_has_as_many_cells_in_each_row(evaluated):
+    out, _ = evaluated
+    tables = markdown_tables((out / "report.md").read_text())
+    assert len(tables) >= 5
+    for rows in tables:
+        assert set(rows[1].replace("|", "")) <= set("-: "), rows[:2]  # a delimiter row
+        counts = {cells(r) for r in rows}
+        assert len(counts) == 1, f"cells per row {sorted(counts)} in table {rows[0]!r}"
+
+
 def test_metrics_come_from_held_out_recordings_only(evaluated, campaign):
     _, res = evaluated
     tests, trains = res["protocol"]["folds_test"], res["protocol"]["folds_train"]

@@ -46,9 +46,10 @@ def apply_preset(args: argparse.Namespace, out=None) -> Preset:
     if args.preset:
         kind = detect(args.data) if args.preset == "raven-1khz" else None  # decimation
         preset, why = choose(kind, args.preset), "named by --preset"
-    else:
-        kind = detect(args.data)
+    elif (kind := detect(args.data)) is not None:
         preset, why = choose(kind), f"from the data: {kind.describe()}"
+    else:
+        preset, why = PRESETS["none"], "no data recognised"
     for dest, base in BASE.items():
         if hasattr(args, dest) and getattr(args, dest) is None:
             setattr(args, dest, preset.values.get(dest, base))
