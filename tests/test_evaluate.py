@@ -132,6 +132,25 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
         E.evaluate_bundle(bundle, recs[:4], ("learned",))
 
 
+def test_demo_writes_report_and_states_the_sign_once(campaign, tmp_path, capsys):
+    from monitors.train import TrainConfig, train
+    from twin.cli.demo import demo_evaluate
+
+    recs = load_folder(campaign)
+    cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    bundle = train(recs[:4], recs[4:5], cfg)
+    demo_evaluate(bundle, recs[5:], tmp_path)
+    shown = capsys.readouterr().out
+    assert shown.count("+ = the alarm came before the error") == 1
+    head = next(line for line in shown.splitlines() if line.startswith("setup"))
+    assert head.index("AUC") < head.index("F1")  # the order `twin evaluate` prints
+    assert "learned" in shown and "0.86, 0.88, -1693" in shown
+    report = (tmp_path / "report.md").read_text()
+    assert "roc_curves.png" in report and (tmp_path / "roc_curves.png").stat().st_size > 1000
+    for rows in markdown_tables(report):
+        assert len({cells(r) for r in rows}) == 1, rows[0]
+
+
 def _truth(gesture, erroneous, onset=None):
     n = len(gesture)
     t = np.arange(n) * 0.1

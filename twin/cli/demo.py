@@ -9,18 +9,23 @@ import time
 from importlib.resources import files
 from pathlib import Path
 
+import numpy as np
+
 from monitors.data import Recording, load_folder
-from monitors.evaluate import SETUPS, evaluate_bundle, summarize
+from monitors.evaluate import SETUPS, Evaluation, aggregate, evaluate_bundle, summarize
 from monitors.model_io import fingerprint, save_bundle
+from monitors.report import report_markdown
 from monitors.splits import folds, validation_split
 from monitors.train import MonitorBundle, TrainConfig, train
 from twin.cli.args import add_command, add_threads, write_json
+from twin.cli.learn_report import REACTION_SIGN, evaluate_plots
 from twin.cli.play import replay_log
 from twin.cli.scenarios import campaign_run
 
 DEMO_CAMPAIGN = files("scenarios") / "library" / "demo_campaign.yaml"
-# What the method reports for its simulated Raven II Block Transfer (DSN 2020, Table VII/VIII).
-PAPER_BLOCK_TRANSFER = {"learned": (0.88, 0.86, -1693.0), "non-context": (0.73, 0.74, None)}
+# What the method reports for its simulated Raven II Block Transfer (DSN 2020, Table VII/VIII),
+# in the table's order: AUC, F1, mean reaction (ms; its -1,693 ms is late, after the error).
+PAPER_BLOCK_TRANSFER = {"learned": (0.86, 0.88, -1693.0), "non-context": (0.74, 0.73, None)}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -85,11 +90,15 @@ def demo_train(out: Path, quick: bool) -> tuple[MonitorBundle, list[Recording]]:
 
 
 def demo_evaluate(bundle: MonitorBundle, test: list[Recording], out: Path) -> dict:
-    """Every setup on the held-out recordings; results.json (strict JSON) and a table."""
-    res = summarize(evaluate_bundle(bundle, test))
+    """Every setup on the held-out recordings: results.json (strict JSON), report.md with the
+    plots (the writer of `twin evaluate`) and a table in evaluate's column order."""
+    ev = evaluate_bundle(bundle, test)
+    res = summarize(ev)
     write_json(str(out / "results.json"), res)
-    head = f"{'setup':<20s} {'F1':>5s} {'AUC':>5s} {'reaction ms':>11s} {'early %':>7s}"
-    print(f"{head}  paper (F1, AUC, ms)")
+    report = write_demo_report(out, bundle, ev, res, test)
+    print(REACTION_SIGN)
+    head = f"{'setup':<20s} {'AUC':>5s} {'F1':>5s} {'reaction ms':>11s} {'early %':>7s}"
+    print(f"{head}  paper (AUC, F1, reaction ms)")
     for setup in SETUPS:
         r = res["setups"][setup]
         paper = PAPER_BLOCK_TRANSFER.get(setup)
@@ -97,12 +106,36 @@ def demo_evaluate(bundle: MonitorBundle, test: list[Recording], out: Path) -> di
             "" if paper is None else "  " + ", ".join("-" if v is None else f"{v:g}" for v in paper)
         )
         print(
-            f"{setup:<20s} {r['f1']:5.2f} {r['auc']:5.2f} {r['reaction_ms_mean']:11.0f} "
+            f"{setup:<20s} {r['auc']:5.2f} {r['f1']:5.2f} {r['reaction_ms_mean']:+11.0f} "
             f"{r['early_pct']:7.0f}{ref}"
         )
     print(f"gesture accuracy {res['gesture']['accuracy']:.1%} (paper: 95.16% on its simulator)")
-    print(f"(per-sample metrics on {len(test)} held-out recordings; full tables: twin evaluate)")
+    print(f"(per-sample metrics on {len(test)} held-out recordings; tables and plots: {report})")
     return res
+
+
+def write_demo_report(
+    out: Path, bundle: MonitorBundle, ev: Evaluation, res: dict, test: list[Recording]
+) -> Path:
+    """report.md and the PNG plots of the held-out evaluation, as `twin evaluate` writes them."""
+    protocol = {
+        "data": str(out / "campaign"),
+        "command": "twin demo",
+        "split": "kfold (the demo: 1 of 3 folds held out)",
+        "n_folds": 1,
+        "seeds": [0],
+        "n_recordings": bundle.info.get("n_train", 0) + bundle.info.get("n_val", 0) + len(test),
+        "n_test_recordings": res["n_test_recordings"],
+        "n_test_samples": res["n_test_samples"],
+        "input_rate_hz": float(np.median([r.rate_hz for r in test])),
+        "decimate": 1,
+        "train_config": bundle.info.get("train_config", {}),
+    }
+    results = aggregate({0: res}, protocol)
+    plots = evaluate_plots(out, ev, test, 0)
+    path = out / "report.md"
+    path.write_text(report_markdown(results, plots))
+    return path
 
 
 def pick_log(test: list[Recording]) -> str:

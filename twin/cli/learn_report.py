@@ -15,6 +15,12 @@ from monitors.evaluate import Evaluation, plot_data
 from monitors.train import MonitorBundle
 from viz import plots
 
+# The one sign convention of every reaction time the command line prints (docs/results.md).
+REACTION_SIGN = (
+    "reaction ms = error time - first alarm: + = the alarm came before the error (early), "
+    "- = after it (late)"
+)
+
 
 def print_train_summary(bundle: MonitorBundle, path: Path, seconds: float) -> None:
     c = bundle.config
@@ -79,10 +85,11 @@ def print_evaluate_summary(results: dict, out: Path) -> None:
         f"{100 * (g['raw']['accuracy'] or 0):.2f}% (raw); edit {g['edit']:.1f} / "
         f"{g['raw']['edit']:.1f}"
     )
+    print(REACTION_SIGN)
     print(f"{'setup':<20s} {'AUC':>6s} {'F1':>6s} {'segF1':>6s} {'react ms':>9s} {'FA/min':>7s}")
     for s, d in results["setups"].items():
         cells = [_cell(d.get(k), "6.3f", 6) for k in ("auc", "f1", "segment_f1")]
-        react = _cell(d.get("reaction_ms_mean"), "9.0f", 9)
+        react = _cell(d.get("reaction_ms_mean"), "+9.0f", 9)
         fa = _cell(d.get("false_alarms_per_min"), "7.2f", 7)
         print(f"{s:<20s} {' '.join(cells)} {react} {fa}")
     print(f"wrote report.md, plots and results.json to {out}")
