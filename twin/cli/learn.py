@@ -211,7 +211,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise InputError(f"{args.data}: no recordings")
     per_seed, evals = {}, {}
     bundle = load_bundle(args.models) if args.models else None
-    for seed in seeds:
+    for i, seed in enumerate(seeds, start=1):
+        if len(seeds) > 1:  # the fold lines below count folds; this counts seeds
+            print(f"seed {seed}: {i}/{len(seeds)} seeds", file=sys.stderr, flush=True)
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
         else:
