@@ -39,10 +39,10 @@ def kinematics_task(tmp_path: Path) -> Path:
     return root
 
 
-def _resolve(*argv: str):
+def _resolve(*argv: str, keep_rate: bool = False):
     args = build_parser().parse_args(["train", *argv, "--out", "unused"])
     shown = io.StringIO()
-    apply_preset(args, out=shown)
+    apply_preset(args, out=shown, keep_rate=keep_rate)
     return args, shown.getvalue().strip()
 
 
@@ -72,6 +72,10 @@ def test_raven_preset_from_1_khz_joint_logs(joint_logs):
         10, "small", 10, 5,
     )  # fmt: skip
     assert cfg.extra["context"] == {}
+    args, _ = _resolve(str(joint_logs), keep_rate=True)  # twin train: models fit 1 kHz logs
+    assert (args.decimate, args.size) == (1, "small")
+    args, _ = _resolve(str(joint_logs), "--decimate", "5", keep_rate=True)
+    assert args.decimate == 5
 
 
 def test_explicit_flags_win_over_the_preset(kinematics_task):

@@ -174,7 +174,7 @@ def parse_seeds(args: argparse.Namespace) -> list[int]:
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a monitor (every part) on a data folder and write a model folder."""
     t0 = time.perf_counter()
-    apply_preset(args)
+    apply_preset(args, keep_rate=True)  # the model must fit logs at their own rate
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
     recs = E.load_recordings(args.data, kind, path, args.decimate, True)

@@ -40,9 +40,10 @@ def preset_help(base: object) -> str:
     return f"(default: the preset's, else {base})"
 
 
-def apply_preset(args: argparse.Namespace, out=None) -> Preset:
+def apply_preset(args: argparse.Namespace, out=None, keep_rate: bool = False) -> Preset:
     """Resolve the preset (named, or detected from args.data), fill the flags left unset,
-    print what was chosen and why; returns the preset."""
+    print what was chosen and why; returns the preset. `keep_rate` (twin train): no preset
+    decimation, as a model folder only monitors logs at the rate it was trained on."""
     if args.preset:
         kind = detect(args.data) if args.preset == "raven-1khz" else None  # decimation
         preset, why = choose(kind, args.preset), "named by --preset"
@@ -50,6 +51,8 @@ def apply_preset(args: argparse.Namespace, out=None) -> Preset:
         preset, why = choose(kind), f"from the data: {kind.describe()}"
     else:
         preset, why = PRESETS["none"], "no data recognised"
+    if keep_rate and args.decimate is None:
+        args.decimate = 1
     for dest, base in BASE.items():
         if hasattr(args, dest) and getattr(args, dest) is None:
             setattr(args, dest, preset.values.get(dest, base))
