@@ -33,6 +33,9 @@ def add_preset(p: argparse.ArgumentParser) -> None:
         "(~1 kHz joint logs) or none (built-in defaults) (default: chosen from the data); "
         "flags given explicitly override the preset's values",
     )
+    for action in p._actions:  # --threads (added before): its default now comes from here
+        if action.dest == "threads":
+            action.help = "torch threads (default: the preset's, 1; with --preset none torch's)"
 
 
 def preset_help(base: object) -> str:
