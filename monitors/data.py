@@ -190,9 +190,10 @@ def load_folder(
     ]
 
 
-def iter_progress(items: Sequence, desc: str, progress: bool = True) -> Iterator:
-    """`twin.progress.progress` over recordings (a bar on a terminal, plain lines otherwise)."""
-    return show_progress(items, desc, "rec", enabled=progress)
+def iter_progress(items: Sequence, desc: str, progress: bool = True, unit: str = "rec") -> Iterator:
+    """`twin.progress.progress` over items when progress is on (a bar on a terminal, one
+    plain line per step otherwise), plain iteration when it is off."""
+    yield from show_progress(items, desc, unit=unit, enabled=progress)
 
 
 def _log_files(path: Path) -> list[Path]:

@@ -49,7 +49,7 @@ from monitors.detector_features import (
     select_features,
     select_sample,
 )
-from twin.progress import progress as show_progress
+from twin.progress import Meter
 from twin.types import gesture_key
 
 __all__ = [
@@ -229,9 +229,13 @@ class ErrorDetectors:
         self.constant_: dict[str, float] = {}
         self.class_weights_: dict[str, list[float]] = {}
         self.history_: dict[str, dict[str, Any]] = {}
-        for g in show_progress(names, "detectors", "gesture", enabled=self.progress):
+        desc = "detectors" if self.context else "non-context detector"
+        meter = Meter(desc, len(names), "gesture", self.progress)
+        for g in names:
             m = G == g
             self._fit_one(g, W[m], Y[m], T[m], rng, S[m])
+            meter.step(**_epoch_values(self.history_[g]))
+        meter.close()
         self.onnx_ = None  # graphs of earlier weights never score these
         return self
 
@@ -579,3 +583,10 @@ def _weights(sample_weight, lengths: list[int]) -> np.ndarray:
     if len(w) != n or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise DetectorError(f"sample_weight: {len(w)} finite weights >= 0 needed for {n} windows")
     return np.asarray(w)
+
+
+def _epoch_values(hist: dict[str, Any]) -> dict[str, float | int]:
+    """What a detector's progress line shows: epochs trained and the best validation loss."""
+    if not hist.get("detector"):
+        return {}
+    return {"epochs": int(hist["epochs"]), "val_loss": float(hist["best_val_loss"])}

@@ -255,7 +255,9 @@ def run_protocol(
     all_folds = list(folds(recs, split, k))
     if max_folds:
         all_folds = all_folds[:max_folds]
-    for name, train_part, test in iter_progress(all_folds, f"folds (seed {cfg.seed})", progress):
+    for name, train_part, test in iter_progress(
+        all_folds, f"folds (seed {cfg.seed})", progress, "fold"
+    ):
         bundle = evaluate_one_fold(ev, name, train_part, test, split, cfg, progress)
         if len(ev.folds) == 1:
             evaluate_tests(bundle, tests or {}, ev, progress, anomaly_rates(train_part))

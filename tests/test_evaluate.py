@@ -78,6 +78,32 @@ def test_writes_report_plots_and_stable_keys(evaluated):
     assert "(5) hybrid" in report and "roc_curves.png" in report
 
 
+def markdown_tables(text: str) -> list[list[str]]:
+    """The markdown tables of a text: each a list of its row lines (header first)."""
+    tables, rows = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            rows.append(line)
+        elif rows:
+            tables.append(rows)
+            rows = []
+    return tables
+
+
+def cells(row: str) -> int:
+    return len(row.strip().strip("|").split("|"))
+
+
+def test_every_report_table_has_as_many_cells_in_each_row(evaluated):
+    out, _ = evaluated
+    tables = markdown_tables((out / "report.md").read_text())
+    assert len(tables) >= 5
+    for rows in tables:
+        assert set(rows[1].replace("|", "")) <= set("-: "), rows[:2]  # a delimiter row
+        counts = {cells(r) for r in rows}
+        assert len(counts) == 1, f"cells per row {sorted(counts)} in table {rows[0]!r}"
+
+
 def test_metrics_come_from_held_out_recordings_only(evaluated, campaign):
     _, res = evaluated
     tests, trains = res["protocol"]["folds_test"], res["protocol"]["folds_train"]
@@ -104,6 +130,25 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
     assert set(ev.outputs) == {"learned", "envelope"}
     with pytest.raises(E.DataError, match="training set"):
         E.evaluate_bundle(bundle, recs[:4], ("learned",))
+
+
+def test_demo_writes_report_and_states_the_sign_once(campaign, tmp_path, capsys):
+    from monitors.train import TrainConfig, train
+    from twin.cli.demo import demo_evaluate
+
+    recs = load_folder(campaign)
+    cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    bundle = train(recs[:4], recs[4:5], cfg)
+    demo_evaluate(bundle, recs[5:], tmp_path)
+    shown = capsys.readouterr().out
+    assert shown.count("+ = the alarm came before the error") == 1
+    head = next(line for line in shown.splitlines() if line.startswith("setup"))
+    assert head.index("AUC") < head.index("F1")  # the order `twin evaluate` prints
+    assert "learned" in shown and "0.86, 0.88, -1693" in shown
+    report = (tmp_path / "report.md").read_text()
+    assert "roc_curves.png" in report and (tmp_path / "roc_curves.png").stat().st_size > 1000
+    for rows in markdown_tables(report):
+        assert len({cells(r) for r in rows}) == 1, rows[0]
 
 
 def _truth(gesture, erroneous, onset=None):

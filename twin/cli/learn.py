@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from monitors import evaluate as E
-from monitors.data import load_folder
 from monitors.evaluate_tasks import run_protocols
 from monitors.model_io import fingerprint, save_bundle
 from monitors.priors import DEFAULT_PRIOR, PRIORS
@@ -35,6 +34,7 @@ from twin.cli.args import (
 from twin.cli.cluster import add_cluster_arg, cluster_from_args
 from twin.cli.fallback import add_fallback, load_model, model_protocol
 from twin.cli.learn_report import evaluate_plots, print_evaluate_summary, print_train_summary
+from twin.cli.presets import add_preset, apply_preset, preset_help
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,7 +58,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-folds", type=positive_int, help="evaluate only the first N folds (default: all)"
     )
-    p.add_argument("--decimate", type=positive_int, default=1, help="keep every k-th input sample")
     add_cluster_arg(p)  # fold x seed trainings as Dask tasks
     p.add_argument(
         "--test",
@@ -82,22 +81,24 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     add_labels(p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH")
     add_quiet(p)
     add_threads(p)
+    add_preset(p)
+    p.add_argument("--decimate", type=positive_int,
+                   help=f"keep every k-th input sample {preset_help(1)}")  # fmt: skip
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--classifier", choices=("tcn", "lstm"), default="tcn",
                    help="gesture classifier: tcn (ours) or lstm (the method's)")  # fmt: skip
-    p.add_argument("--size", choices=("tiny", "small", "full"), default="full",
-                   help="size of the learned models")  # fmt: skip
-    p.add_argument(
-        "--model-rate", type=float, help="model rate in Hz (default: 30 Hz data as is, else 20)"
-    )
+    p.add_argument("--size", choices=("tiny", "small", "full"),
+                   help=f"size of the learned models {preset_help('full')}")  # fmt: skip
+    p.add_argument("--model-rate", type=float,
+                   help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}")  # fmt: skip
     p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
     p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
-    p.add_argument(
-        "--context-epochs", type=positive_int, default=60, help="gesture classifier epochs"
-    )
-    p.add_argument("--detector-epochs", type=positive_int, default=15, help="error detector epochs")
+    p.add_argument("--context-epochs", type=positive_int,
+                   help=f"gesture classifier epochs {preset_help(60)}")  # fmt: skip
+    p.add_argument("--detector-epochs", type=positive_int,
+                   help=f"error detector epochs {preset_help(15)}")  # fmt: skip
     p.add_argument(
         "--prior",
         choices=PRIORS,
@@ -264,9 +265,10 @@ def parse_seeds(args: argparse.Namespace) -> list[int]:
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a monitor (every part) on a data folder and write a model folder."""
     t0 = time.perf_counter()
+    apply_preset(args, keep_rate=True)  # the model must fit logs at their own rate
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
-    recs = load_folder(args.data, kind, path, progress=True)
+    recs = E.load_recordings(args.data, kind, path, args.decimate, True)
     if not recs:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
@@ -274,6 +276,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)
     bundle.info["split"] = args.split
+    bundle.info["preset"] = args.preset_used
     path = save_bundle(bundle, args.out, onnx=args.onnx)
     print_train_summary(bundle, path, time.perf_counter() - t0)
     write_json(args.json, {"model": str(path), **bundle.info})
@@ -291,6 +294,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args)
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
+    apply_preset(args)
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
     recs = E.load_recordings(args.data, kind, path, args.decimate, True)
@@ -306,7 +310,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         with cluster_from_args(args) as cluster:
             evals = run_protocols(recs, args.split, cfg, seeds, setups, args.folds,
                                   args.max_folds, True, cluster)  # fmt: skip
-    for seed in seeds:
+    for i, seed in enumerate(seeds, start=1):
+        if len(seeds) > 1:  # the fold lines below count folds; this counts seeds
+            print(f"seed {seed}: {i}/{len(seeds)} seeds", file=sys.stderr, flush=True)
         if bundle is not None:
             ev = E.evaluate_bundle(bundle, recs, setups, True)
             print(f"--models {args.models}: {ev.model['left_out_reason']}", flush=True)
@@ -352,6 +358,7 @@ def _protocol(args, cfg, recs, seeds, evals, per_seed, kind) -> dict:
         "n_test_samples": per_seed[seeds[0]]["n_test_samples"],
         "input_rate_hz": float(np.median([r.rate_hz for r in recs])),
         "decimate": args.decimate,
+        "preset": args.preset_used,
         "train_config": {k: v for k, v in vars(cfg).items() if k != "progress"},
         "train_s_mean": float(np.mean(train_s)) if train_s else None,
         "train_s_max": float(np.max(train_s)) if train_s else None,
