@@ -43,6 +43,9 @@ JIGSAWS_30HZ = Preset(
         "detector_epochs": 15,
         "decimate": 1,
         "threads": 1,
+        # JIGSAWS has no fault-free trials to budget false alarms on (every trial has errors),
+        # so its alarms keep the method's per-tick F1 thresholds
+        "threshold_mode": "f1",
     },  # fmt: skip
     options={
         "context": {

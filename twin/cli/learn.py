@@ -113,10 +113,9 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threshold-mode",
         choices=("policy", "f1", "segment", "tpr"),
-        default="policy",
         help="alarms: a false-alarm-budgeted policy per setup on fault-free validation "
-        "recordings (default, docs/alarms.md), or the older per-tick thresholds: max F1 per "
-        "tick, over gesture segments, or a TPR",
+        "recordings (docs/alarms.md), or the older per-tick thresholds: max F1 per tick, over "
+        f"gesture segments, or a TPR {preset_help('policy')}",
     )
     p.add_argument(
         "--fa-per-min",

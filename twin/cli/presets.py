@@ -17,6 +17,7 @@ BASE = {
     "detector_epochs": 15,
     "decimate": 1,
     "threads": None,
+    "threshold_mode": "policy",
 }
 OPTION_FLAGS = {
     "context": "context_option",
