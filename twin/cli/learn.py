@@ -305,6 +305,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     per_seed, evals = {}, {}
     bundle = load_model(args, recs) if args.models else None
     setups = parse_setups(args.setups)  # (a fallback to the envelope narrows them)
+    if args.cluster is not None and tests:
+        raise InputError("--test with --cluster: separate test sets are scored locally only")
     if bundle is None and args.cluster is not None:  # every fold of every seed: one task map
         with cluster_from_args(args) as cluster:
             evals = run_protocols(recs, args.split, cfg, seeds, setups, args.folds,
