@@ -48,7 +48,7 @@ from monitors import safety_report as SR
 from monitors.data import DataError, Recording, decimate, iter_progress, load_recordings  # noqa: F401 - names the CLI uses
 from monitors.envelope import EnvelopeResult
 from monitors.fusion import SETUP_TITLES, SETUPS
-from monitors.report import report_markdown  # noqa: F401 - a name the CLI uses
+from monitors.report import aggregate, report_markdown  # noqa: F401 - names the CLI uses
 from monitors.splits import folds, validation_split
 from monitors.trace import Trace, fuse, gesture_source
 from monitors.train import MonitorBundle, TrainConfig, train
@@ -138,8 +138,9 @@ def anomaly_rates(recs: Sequence[Recording]) -> dict[str, float]:
     return {str(k): float(e[g == k].mean()) for k in np.unique(g) if k}
 
 
-def gesture_sizes(recs: Sequence[Recording]) -> dict[str, dict[str, int]]:
-    """Per gesture: samples, erroneous samples, gesture segments and erroneous segments."""
+def gesture_sizes(recs: Sequence[Recording] | Sequence[Truth]) -> dict[str, dict[str, int]]:
+    """Per gesture: samples, erroneous samples, gesture segments and erroneous segments (of
+    recordings or held-out truths: anything with `gesture` and `erroneous`)."""
     out: dict[str, dict[str, int]] = {}
     for r in recs:
         for g, s, e in M.segments(r.gesture, ignore=("",)):
@@ -467,16 +468,7 @@ def _nanmean_ms(v: Sequence[float]) -> float:
 
 def heldout_sizes(ev: Evaluation) -> dict[str, dict[str, int]]:
     """Per gesture, over the held-out recordings: as `gesture_sizes`."""
-    out: dict[str, dict[str, int]] = {}
-    for t in ev.truths:
-        for g, s, e in M.segments(t.gesture, ignore=("",)):
-            d = out.setdefault(g, {"samples": 0, "erroneous": 0, "segments": 0, "err_segments": 0})
-            n_err = int(t.erroneous[s:e].sum())
-            d["samples"] += e - s
-            d["erroneous"] += n_err
-            d["segments"] += 1
-            d["err_segments"] += int(n_err > 0)
-    return out
+    return gesture_sizes(ev.truths)
 
 
 def summarize(ev: Evaluation) -> dict[str, Any]:
@@ -519,69 +511,6 @@ def summarize(ev: Evaluation) -> dict[str, Any]:
         "n_test_recordings": len(ev.truths),
         "n_test_samples": int(sum(len(t.t) for t in ev.truths)),
     }
-
-
-def _mean_std(values: list) -> tuple[Any, Any]:
-    """Mean and std over seeds of numbers (NaN-aware), or recurse into dicts."""
-    if all(isinstance(v, dict) for v in values):
-        keys = values[0].keys()
-        pairs = {k: _mean_std([v.get(k, float("nan")) for v in values]) for k in keys}
-        return {k: p[0] for k, p in pairs.items()}, {k: p[1] for k, p in pairs.items()}
-    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
-        a = np.asarray(values, float)
-        if np.all(np.isnan(a)):
-            return float("nan"), float("nan")
-        std = float(np.nanstd(a, ddof=1)) if np.sum(np.isfinite(a)) > 1 else float("nan")
-        return float(np.nanmean(a)), std
-    return values[0], None
-
-
-def aggregate(per_seed: dict[int, dict[str, Any]], protocol: dict[str, Any]) -> dict[str, Any]:
-    """results.json: means over seeds in the stable keys, `<key>_std` beside them, and every
-    seed's own results under "seeds"."""
-    runs = list(per_seed.values())
-    out: dict[str, Any] = {"setups": {}, "gesture": {}, "protocol": protocol}
-    for s in runs[0]["setups"]:
-        mean, std = _mean_std([r["setups"][s] for r in runs])
-        out["setups"][s] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
-        out["setups"][s]["safety_std"] = std.get("safety")
-    mean, std = _mean_std([r["gesture"] for r in runs])
-    out["gesture"] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
-    out["gesture"]["raw_std"] = std["raw"]
-    bmean, bstd = _mean_std([r["baselines"] for r in runs])
-    out["baselines"] = bmean | {f"{k}_std": v for k, v in bstd.items()}
-    out["sizes"] = runs[0]["sizes"]
-    out["causal_bound"] = runs[0].get("causal_bound")  # the data's, the same for every seed
-    out["test_sets"] = {}
-    for name, first in runs[0].get("test_sets", {}).items():
-        block = {"setups": {}, "causal_bound": first["causal_bound"]}
-        block["n_test_recordings"] = first["n_test_recordings"]
-        for s in first["setups"]:
-            mean, std = _mean_std([r["test_sets"][name]["setups"][s] for r in runs])
-            block["setups"][s] = mean | {"safety_std": std.get("safety")}
-            block["setups"][s] |= {f"{k}_std": v for k, v in std.items() if not _nested(v)}
-        out["test_sets"][name] = block
-    out["seeds"] = {str(k): {"folds": v["folds"]} for k, v in per_seed.items()}
-    for k, v in per_seed.items():
-        out["seeds"][str(k)] |= {"setups": v["setups"], "gesture": v["gesture"]}
-    return out
-
-
-def _nested(v: Any) -> bool:
-    return isinstance(v, dict)
-
-
-def clean_json(x: Any) -> Any:
-    """NaN/inf -> None, numpy scalars -> Python: strict JSON."""
-    if isinstance(x, dict):
-        return {str(k): clean_json(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [clean_json(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 # ---------------------------------------------------------------- plot data

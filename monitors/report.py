@@ -262,3 +262,56 @@ def _fold_table(r: dict) -> list[str]:
             f"| {f['name']} | {f['n_fit']} / {f['n_val']} / {f['n_test']} | {_f(f['train_s'], 1)} |"
         )
     return rows + [""]
+
+
+# ---------------------------------------------------------------- results.json
+
+
+def _mean_std(values: list) -> tuple[Any, Any]:
+    """Mean and std over seeds of numbers (NaN-aware), or recurse into dicts."""
+    if all(isinstance(v, dict) for v in values):
+        keys = values[0].keys()
+        pairs = {k: _mean_std([v.get(k, float("nan")) for v in values]) for k in keys}
+        return {k: p[0] for k, p in pairs.items()}, {k: p[1] for k, p in pairs.items()}
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        a = np.asarray(values, float)
+        if np.all(np.isnan(a)):
+            return float("nan"), float("nan")
+        std = float(np.nanstd(a, ddof=1)) if np.sum(np.isfinite(a)) > 1 else float("nan")
+        return float(np.nanmean(a)), std
+    return values[0], None
+
+
+def aggregate(per_seed: dict[int, dict[str, Any]], protocol: dict[str, Any]) -> dict[str, Any]:
+    """results.json: means over seeds in the stable keys, `<key>_std` beside them, and every
+    seed's own results under "seeds"."""
+    runs = list(per_seed.values())
+    out: dict[str, Any] = {"setups": {}, "gesture": {}, "protocol": protocol}
+    for s in runs[0]["setups"]:
+        mean, std = _mean_std([r["setups"][s] for r in runs])
+        out["setups"][s] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+        out["setups"][s]["safety_std"] = std.get("safety")
+    mean, std = _mean_std([r["gesture"] for r in runs])
+    out["gesture"] = mean | {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+    out["gesture"]["raw_std"] = std["raw"]
+    bmean, bstd = _mean_std([r["baselines"] for r in runs])
+    out["baselines"] = bmean | {f"{k}_std": v for k, v in bstd.items()}
+    out["sizes"] = runs[0]["sizes"]
+    out["causal_bound"] = runs[0].get("causal_bound")  # the data's, the same for every seed
+    out["test_sets"] = {}
+    for name, first in runs[0].get("test_sets", {}).items():
+        block = {"setups": {}, "causal_bound": first["causal_bound"]}
+        block["n_test_recordings"] = first["n_test_recordings"]
+        for s in first["setups"]:
+            mean, std = _mean_std([r["test_sets"][name]["setups"][s] for r in runs])
+            block["setups"][s] = mean | {"safety_std": std.get("safety")}
+            block["setups"][s] |= {f"{k}_std": v for k, v in std.items() if not _nested(v)}
+        out["test_sets"][name] = block
+    out["seeds"] = {str(k): {"folds": v["folds"]} for k, v in per_seed.items()}
+    for k, v in per_seed.items():
+        out["seeds"][str(k)] |= {"setups": v["setups"], "gesture": v["gesture"]}
+    return out
+
+
+def _nested(v: Any) -> bool:
+    return isinstance(v, dict)

@@ -24,7 +24,7 @@ import psutil
 import pytest
 
 from monitors.data import load_folder
-from monitors.evaluate import clean_json, run_protocol, summarize
+from monitors.evaluate import run_protocol, summarize
 from monitors.evaluate_tasks import run_protocols
 from monitors.train import TrainConfig
 from robots.errors import InputError
@@ -35,6 +35,7 @@ from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli.cluster import add_cluster_arg
 from twin.cluster import ClusterError, TaskFailures, map_tasks, open_cluster, parse_cluster
+from twin.jsonio import to_jsonable as clean_json
 from twin.logs import write_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent

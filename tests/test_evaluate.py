@@ -20,6 +20,7 @@ from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli import main
+from twin.jsonio import to_jsonable
 from twin.logs import write_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -204,7 +205,7 @@ def test_aggregate_gives_mean_and_std_over_seeds():
     assert res["gesture"]["accuracy"] == pytest.approx(0.8)
     assert res["gesture"]["raw"]["accuracy"] == pytest.approx(0.7)
     assert set(res["seeds"]) == {"1", "2"}
-    assert E.clean_json({"a": float("nan"), "b": np.float32(1.5)}) == {"a": None, "b": 1.5}
+    assert to_jsonable({"a": float("nan"), "b": np.float32(1.5)}) == {"a": None, "b": 1.5}
 
 
 def test_decimate_keeps_labels_and_rate(campaign):
