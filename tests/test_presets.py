@@ -12,7 +12,7 @@ from conftest import sim_demo
 
 from monitors.presets import DataKind, choose, detect
 from twin.cli import build_parser
-from twin.cli.learn import train_config
+from twin.cli.learn_args import train_config
 from twin.cli.presets import apply_preset
 from twin.logs import write_trajectory
 

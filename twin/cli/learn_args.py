@@ -1,0 +1,208 @@
+"""The flags of `twin train` and `twin evaluate` (data, training, alarms) and how they become
+a `TrainConfig`; small argparse types for them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from monitors.fusion import SETUPS
+from monitors.priors import DEFAULT_PRIOR, PRIORS
+from monitors.targets import MODES
+from monitors.train import TrainConfig
+from robots.errors import InputError
+from twin.cli.args import add_labels, add_quiet, add_threads, positive_int
+from twin.cli.presets import add_preset, preset_help
+
+
+def add_data_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "data", metavar="DATA", help="a folder of MCAP logs, a campaign or a JIGSAWS task folder"
+    )
+    p.add_argument(
+        "--split",
+        choices=("loso", "louo", "kfold"),
+        default="kfold",
+        help="folds: leave one supertrial out, leave one user out, or k-fold by demonstration",
+    )
+    add_labels(p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH")
+    add_quiet(p)
+    add_threads(p)
+    add_preset(p)
+    p.add_argument("--decimate", type=positive_int,
+                   help=f"keep every k-th input sample {preset_help(1)}")  # fmt: skip
+
+
+def add_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--classifier", choices=("tcn", "lstm"), default="tcn",
+                   help="gesture classifier: tcn (ours) or lstm (the method's)")  # fmt: skip
+    p.add_argument("--size", choices=("tiny", "small", "full"),
+                   help=f"size of the learned models {preset_help('full')}")  # fmt: skip
+    p.add_argument("--model-rate", type=float,
+                   help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}")  # fmt: skip
+    p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
+    p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
+    p.add_argument("--context-epochs", type=positive_int,
+                   help=f"gesture classifier epochs {preset_help(60)}")  # fmt: skip
+    p.add_argument("--detector-epochs", type=positive_int,
+                   help=f"error detector epochs {preset_help(15)}")  # fmt: skip
+    p.add_argument(
+        "--prior",
+        choices=PRIORS,
+        default=DEFAULT_PRIOR,
+        help=f"gesture prior: duration (explicit-duration filter), markov, or none "
+        f"(default {DEFAULT_PRIOR}; docs/context_prior.md)",
+    )
+    p.add_argument("--no-prior", action="store_true", help="the same as --prior none")
+    p.add_argument("--detector", choices=("shared", "library"), default="shared",
+                   help="error detector: shared (one gesture-conditioned model, default) or "
+                   "library (the method's per-gesture CNNs)")  # fmt: skip
+    p.add_argument(
+        "--threshold-mode",
+        choices=("policy", "f1", "segment", "tpr"),
+        help="alarms: a false-alarm-budgeted policy per setup on fault-free validation "
+        "recordings (docs/alarms.md), or the older per-tick thresholds: max F1 per tick, over "
+        f"gesture segments, or a TPR {preset_help('policy')}",
+    )
+    p.add_argument(
+        "--fa-per-min",
+        type=positive_float,
+        default=0.2,
+        help="policy: false alarms per minute allowed on fault-free recordings",
+    )
+    p.add_argument(
+        "--min-alarm-s",
+        type=nonneg_float,
+        default=0.1,
+        help="policy: seconds the alarm condition must hold before it is raised",
+    )
+    p.add_argument(
+        "--off-ratio",
+        type=ratio,
+        default=0.8,
+        help="policy hysteresis: the alarm clears below off-ratio x its level",
+    )
+    p.add_argument(
+        "--target-mode",
+        choices=MODES,
+        default="masked",
+        help="detector targets: erroneous with fault-free prefixes masked (default), "
+        "the causal unsafe label, or the method's labels",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of training and splits")
+    for part, example in (
+        ("context", "dropout=0.5"),
+        ("detector", "patience=3"),
+        ("prior", "freq_power=0.5"),
+    ):
+        p.add_argument(
+            f"--{part}-option",
+            action="append",
+            metavar="KEY=VALUE",
+            help=f"{part} model option (repeatable), e.g. {example} (default: none)",
+        )
+
+
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig the flags describe (constructor options included)."""
+    return TrainConfig(
+        classifier=args.classifier,
+        size=args.size,
+        model_rate_hz=args.model_rate,
+        window=args.window,
+        detector_groups=args.groups,
+        context_epochs=args.context_epochs,
+        detector_epochs=args.detector_epochs,
+        use_prior=not args.no_prior and args.prior != "none",
+        prior="none" if args.no_prior else args.prior,
+        detector=args.detector,
+        threshold_mode=args.threshold_mode,
+        fa_per_min=args.fa_per_min,
+        min_alarm_s=args.min_alarm_s,
+        off_ratio=args.off_ratio,
+        target_mode=args.target_mode,
+        seed=args.seed,
+        progress=True,
+        extra={
+            "context": parse_options(args.context_option, "--context-option"),
+            "detectors": parse_options(args.detector_option, "--detector-option"),
+            "prior": parse_options(args.prior_option, "--prior-option"),
+        },
+    )
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = _float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = _float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
+def ratio(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    v = _float(text)
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v
+
+
+def _float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return v
+
+
+def parse_options(items: list[str] | None, flag: str) -> dict:
+    """KEY=VALUE items -> {key: JSON value, or the text when it is not JSON}."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"{flag} takes KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def parse_setups(text: str) -> tuple[str, ...]:
+    if text == "all":
+        return SETUPS
+    chosen = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in chosen if s not in SETUPS]
+    if bad or not chosen:
+        raise InputError(f"--setups: unknown {bad or text!r} (all, or some of {', '.join(SETUPS)})")
+    return chosen
+
+
+def parse_seeds(args: argparse.Namespace) -> list[int]:
+    if not args.seeds:
+        return [args.seed]
+    try:
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(
+            f"--seeds takes integers separated by commas, got {args.seeds!r}"
+        ) from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise InputError(f"--seeds needs distinct integers, got {args.seeds!r}")
+    return seeds
+
+
+# ---------------------------------------------------------------- train
