@@ -20,7 +20,7 @@ import tempfile
 import time
 import warnings
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -228,8 +228,11 @@ def mutate_input(src: Path, dst: Path, kind: str, rng: np.random.Generator) -> s
     return target.name
 
 
-def fuzz_parser(parser: str, cases: int, seed: int, timed: bool = True) -> dict:
-    """`cases` mutated inputs through one parser: counts per outcome and mutation, failures."""
+def fuzz_parser(
+    parser: str, cases: int, seed: int, timed: bool = True, only: Sequence[int] | None = None
+) -> dict:
+    """`cases` mutated inputs through one parser (or just the case numbers in `only`, to replay
+    them): counts per outcome and mutation, failures."""
     build, parse = PARSERS[parser]
     run = _runner(parse)
     kinds = (*fuzz.MUTATIONS, *TEXT_MUTATIONS)
@@ -244,7 +247,7 @@ def fuzz_parser(parser: str, cases: int, seed: int, timed: bool = True) -> dict:
             run(p)
         base = {i: fuzz.Baseline(*fuzz.measure(run, p)[1:3]) for i, p in enumerate(inputs)}
         t0 = time.perf_counter()
-        for case in range(cases):
+        for case in range(cases) if only is None else only:
             kind = kinds[case % len(kinds)]
             rng = np.random.default_rng([seed, case])
             src = int(rng.integers(0, len(inputs)))

@@ -151,8 +151,9 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         SharedDetectorError,
     ) as exc:
         raise ModelError(f"{folder}: {exc}") from None
-    except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as exc:
-        # torch.load(weights_only=True) on a damaged or foreign .pt file
+    except (pickle.UnpicklingError, EOFError, RuntimeError, OSError, IndexError) as exc:
+        # torch.load(weights_only=True) on a damaged or foreign .pt file (its restricted
+        # unpickler raises IndexError on a cut or bit-flipped opcode stream: fuzzing found it)
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
     thresholds, info = doc.get("thresholds", {}), doc.get("info", {})

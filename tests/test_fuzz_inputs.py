@@ -43,6 +43,14 @@ def test_seeded_sample_has_no_crash(parser, cases):
     assert counts.get("error", 0) > cases // 4  # the mutations do reach the checks
 
 
+def test_damaged_weight_files_found_by_fuzzing_are_clean_errors():
+    # model-folder cases of `fuzz.py --parser model --cases 10000 --seed 0` that crashed with
+    # IndexError inside torch.load(weights_only=True) before model_io caught it
+    res = fuzz_inputs.fuzz_parser("model", 0, seed=0, timed=False, only=[298, 995, 2251])
+    assert res["failures"] == []
+    assert sum(res["counts"].values()) == 3
+
+
 def test_retype_replaces_a_value_deterministically():
     import numpy as np
 
