@@ -51,6 +51,12 @@ def test_damaged_weight_files_found_by_fuzzing_are_clean_errors():
     assert sum(res["counts"].values()) == 3
 
 
+def test_bag_metadata_with_a_list_for_a_topic_name_is_a_clean_error():
+    # cases of `fuzz.py --parser rosbag --cases 10000 --seed 0` that crashed with TypeError
+    res = fuzz_inputs.fuzz_parser("rosbag", 0, seed=0, timed=False, only=[1937, 2231, 2873])
+    assert [f for f in res["failures"] if f["outcome"] == "crash"] == []
+
+
 def test_retype_replaces_a_value_deterministically():
     import numpy as np
 

@@ -54,11 +54,12 @@ class Bag:
                 f"{path}: not a readable ROS bag, truncated or damaged ({_why(exc)}); "
                 "a ROS 1 bag cut short can be repaired with `rosbag reindex`"
             ) from exc
-        self.types = {c.topic: c.msgtype for c in self.reader.connections}
-        if not all(isinstance(k, str) and isinstance(v, str) for k, v in self.types.items()):
-            # e.g. a ROS 2 metadata.yaml whose topic name is a number (found by fuzzing)
+        conns = self.reader.connections
+        if not all(isinstance(c.topic, str) and isinstance(c.msgtype, str) for c in conns):
+            # e.g. a ROS 2 metadata.yaml whose topic name is a number or a list (fuzzing)
             self.reader.close()
             raise BagError(f"{path}: damaged bag (a topic name or type that is not text)")
+        self.types = {c.topic: c.msgtype for c in conns}
         self._raven = ""  # the raven_state variant found in a bag without definitions
 
     def close(self) -> None:
