@@ -56,3 +56,21 @@ def envelope_monitor(clean: list[Trajectory], rate: float = SIM_RATE) -> Monitor
 def clean_envelope_monitor(sim_logs) -> Monitor:
     """`envelope_monitor` of the shared clean demos (a Monitor holds no stream state)."""
     return envelope_monitor(sim_logs["clean"])
+
+
+# A tiny two-alternative grasper campaign (2 subjects x 2 demos at 50 Hz): the campaign,
+# cluster and resume tests run it.
+TINY_CAMPAIGN = """
+id: tiny
+seed: 5
+demos:
+  simulate: {robot: raven2, subjects: 2, demos: 2, seed: 1, rate_hz: 50, duration_s: 20}
+grid:
+  - name: grasper
+    columns: {grasper target: either}
+    product:
+      - - {id: drop, target: grasper_angle, arm: transfer, window: {start: 0.55, end: 0.70},
+           value: {ramp: [1.3, 1.4], theta: 0.001}}
+        - {id: stuck, target: grasper_angle, arm: transfer, window: {start: 0.65, end: 0.90},
+           value: {ramp: [0.3, 0.4], theta: 0.001}}
+"""

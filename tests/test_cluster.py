@@ -22,6 +22,7 @@ import cloudpickle
 import numpy as np
 import psutil
 import pytest
+from conftest import TINY_CAMPAIGN
 
 from monitors.data import load_folder
 from monitors.evaluate import run_protocol, summarize
@@ -40,20 +41,7 @@ from twin.logs import write_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 
-CAMPAIGN = """
-id: tiny
-seed: 5
-demos:
-  simulate: {robot: raven2, subjects: 2, demos: 2, seed: 1, rate_hz: 50, duration_s: 20}
-grid:
-  - name: grasper
-    columns: {grasper target: either}
-    product:
-      - - {id: drop, target: grasper_angle, arm: transfer, window: {start: 0.55, end: 0.70},
-           value: {ramp: [1.3, 1.4], theta: 0.001}}
-        - {id: stuck, target: grasper_angle, arm: transfer, window: {start: 0.65, end: 0.90},
-           value: {ramp: [0.3, 0.4], theta: 0.001}}
-"""
+CAMPAIGN = TINY_CAMPAIGN
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_CAMPAIGN
 
 import robots
 from scenarios.campaign import load_campaign
@@ -403,20 +404,7 @@ def test_fault_free_generated_demos_have_no_errors():
 # ---------------------------------------------------------------- campaign
 
 
-CAMPAIGN = """
-id: tiny
-seed: 5
-demos:
-  simulate: {robot: raven2, subjects: 2, demos: 2, seed: 1, rate_hz: 50, duration_s: 20}
-grid:
-  - name: grasper
-    columns: {grasper target: either}
-    product:
-      - - {id: drop, target: grasper_angle, arm: transfer, window: {start: 0.55, end: 0.70},
-           value: {ramp: [1.3, 1.4], theta: 0.001}}
-        - {id: stuck, target: grasper_angle, arm: transfer, window: {start: 0.65, end: 0.90},
-           value: {ramp: [0.3, 0.4], theta: 0.001}}
-"""
+CAMPAIGN = TINY_CAMPAIGN
 
 
 def test_campaign_cli_end_to_end(tmp_path, capsys):
