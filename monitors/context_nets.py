@@ -3,8 +3,8 @@
 Networks: `_LSTMNet` (stacked LSTM -> BatchNorm -> dense) and `_TCNNet` (MS-TCN style causal
 dilated stages). Streams (per-stream state, made by the fitted classifier's `stream()`):
 `TorchStream` (eager torch step module), `OnnxStream` (the exported step graph under
-onnxruntime) and `NumpyTCNStream` (the TCN step in numpy float32). `monitors.context` holds
-the estimators that train them.
+onnxruntime) and `NumpyTCNStream` (the TCN step compiled with numba, float32).
+`monitors.context` holds the estimators that train them.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 import torch.nn.functional as F
+from numba import njit
 from torch import nn
 
 from robots.errors import InputError
@@ -236,11 +237,12 @@ class OnnxStream:
 
 
 class NumpyTCNStream:
-    """The TCN's streaming step in numpy float32 (`TCNGestureClassifier.use_numpy`): per layer
-    one ring buffer of its last (k-1)d inputs and one matmul over the k taps x C inputs. The
-    same numbers as the torch step to float32 rounding; on one core about twice as fast as
-    onnxruntime on the exported step graph, whose ~85 small nodes each cost a dispatch
-    (docs/performance.md)."""
+    """The TCN's streaming step compiled with numba (`TCNGestureClassifier.use_numpy`, backend
+    "fast"): per layer a ring of its last (k-1)d inputs (cached per-layer state, so a step
+    costs one output position, not the receptive field) and the dilated conv as k x C
+    axpys over contiguous weight rows, the ReLU's zeros skipped. One compiled call per stage
+    (`_tcn_stage`); the same numbers as the torch step to float32 rounding. The arithmetic
+    floor is ~2 (k + 1) C^2 L flops a stage (docs/performance.md)."""
 
     def __init__(self, model: TCNGestureClassifier) -> None:
         self.n_features = int(model.n_features_in_)
@@ -251,23 +253,26 @@ class NumpyTCNStream:
 
     @staticmethod
     def _weights(st: _TCNStage) -> tuple:
-        def arr(t: torch.Tensor) -> np.ndarray:
-            return t.detach().numpy().astype(np.float32)
+        """Weights stacked per layer for `_tcn_stage`: conv [L, k*C, C] (tap-major rows,
+        oldest tap first), pointwise [L, C, C], biases [L, C]; ring offsets and lengths."""
 
-        layers = []
-        for d, conv, pw in zip(st.dilations, st.dil, st.pw, strict=True):
-            w = arr(conv.weight)  # [C_out, C_in, k] -> [(tap, C_in), C_out]
-            w2 = w.transpose(2, 1, 0).reshape(-1, w.shape[0]).copy()
-            layers.append((d, w2, arr(conv.bias), arr(pw.weight)[:, :, 0].T.copy(), arr(pw.bias)))
+        def arr(t: torch.Tensor) -> np.ndarray:
+            return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)
+
+        wd = np.stack([arr(c.weight).transpose(2, 1, 0).reshape(-1, c.weight.shape[0])
+                       for c in st.dil])  # fmt: skip
+        wp = np.stack([arr(p.weight)[:, :, 0].T for p in st.pw])
+        bd, bp = np.stack([arr(c.bias) for c in st.dil]), np.stack([arr(p.bias) for p in st.pw])
+        lengths = np.array([(st.kernel - 1) * d for d in st.dilations], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        dil = np.array(st.dilations, dtype=np.int64)
         w_in, w_out = arr(st.inp.weight)[:, :, 0].T.copy(), arr(st.out.weight).T.copy()
-        return st.kernel, w_in, arr(st.inp.bias), layers, w_out, arr(st.out.bias)
+        return (w_in, arr(st.inp.bias), np.ascontiguousarray(wd), bd, np.ascontiguousarray(wp),
+                bp, w_out, arr(st.out.bias), offsets, lengths, dil)  # fmt: skip
 
     def reset(self) -> None:
-        self._rings = [
-            [np.zeros(((k - 1) * d, w_in.shape[1]), np.float32) for d, *_ in layers]
-            for k, w_in, _, layers, _, _ in self._stages
-        ]
-        self._pos = [[0] * len(r) for r in self._rings]  # per ring: index of the oldest input
+        self._rings = [np.zeros((int(w[9].sum()), w[0].shape[1]), np.float32) for w in self._stages]
+        self._pos = [np.zeros(len(w[9]), np.int64) for w in self._stages]  # oldest input per ring
 
     def fork(self) -> NumpyTCNStream:
         """A new stream (fresh state) sharing the weights."""
@@ -277,23 +282,49 @@ class NumpyTCNStream:
 
     def step(self, x: np.ndarray) -> np.ndarray:
         h = (_check_sample(x, self.n_features) - self._mean) / self._scale
-        for (k, w_in, b_in, layers, w_out, b_out), rings, pos in zip(
-            self._stages, self._rings, self._pos, strict=True
-        ):
-            z = h @ w_in + b_in
-            for i, (d, w, b, wp, bp) in enumerate(layers):
-                ring, p = rings[i], pos[i]
-                n = len(ring)
-                taps = z
-                if n:  # inputs at t-(k-1)d, ..., t-d from the ring, then t
-                    taps = np.concatenate([*(ring[(p + m * d) % n] for m in range(k - 1)), z])
-                    ring[p] = z
-                    pos[i] = (p + 1) % n
-                z = z + (np.maximum(taps @ w + b, 0.0) @ wp + bp)
-            logits = z @ w_out + b_out
-            e = np.exp(logits - logits.max())
-            h = e / e.sum()  # the next stage refines these probabilities
+        for w, ring, pos in zip(self._stages, self._rings, self._pos, strict=True):
+            h = _tcn_stage(h, *w, ring, pos)  # the next stage refines these probabilities
         return h.astype(np.float64)
+
+
+@njit(cache=True, fastmath=True)
+def _axpy_rows(x: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:
+    """out += x @ w for w [K, C]: one contiguous row of w per input (vectorised axpys;
+    fastmath lets LLVM assume no aliasing and fuse multiply-adds)."""
+    n = out.shape[0]
+    for i in range(x.shape[0]):
+        xi = x[i]
+        for o in range(n):
+            out[o] += xi * w[i, o]
+
+
+@njit(cache=True, fastmath=True)
+def _tcn_stage(h, w_in, b_in, wd, bd, wp, bp, w_out, b_out, offsets, lengths, dil, ring, pos):
+    """One stage's step: input 1x1 conv, L residual layers (causal dilated conv over the
+    layer's ring, ReLU, 1x1), output layer, softmax. Updates `ring` and `pos` in place."""
+    c = w_in.shape[1]
+    k = wd.shape[1] // c
+    z = b_in.copy()
+    _axpy_rows(h, w_in, z)
+    y = np.empty(c, np.float32)
+    for layer in range(wd.shape[0]):
+        n, off, p, d = lengths[layer], offsets[layer], pos[layer], dil[layer]
+        w = wd[layer]
+        y[:] = bd[layer]
+        for m in range(k - 1):  # the taps at t-(k-1)d, ..., t-d come from the ring
+            _axpy_rows(ring[off + (p + m * d) % n], w[m * c : (m + 1) * c], y)
+        _axpy_rows(z, w[(k - 1) * c :], y)  # and the tap at t
+        if n:
+            ring[off + p] = z
+            pos[layer] = (p + 1) % n
+        for o in range(c):
+            y[o] = max(y[o], 0.0)
+        z = z + bp[layer]
+        _axpy_rows(y, wp[layer], z)
+    logits = b_out.copy()
+    _axpy_rows(z, w_out, logits)
+    e = np.exp(logits - logits.max())
+    return e / e.sum()
 
 
 def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:

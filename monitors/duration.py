@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from filterpy.discrete_bayes import update
+from numba import njit
 from scipy.stats import norm
 
 from monitors.markov import GesturePrior, segment_counts
@@ -179,16 +179,26 @@ class DurationPrior(GesturePrior):
 class DurationFilter:
     """Streaming forward filter over (gesture, ticks in it): `step(probs [C]) -> [C]`.
 
-    `belief[g, d]` is P(gesture g, in it for d + 1 ticks | inputs so far).
+    `belief[g, d]` is P(gesture g, in it for d + 1 ticks | inputs so far). One step is one
+    compiled call (`_duration_step`: predict, scaled likelihood, update; ~8 C D flops), the
+    same operations as `predict` + `filterpy.discrete_bayes.update` in numpy.
     """
 
     def __init__(self, prior: DurationPrior) -> None:
         self.prior = prior
-        self._stay = 1.0 - prior.hazard_
+        self._hazard = np.ascontiguousarray(prior.hazard_, dtype=np.float64)
+        self._stay = 1.0 - self._hazard
+        self._trans = np.ascontiguousarray(prior.transition_, dtype=np.float64)
+        self._initial = np.ascontiguousarray(prior.initial_, dtype=np.float64)
+        self._freq = np.asarray(prior.class_freq_, dtype=np.float64) ** prior.freq_power
+        t = float(prior.temperature)
+        self._inv_t = 1.0 if t == 1.0 else 1.0 / t
         self.reset()
 
     def reset(self) -> None:
         self.belief: np.ndarray | None = None
+        self._belief = np.zeros_like(self._hazard)
+        self._started = False
 
     def predict(self) -> np.ndarray:
         """P(g, d) at the next tick before its observation."""
@@ -207,9 +217,60 @@ class DurationFilter:
         return out
 
     def step(self, probs: np.ndarray) -> np.ndarray:
-        p = self.prior.check(probs)
-        pred = self.predict()
-        marg = pred.sum(axis=1)
-        post = update(self.prior.likelihood(p), marg.copy())
-        self.belief = pred * (post / np.maximum(marg, 1e-300))[:, None]
+        p = np.asarray(probs, dtype=np.float64)
+        if p.shape != self._initial.shape:
+            p = self.prior.check(probs)  # the clear error for a wrong width
+        post = np.empty_like(self._initial)
+        args = (self._hazard, self._stay, self._trans, self._initial, self._freq)
+        if not _duration_step(p, self._belief, self._started, *args, self.prior.floor,
+                              self._inv_t, post):  # fmt: skip
+            raise self.prior.error("non-finite classifier probabilities")
+        self._started = True
+        self.belief = self._belief
         return post
+
+
+@njit(cache=True)
+def _duration_step(p, belief, started, hazard, stay, trans, initial, freq, floor, inv_t, post):
+    """One filter step in place on `belief` [C, D]; writes the gesture posterior to `post`.
+    False (and nothing changed) when `p` holds a non-finite value."""
+    c, nd = hazard.shape
+    for g in range(c):
+        if not np.isfinite(p[g]):
+            return False
+    pred = np.zeros((c, nd))
+    if not started:
+        pred[:, 0] = initial
+    else:
+        ended = np.zeros(c)
+        for g in range(c):
+            s = 0.0
+            for d in range(nd):
+                s += belief[g, d] * hazard[g, d]
+            ended[g] = s
+        for g2 in range(c):  # transition.T @ ended
+            s = 0.0
+            for g in range(c):
+                s += trans[g, g2] * ended[g]
+            pred[g2, 0] = s
+        for g in range(c):
+            for d in range(1, nd):
+                pred[g, d] = belief[g, d - 1] * stay[g, d - 1]
+            pred[g, nd - 1] += belief[g, nd - 1] * stay[g, nd - 1]  # the geometric tail
+    total = 0.0
+    for g in range(c):  # the scaled likelihood times the predicted gesture marginal
+        q = max(p[g], floor)
+        if inv_t != 1.0:
+            q = q**inv_t
+        marg = 0.0
+        for d in range(nd):
+            marg += pred[g, d]
+        post[g] = marg * (q / freq[g])
+        belief[g, 0] = marg  # scratch: the marginal, until the update below
+        total += post[g]
+    for g in range(c):
+        post[g] /= total
+        w = post[g] / max(belief[g, 0], 1e-300)
+        for d in range(nd):
+            belief[g, d] = pred[g, d] * w
+    return True

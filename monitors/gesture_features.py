@@ -25,11 +25,11 @@ same numbers (float32; tested), and no feature at tick t reads tick t + 1 (teste
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.lib.stride_tricks import sliding_window_view
 
 from robots.errors import InputError
@@ -271,63 +271,43 @@ def _stream_cols(
     return [np.log(ticks / rate), seg_no, same, prev, np.cumsum(speed) / ticks]
 
 
-class _ArmState:
-    """Per-arm running state of the current gesture."""
-
-    def __init__(self, k: list[float], max_w: int, h: float) -> None:
-        self.p0 = k[POS]
-        self.r0 = np.array(k[ROT])
-        self.jaw0 = self.jmin = self.jmax = k[GRIP]
-        self.path = self.speed_sum = self.jerk_sum = 0.0
-        self.speed_max = self.jerk_max = -math.inf
-        self.speeds: deque[float] = deque(maxlen=max_w)
-        self.jaws: deque[float] = deque(maxlen=max_w)
-        self.cycles = _JawCounter(h)
-        self.cycles.reset(k[GRIP])
+# Per-arm state of the compiled stream step (columns of `GestureFeatureStream._arms`): the
+# gesture's start pose and jaw, running sums/extremes, the jaw counter, the previous tick's
+# position / velocity / acceleration (kept across gestures) and the window rings' fill/head.
+_P0, _R0, _JAW0, _JMIN, _JMAX, _PATH, _SSUM, _JSUM, _SMAX, _JKMAX = (
+    0, 3, 12, 13, 14, 15, 16, 17, 18, 19)  # fmt: skip
+_JDIR, _JEXT, _JREV, _HAS_PREV, _PP, _PV, _PA, _RN, _RH, _N_STATE = (
+    20, 21, 22, 23, 24, 27, 30, 33, 34, 35)  # fmt: skip
 
 
 class GestureFeatureStream:
-    """Streaming twin of `gesture_features()`: `step({arm: 19-vector}, gesture) -> [F]`."""
+    """Streaming twin of `gesture_features()`: `step({arm: 19-vector}, gesture) -> [F]`.
+
+    The gesture bookkeeping (segments, repeats) stays in Python; the per-tick arithmetic of
+    both arms is one compiled call (`_gesture_step`) on state arrays, the same float64
+    operations as the batch columns (float32 out)."""
 
     def __init__(self, config: GestureFeatureConfig | None = None) -> None:
         self.config = config or GestureFeatureConfig()
+        c = self.config
+        self._ws = np.array(c.window_ticks(), dtype=np.int64)
+        self._n = len(feature_names(c))
         self.reset()
 
     def reset(self) -> None:
         """Forget the stream (a new recording starts)."""
         self._gesture: str | None = None
-        self._count = 0
-        self._prev: dict[str, tuple[list[float], list[float], list[float]]] = {}
-        self._arm: dict[str, _ArmState] = {}
-        self._dist0 = 0.0
-        self._ticks = self._n_seg = 0
+        self._count = self._n_seg = 0
         self._seen: dict[str, int] = {}
         self._prev_dur = 0.0
-        self._speed_sum = 0.0
-
-    def _diffs(self, arm: str, k: list[float]) -> tuple[float, float]:
-        """Path increment and |jerk| from the previous tick (0 at the stream's first)."""
-        rate = self.config.rate_hz
-        v = k[VEL]
-        prev = self._prev.get(arm)
-        if prev is None:
-            acc = [0.0, 0.0, 0.0]
-            dp = jerk = 0.0
-        else:
-            p, pv, pacc = prev
-            acc = [(v[i] - pv[i]) * rate for i in range(3)]
-            d = [k[i] - p[i] for i in range(3)]
-            dp = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            j = [(acc[i] - pacc[i]) * rate for i in range(3)]
-            jerk = math.sqrt(j[0] * j[0] + j[1] * j[1] + j[2] * j[2])
-        self._prev[arm] = (k[POS], v, acc)
-        return dp, jerk
+        self._arms = np.zeros((2, _N_STATE))
+        self._rings = np.zeros((2, 2, int(self._ws.max())))  # [arm, speed | jaw, tick]
+        self._stream = np.zeros(3)  # distance at the gesture start, ticks, summed speed
 
     def step(self, sample: Mapping[str, np.ndarray], gesture: str) -> np.ndarray:
         """Features of one tick; a gesture different from the last tick's starts a new one."""
-        _check({a: np.reshape(v, -1) for a, v in sample.items()})
+        kl, kr = (_kin_row(sample, a) for a in ARMS)
         c = self.config
-        ks = {a: np.asarray(sample[a], dtype=np.float64).reshape(-1).tolist() for a in ARMS}
         new = gesture != self._gesture
         if new:
             if self._gesture is not None:
@@ -335,52 +315,121 @@ class GestureFeatureStream:
             self._prev_dur = self._count / c.rate_hz
             self._n_seg += 1
             self._gesture, self._count = gesture, 0
-            self._arm = {a: _ArmState(ks[a], max(c.window_ticks()), c.jaw_hysteresis) for a in ARMS}
         self._count += 1
-        elapsed = self._count / c.rate_hz
-        vals = [elapsed, math.log(elapsed)]
-        for arm in ARMS:
-            vals += self._arm_values(arm, ks[arm], new)
-        d = [ks["left"][i] - ks["right"][i] for i in range(3)]
-        dist = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if new:
-            self._dist0 = dist
-        vals += [*d, dist, dist - self._dist0]
-        if c.stream:
-            vals += self._stream_values(ks, gesture)
-        return np.array(vals, dtype=np.float32)
-
-    def _stream_values(self, ks: Mapping[str, list[float]], gesture: str) -> list[float]:
-        self._ticks += 1
-        for arm in ARMS:
-            vx, vy, vz = ks[arm][VEL]
-            self._speed_sum += math.sqrt(vx * vx + vy * vy + vz * vz)
-        n, rate = self._ticks, self.config.rate_hz
-        seen = float(self._seen.get(gesture, 0))
-        return [math.log(n / rate), float(self._n_seg), seen, self._prev_dur, self._speed_sum / n]
-
-    def _arm_values(self, arm: str, k: list[float], new: bool) -> list[float]:
-        st, n = self._arm[arm], self._count
-        dp, jerk = self._diffs(arm, k)
-        vx, vy, vz = k[VEL]
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        st.path += 0.0 if new else dp
-        st.speed_sum += speed
-        st.jerk_sum += jerk
-        st.speed_max, st.jerk_max = max(st.speed_max, speed), max(st.jerk_max, jerk)
-        jaw = k[GRIP]
-        st.jmin, st.jmax = min(st.jmin, jaw), max(st.jmax, jaw)
-        st.speeds.append(speed)
-        st.jaws.append(jaw)
-        rel = [k[i] - st.p0[i] for i in range(3)]
-        # the batch path's formula (exact near 0, where arccos is not)
-        angle = float(rotation_angle(st.r0.reshape(1, 3, 3), np.reshape(k[ROT], (1, 3, 3)))[0])
-        out = [speed, st.path, st.speed_sum / n, st.speed_max, st.jerk_sum / n, st.jerk_max]
-        out += [*rel, math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2), angle]
-        out += [jaw, jaw - st.jaw0, st.jmin - st.jaw0, st.jmax - st.jaw0]
-        out.append(0.0 if new else st.cycles.step(jaw))
-        speeds, jaws = list(st.speeds), list(st.jaws)
-        ws = self.config.window_ticks()
-        out += [sum(speeds[-w:]) / min(w, n) for w in ws]
-        out += [max(jaws[-w:]) - min(jaws[-w:]) for w in ws]
+        out = np.empty(self._n, dtype=np.float32)
+        _gesture_step(kl, kr, new, self._count, c.rate_hz, c.jaw_hysteresis, self._ws,
+                      self._arms, self._rings, self._stream, c.stream, float(self._n_seg),
+                      float(self._seen.get(gesture, 0)), self._prev_dur, out)  # fmt: skip
         return out
+
+
+def _kin_row(sample: Mapping[str, np.ndarray], arm: str) -> np.ndarray:
+    if arm not in sample:
+        raise GestureFeatureError(f"kinematics lack arm {arm!r} (have {sorted(sample)})")
+    k = np.asarray(sample[arm], dtype=np.float64).reshape(-1)
+    if k.shape[0] != N_KIN:
+        raise GestureFeatureError(f"arm {arm!r}: {k.shape[0]} variables, expected {N_KIN}")
+    return k
+
+
+@njit(cache=True)
+def _gesture_step(kl, kr, new, count, rate, hyst, ws, arms, rings, stream, with_stream,
+                  n_seg, seen, prev_dur, out):  # fmt: skip
+    """One tick of both arms into `out` [F]; updates the state arrays in place."""
+    elapsed = count / rate
+    out[0], out[1] = elapsed, math.log(elapsed)
+    j = 2
+    for a in range(2):
+        j = _arm_step(kl if a == 0 else kr, new, count, rate, hyst, ws, arms[a], rings[a], out, j)
+    d0, d1, d2 = kl[0] - kr[0], kl[1] - kr[1], kl[2] - kr[2]
+    dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if new:
+        stream[0] = dist
+    out[j], out[j + 1], out[j + 2], out[j + 3], out[j + 4] = d0, d1, d2, dist, dist - stream[0]
+    if with_stream:
+        stream[1] += 1.0
+        for k in (kl, kr):
+            stream[2] += math.sqrt(k[12] * k[12] + k[13] * k[13] + k[14] * k[14])
+        n = stream[1]
+        out[j + 5], out[j + 6], out[j + 7] = math.log(n / rate), n_seg, seen
+        out[j + 8], out[j + 9] = prev_dur, stream[2] / n
+
+
+@njit(cache=True)
+def _arm_step(k, new, n, rate, hyst, ws, st, ring, out, j):
+    """One arm's columns from `out[j]` on (see `_ARM_COLS`); returns the next column."""
+    jaw = k[18]
+    if new:  # the gesture's start: pose, jaw, sums, extremes, jaw counter, windows
+        st[_P0 : _P0 + 3], st[_R0 : _R0 + 9] = k[0:3], k[3:12]
+        st[_JAW0] = st[_JMIN] = st[_JMAX] = jaw
+        st[_PATH] = st[_SSUM] = st[_JSUM] = 0.0
+        st[_SMAX] = st[_JKMAX] = -np.inf
+        st[_JDIR], st[_JEXT], st[_JREV], st[_RN], st[_RH] = 0.0, jaw, 0.0, 0.0, 0.0
+    dp = jerk = 0.0  # path increment and |jerk| from the previous tick (0 at the first)
+    acc = np.zeros(3)
+    if st[_HAS_PREV]:
+        d0, d1, d2 = k[0] - st[_PP], k[1] - st[_PP + 1], k[2] - st[_PP + 2]
+        dp = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        for i in range(3):
+            acc[i] = (k[12 + i] - st[_PV + i]) * rate
+        j0, j1, j2 = [(acc[i] - st[_PA + i]) * rate for i in range(3)]
+        jerk = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
+    st[_HAS_PREV] = 1.0
+    st[_PP : _PP + 3], st[_PV : _PV + 3], st[_PA : _PA + 3] = k[0:3], k[12:15], acc
+    speed = math.sqrt(k[12] * k[12] + k[13] * k[13] + k[14] * k[14])
+    if not new:
+        st[_PATH] += dp
+    st[_SSUM] += speed
+    st[_JSUM] += jerk
+    st[_SMAX], st[_JKMAX] = max(st[_SMAX], speed), max(st[_JKMAX], jerk)
+    st[_JMIN], st[_JMAX] = min(st[_JMIN], jaw), max(st[_JMAX], jaw)
+    size = ring.shape[1]
+    head = int(st[_RH])
+    ring[0, head], ring[1, head] = speed, jaw
+    st[_RH], st[_RN] = (head + 1) % size, min(st[_RN] + 1.0, size)
+    r0, r1, r2 = k[0] - st[_P0], k[1] - st[_P0 + 1], k[2] - st[_P0 + 2]
+    out[j : j + 6] = [speed, st[_PATH], st[_SSUM] / n, st[_SMAX], st[_JSUM] / n, st[_JKMAX]]
+    out[j + 6 : j + 11] = [r0, r1, r2, math.sqrt(r0 * r0 + r1 * r1 + r2 * r2),
+                           _rotation_angle(st[_R0 : _R0 + 9], k[3:12])]  # fmt: skip
+    jaw0 = st[_JAW0]
+    cycles = 0.0 if new else _jaw_counter(st, jaw, hyst)
+    out[j + 11 : j + 16] = [jaw, jaw - jaw0, st[_JMIN] - jaw0, st[_JMAX] - jaw0, cycles]
+    j += 16
+    filled, nw = int(st[_RN]), len(ws)
+    for i in range(nw):  # trailing windows, oldest first, clipped to the gesture start
+        m = min(ws[i], filled)
+        s, lo, hi = 0.0, np.inf, -np.inf
+        for b in range(m - 1, -1, -1):
+            idx = (head - b) % size
+            s += ring[0, idx]
+            lo, hi = min(lo, ring[1, idx]), max(hi, ring[1, idx])
+        out[j + i], out[j + nw + i] = s / min(ws[i], n), hi - lo
+    return j + 2 * nw
+
+
+@njit(cache=True)
+def _jaw_counter(st, g, h):
+    """`_JawCounter.step` on the state columns."""
+    if st[_JDIR] == 0.0:
+        if abs(g - st[_JEXT]) >= h:
+            st[_JDIR], st[_JEXT] = (1.0 if g > st[_JEXT] else -1.0), g
+    elif st[_JDIR] * (g - st[_JEXT]) > 0:
+        st[_JEXT] = g
+    elif st[_JDIR] * (st[_JEXT] - g) >= h:
+        st[_JDIR], st[_JEXT], st[_JREV] = -st[_JDIR], g, st[_JREV] + 1.0
+    return st[_JREV] / 2.0
+
+
+@njit(cache=True)
+def _rotation_angle(ra, rb):
+    """`twin.kinematics.rotation_angle` of two row-major 3x3 rotations (9-vectors)."""
+    rel = np.zeros((3, 3))
+    for i in range(3):
+        for k in range(3):
+            s = 0.0
+            for j in range(3):
+                s += ra[3 * j + i] * rb[3 * j + k]
+            rel[i, k] = s
+    cos = 0.5 * (rel[0, 0] + rel[1, 1] + rel[2, 2] - 1.0)
+    v0, v1, v2 = rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]
+    return math.atan2(0.5 * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), cos)

@@ -17,6 +17,7 @@ validation recording is spent on it.
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numba import njit
 
 from monitors.gesture_features import (
     ARMS,
@@ -125,41 +127,68 @@ class GestureDetector:
 
 
 class GestureDetectorStream:
-    """One stream: the gesture-feature state, stepped once per detector tick."""
+    """One stream: the gesture-feature state, stepped once per detector tick, and the model
+    in one compiled call (`_shared_score`: a few hundred flops for the logistic model, one
+    hidden layer's worth for the MLP; the same inputs as `SharedDetector.predict_proba`)."""
 
     def __init__(self, det: GestureDetector) -> None:
         self.det = det
         self._features = GestureFeatureStream(det.feature_config)
         m = det.model
-        self._linear = None
-        if m.kind == "logistic":  # one sample through torch costs more than the features
-            lin = m.net_[0]
-            w = lin.weight.detach().double().numpy()[0]
-            self._linear = (
-                w,
-                float(lin.bias.detach()[0]),
-                {g: i for i, g in enumerate(m.gestures_)},
-            )
+        n = len(feature_names(det.feature_config))
+        self._idx = np.arange(n, dtype=np.int64)[det._idx]
+        self._index = {g: i for i, g in enumerate(m.gestures_)}
+        layers = [x for x in m.net_ if isinstance(x, torch.nn.Linear)]
+        w = [x.weight.detach().double().numpy() for x in layers]
+        b = [x.bias.detach().double().numpy() for x in layers]
+        if len(layers) == 1:  # logistic: no hidden layer
+            self._w1, self._b1 = np.zeros((0, w[0].shape[1])), np.zeros(0)
+        else:
+            self._w1, self._b1 = np.ascontiguousarray(w[0]), b[0].copy()
+        self._w2, self._b2 = np.ascontiguousarray(w[-1][0]), float(b[-1][0])
 
     def step(self, kin: Mapping[str, np.ndarray], gesture: str) -> float:
-        x = self._features.step({a: kin[a] for a in ARMS}, gesture)[self.det._idx]
-        if self._linear is None:
-            return float(self.det.model.predict_proba(x[None, :], np.array([gesture]))[0])
-        return self._logistic(x, gesture)
-
-    def _logistic(self, x: np.ndarray, gesture: str) -> float:
-        """SharedDetector.predict_proba of one sample in numpy (the same inputs)."""
-        m, (w, b, index) = self.det.model, self._linear
-        gi = index.get(gesture, len(m.gestures_))
-        z = np.clip((x - m.mean_[gi]) / m.std_[gi], -m.clip, m.clip).astype(np.float32)
-        n_f, n_g = len(z), len(m.gestures_)
-        v = b + float(w[:n_f] @ z)
-        if gi < n_g:
-            v += w[n_f + gi]
-            if m.interact:
-                v += float(w[n_f + n_g + gi * n_f : n_f + n_g + (gi + 1) * n_f] @ z)
+        x = self._features.step(kin, gesture)
+        m = self.det.model
+        gi = self._index.get(gesture, len(m.gestures_))
         a, c = m.calib_.get(gesture, (1.0, 0.0))
-        return float(0.5 * (1.0 + np.tanh(0.5 * (a * v + c))))
+        return _shared_score(x, self._idx, m.mean_[gi], m.std_[gi], float(m.clip), gi,
+                             len(m.gestures_), bool(m.interact), self._w1, self._b1, self._w2,
+                             self._b2, float(a), float(c))  # fmt: skip
+
+
+@njit(cache=True)
+def _shared_score(x, idx, mean, std, clip, gi, n_g, interact, w1, b1, w2, b2, a, c):
+    """Calibrated P(erroneous) of one tick: gesture-normalised, clipped float32 inputs, the
+    gesture one-hot (and gesture x feature products), then the logistic or one ReLU layer."""
+    n_f = len(idx)
+    z = np.empty(n_f)
+    for f in range(n_f):
+        v = (np.float64(x[idx[f]]) - mean[f]) / std[f]
+        z[f] = np.float32(min(max(v, -clip), clip))  # the model's float32 inputs
+    if w1.shape[0] == 0:
+        v = b2 + _gesture_dot(w2, z, gi, n_g, interact)
+    else:
+        v = b2
+        for k in range(w1.shape[0]):
+            v += w2[k] * max(b1[k] + _gesture_dot(w1[k], z, gi, n_g, interact), 0.0)
+    return 0.5 * (1.0 + math.tanh(0.5 * (a * v + c)))
+
+
+@njit(cache=True)
+def _gesture_dot(w, z, gi, n_g, interact):
+    """w . [z, one-hot(gi), one-hot(gi) x z] without building the sparse input."""
+    n_f = len(z)
+    s = 0.0
+    for f in range(n_f):
+        s += w[f] * z[f]
+    if gi < n_g:
+        s += w[n_f + gi]
+        if interact:
+            base = n_f + n_g + gi * n_f
+            for f in range(n_f):
+                s += w[base + f] * z[f]
+    return s
 
 
 # ---- training ----------------------------------------------------------------------------
