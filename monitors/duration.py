@@ -13,7 +13,8 @@ d), the duration-expanded HMM of a hidden semi-Markov model:
 - the last duration bin (`max_ticks_`) loops on itself with a constant hazard (a geometric
   tail), so any duration stays possible.
 
-The update is `filterpy.discrete_bayes.update` on the gesture marginal: the likelihood
+The update is `filterpy.discrete_bayes.update`'s (likelihood x prior, normalised; one
+compiled call with the prediction, `_duration_step`) on the gesture marginal: the likelihood
 depends on g only, so the duration profile inside each gesture is carried over unchanged
 (exact, and C-sized instead of C x D-sized). Likelihood = max(p, floor)**(1/temperature) /
 class_freq**freq_power, the hybrid NN/HMM scaled likelihood (see monitors/calibration.py for

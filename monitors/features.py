@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from robots.errors import InputError
 from twin.types import KIN_NAMES, N_KIN, OMEGA, POS, VEL, Kinematics
@@ -123,47 +124,76 @@ def features(
 
 
 class FeatureStream:
-    """Streaming twin of `features()`: `step({arm: 19-vector}) -> [F]`; holds the start pose."""
+    """Streaming twin of `features()`: `step({arm: 19-vector}) -> [F]`; holds the start pose.
+
+    One compiled call per sample (`_feature_row`) with the same IEEE operations in the same
+    order as `features()` (norms as ((x*x + y*y) + z*z), then sqrt; float64 -> float32), so
+    the same bits."""
 
     def __init__(self, config: FeatureConfig | None = None) -> None:
         self.config = config or FeatureConfig()
+        c = self.config
+        self._n = len(feature_names(c))
+        self._kin = np.zeros((len(c.arms), N_KIN))
+        self._joints = np.zeros((len(c.arms), c.joints))
         self.reset()
 
     def reset(self) -> None:
-        self._origin: dict[str, list[float]] = {}  # each arm's first tool position
+        self._origin = np.zeros((len(self.config.arms), 3))  # each arm's first tool position
+        self._started = False
 
     def step(
         self, sample: Mapping[str, np.ndarray], joints: Mapping[str, np.ndarray] | None = None
     ) -> np.ndarray:
-        """One sample's [F] features, in Python floats: the same IEEE operations in the same
-        order as `features()` (norms as ((x*x + y*y) + z*z), then sqrt), so the same bits,
-        several times faster than numpy on one row."""
+        """One sample's [F] float32 features."""
         c = self.config
-        kin = {a: np.asarray(v, dtype=np.float64).reshape(-1) for a, v in sample.items()}
-        jt = None if joints is None else {a: np.reshape(v, -1) for a, v in joints.items()}
-        _check(kin, jt, c)
-        sqrt = math.sqrt
-        vals: list[float] = []
-        pos = {}
-        for arm in c.arms:
-            k = kin[arm].tolist()
-            p = pos[arm] = k[POS]
-            origin = self._origin.setdefault(arm, p)
-            vals += k
-            if c.derived:
-                vx, vy, vz = k[VEL]
-                wx, wy, wz = k[OMEGA]
-                vals += [sqrt(vx * vx + vy * vy + vz * vz), sqrt(wx * wx + wy * wy + wz * wz)]
-                if c.relative_to_start:
-                    vals += [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]
+        for i, arm in enumerate(c.arms):
+            k = sample.get(arm)
+            q = None if not c.joints or joints is None else joints.get(arm)
+            if k is None or np.size(k) != N_KIN or (c.joints and np.size(q) < c.joints):
+                _check(_rows(sample), None if joints is None else _rows(joints), c)  # raises
+            self._kin[i] = np.reshape(k, -1)
             if c.joints:
-                vals += np.asarray(jt[arm], dtype=np.float64)[: c.joints].tolist()
-        if c.derived and len(c.arms) == 2:
-            a, b = pos[c.arms[0]], pos[c.arms[1]]
-            d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-            vals += [*d, sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])]
-        x = np.array(vals, dtype=np.float32)  # float64 -> float32 rounding, as astype does
-        if not np.isfinite(x).all():
-            j = int(np.flatnonzero(~np.isfinite(x))[0])
-            raise FeatureError(f"non-finite feature {feature_names(c)[j]!r} at sample 0")
+                self._joints[i] = np.reshape(q, -1)[: c.joints]
+        x = np.empty(self._n, dtype=np.float32)
+        bad = _feature_row(self._kin, self._joints, self._origin, not self._started, c.derived,
+                           c.relative_to_start, x)  # fmt: skip
+        self._started = True
+        if bad >= 0:
+            raise FeatureError(f"non-finite feature {feature_names(c)[bad]!r} at sample 0")
         return x
+
+
+def _rows(d: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {a: np.reshape(v, -1) for a, v in d.items()}
+
+
+@njit(cache=True)
+def _feature_row(kin, joints, origin, first, derived, relative, out):
+    """`features()` of one sample into `out` (arms in rows of `kin`; `origin` is set at the
+    first sample); the index of the first non-finite feature, or -1."""
+    j = 0
+    for a in range(kin.shape[0]):
+        k = kin[a]
+        if first:
+            origin[a] = k[0:3]
+        out[j : j + 19] = k
+        j += 19
+        if derived:
+            out[j] = math.sqrt(k[12] * k[12] + k[13] * k[13] + k[14] * k[14])
+            out[j + 1] = math.sqrt(k[15] * k[15] + k[16] * k[16] + k[17] * k[17])
+            j += 2
+            if relative:
+                for i in range(3):
+                    out[j + i] = k[i] - origin[a, i]
+                j += 3
+        out[j : j + joints.shape[1]] = joints[a]
+        j += joints.shape[1]
+    if derived and kin.shape[0] == 2:
+        d0, d1, d2 = kin[0, 0] - kin[1, 0], kin[0, 1] - kin[1, 1], kin[0, 2] - kin[1, 2]
+        out[j], out[j + 1], out[j + 2] = d0, d1, d2
+        out[j + 3] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    for i in range(out.shape[0]):
+        if not np.isfinite(out[i]):
+            return i
+    return -1

@@ -6,11 +6,11 @@ mean gesture durations (p_stay = 1 - 1/mean duration in model ticks), off-diagon
 segment-to-segment transition counts with additive smoothing — the initial distribution
 (first gestures) and the training frame frequencies of the gestures.
 
-Filtering is a forward (HMM) filter: prior = T^T · belief, posterior =
-`filterpy.discrete_bayes.update(likelihood, prior)` with likelihood = classifier
-probabilities / class frequencies (a posterior turned into a scaled likelihood, as in hybrid
-HMM recognisers). `filter(probs)` is the batch form, `stream().step(p)` the streaming one;
-they agree exactly.
+Filtering is a forward (HMM) filter: prior = T^T · belief, posterior = likelihood x prior,
+normalised (what `filterpy.discrete_bayes.update` computes; one compiled call per step,
+`_markov_step`) with likelihood = classifier probabilities / class frequencies (a
+posterior turned into a scaled likelihood, as in hybrid HMM recognisers). `filter(probs)`
+is the batch form, `stream().step(p)` the streaming one; they agree exactly.
 
 `GesturePrior` (likelihood, input check, batch filter) and `segment_counts` (what a prior
 learns from the transcriptions) are shared with the explicit-duration prior
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from filterpy.discrete_bayes import update
+from numba import njit
 
 from robots.errors import InputError
 from twin.types import gesture_key, runs
@@ -227,19 +227,54 @@ class MarkovPrior(GesturePrior):
 
 
 class MarkovFilter:
-    """Streaming forward filter: `step(probs [C]) -> posterior [C]`."""
+    """Streaming forward filter: `step(probs [C]) -> posterior [C]`, one compiled call
+    (`_markov_step`: transition.T @ belief, scaled likelihood, normalise; ~4 C^2 flops), the
+    same operations as `filterpy.discrete_bayes.update` in numpy."""
 
     def __init__(self, prior: MarkovPrior) -> None:
         self.prior = prior
+        self._trans = np.ascontiguousarray(prior.transition_, dtype=np.float64)
+        self._initial = np.ascontiguousarray(prior.initial_, dtype=np.float64)
+        self._freq = np.asarray(prior.class_freq_, dtype=np.float64) ** prior.freq_power
+        t = float(prior.temperature)
+        self._inv_t = 1.0 if t == 1.0 else 1.0 / t
         self.reset()
 
     def reset(self) -> None:
         self.belief: np.ndarray | None = None
 
     def step(self, probs: np.ndarray) -> np.ndarray:
-        p = self.prior.check(probs)
-        pred = (
-            self.prior.initial_ if self.belief is None else self.prior.transition_.T @ self.belief
-        )
-        self.belief = update(self.prior.likelihood(p), pred)
-        return self.belief.copy()
+        p = np.asarray(probs, dtype=np.float64)
+        if p.shape != self._initial.shape:
+            p = self.prior.check(probs)  # the clear error for a wrong width
+        pred = self._initial if self.belief is None else self.belief
+        post = np.empty_like(self._initial)
+        if not _markov_step(p, pred, self.belief is not None, self._trans, self._freq,
+                            self.prior.floor, self._inv_t, post):  # fmt: skip
+            raise self.prior.error("non-finite classifier probabilities")
+        self.belief = post
+        return post.copy()
+
+
+@njit(cache=True)
+def _markov_step(p, belief, started, trans, freq, floor, inv_t, post):
+    """Posterior of one step into `post`; False when `p` holds a non-finite value."""
+    c = len(p)
+    for g in range(c):
+        if not np.isfinite(p[g]):
+            return False
+    total = 0.0
+    for g2 in range(c):
+        pred = belief[g2]
+        if started:  # transition.T @ belief
+            pred = 0.0
+            for g in range(c):
+                pred += trans[g, g2] * belief[g]
+        q = max(p[g2], floor)
+        if inv_t != 1.0:
+            q = q**inv_t
+        post[g2] = pred * (q / freq[g2])
+        total += post[g2]
+    for g in range(c):
+        post[g] /= total
+    return True

@@ -50,9 +50,13 @@ def test_values_are_consistent(result):
     assert result["ratio_p99"] == pytest.approx(ratio, rel=0.01)
     assert result["offline_x_realtime"] > 0 and result["replay_x_realtime"] > 0
     assert result["replay"]["output_bytes"] > 0
-    assert set(result["targets"]) == {
-        "monitor_step_p99_us", "ratio_p99", "offline_x_realtime", "replay_x_realtime",
-    }  # fmt: skip
+    targets = {"monitor_step_p99_us", "monitor_step_p50_us", "monitor_step_max_tick_cpu_us",
+               "ratio_p99", "offline_x_realtime", "replay_x_realtime"}  # fmt: skip
+    assert targets <= set(result["targets"])
+    for key in ("monitor_step_us", "monitor_step_cpu_us", "paper_baseline_step_us"):
+        s = result[key]  # the slowest model-tick sample is one of the samples
+        assert 0 < s["max_tick"] <= s["max"], key
+    assert "duration prior" in result["labels"]["context_tick_us"]
 
 
 def test_fast_backend_steps_like_torch(tmp_path):

@@ -6,37 +6,49 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-TARGETS = {
-    "monitor_step_p99_us": 1000.0,  # every sample inside the 1 ms Raven II control cycle
-    "ratio_p99": 3.0,
-    "offline_x_realtime": 100.0,
-    "replay_x_realtime": 20.0,
+# Issue 16's targets: name -> (where the value is in the result, bound). Figures another
+# part of the bench has not measured (the grid runs: no key) are left out of the check.
+TARGETS: dict[str, tuple[tuple[str, ...], str, float]] = {
+    "monitor_step_p99_us": (("monitor_step_us", "p99"), "<=", 100.0),  # model ticks included
+    "monitor_step_p50_us": (("monitor_step_us", "p50"), "<=", 20.0),
+    # the slowest model-tick sample on-CPU: half the 1 ms Raven cycle, OS preemption aside
+    "monitor_step_max_tick_cpu_us": (("monitor_step_cpu_us", "max_tick"), "<=", 500.0),
+    "ratio_p99": (("ratio_p99",), ">=", 10.0),  # published / ours, same run
+    "offline_x_realtime": (("offline_x_realtime",), ">=", 500.0),
+    "replay_x_realtime": (("replay_x_realtime",), ">=", 30.0),
+    "evaluate_paper_grid_s": (("evaluate_paper_grid_s",), "<=", 900.0),
+    "campaign_paper_grid_s": (("campaign_paper_grid_s",), "<=", 300.0),
+    "peak_rss_mb": (("peak_rss_mb",), "<=", 8000.0),
 }
 
 
+def _value(r: dict[str, Any], path: tuple[str, ...]) -> Any:
+    for k in path:
+        if not isinstance(r, dict) or k not in r:
+            return None
+        r = r[k]
+    return r
+
+
 def check_targets(r: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Each target: the value, the bound and whether it is met."""
-    vals = {
-        "monitor_step_p99_us": (r["monitor_step_us"]["p99"], "<="),
-        "ratio_p99": (r["ratio_p99"], ">="),
-        "offline_x_realtime": (r["offline_x_realtime"], ">="),
-        "replay_x_realtime": (r["replay_x_realtime"], ">="),
-    }
+    """Each target the result has a figure for: the value, the bound and whether it is met."""
     out = {}
-    for k, (v, op) in vals.items():
-        bound = TARGETS[k]
+    for name, (path, op, bound) in TARGETS.items():
+        v = _value(r, path)
+        if v is None:
+            continue
         ok = v <= bound if op == "<=" else v >= bound
-        out[k] = {"value": v, "target": f"{op} {bound:g}", "met": bool(ok)}
+        out[name] = {"value": v, "target": f"{op} {bound:g}", "met": bool(ok)}
     return out
 
 
-ROWS = (
+ROWS = (  # key, label (bench_stages puts the models' own labels in result["labels"])
     ("twin_step_us", "twin step (2 arms)"),
     ("envelope_step_us", "envelope step"),
-    ("context_tick_us", "context tick (features, TCN, Markov)"),
-    ("detector_tick_us", "detector tick (CNN, onnxruntime)"),
+    ("context_tick_us", "context tick"),
+    ("detector_tick_us", "detector tick"),
     ("monitor_step_us", "MonitorStream.step, ours (backend fast)"),
-    ("monitor_step_worst_us", "  ours, a detector CNN every tick"),
+    ("monitor_step_worst_us", "  ours, non-context CNN every tick"),
     ("monitor_step_onnx_us", "  ours, backend onnx"),
     ("monitor_step_torch_us", "  ours, eager torch"),
     ("paper_baseline_step_us", "MonitorStream.step, published (eager)"),
@@ -55,26 +67,32 @@ def format_table(r: dict[str, Any]) -> str:
         f"{r['log']['rate_hz']:g} Hz, arms {','.join(r['log']['arms'])}; models at "
         f"{r['log']['model_rate_hz']:g} Hz ({r['log']['classifier']}, size {r['log']['size']})",
         "",
-        f"{'per input sample (µs)':<38}{'p50':>8}{'p99':>9}{'max':>9}{'cpu p99':>9}{'n':>8}",
+        f"{'per input sample (µs)':<46}{'p50':>7}{'p99':>7}{'max':>7}{'cpu p99':>8}"
+        f"{'cpu max':>8}{'n':>7}",
     ]
+    labels = r.get("labels", {})
     for key, label in ROWS:
+        label = labels.get(key, label)
         s = r.get(key)
         if not s or not s.get("n"):
             continue
-        cpu = r.get(key.replace("_us", "_cpu_us"), {}).get("p99", math.nan)
+        cpu = r.get(key.replace("_us", "_cpu_us"), {})
+        c99, cmax = cpu.get("p99", math.nan), cpu.get("max", math.nan)
         lines.append(
-            f"{label:<38}{s['p50']:>8.0f}{s['p99']:>9.0f}{s['max']:>9.0f}{cpu:>9.0f}{s['n']:>8}"
+            f"{label:<46}{s['p50']:>7.0f}{s['p99']:>7.0f}{s['max']:>7.0f}{c99:>8.0f}{cmax:>8.0f}"
+            f"{s['n']:>7}"
         )
     d, mk = r["monitor_step_detail"], r["eager_torch_mkldnn"]
     lines += [
         f"  ours: model ticks on {100 * d['tick_fraction']:.1f} % of samples "
-        f"(tick p50 {d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f} µs; other samples "
-        f"p50 {d['no_tick_us']['p50']:.0f} µs); a detector CNN ran on "
+        f"(tick samples p50 {d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f}, max "
+        f"{d['tick_us']['max']:.0f} µs wall, max {d['tick_cpu_us']['max']:.0f} µs on-CPU; other "
+        f"samples p50 {d['no_tick_us']['p50']:.0f} µs); a detector model ran on "
         f"{100 * d['detector_ran_fraction']:.0f} % of ticks",
         f"ratio p99 published / ours: {r['ratio_p99']:.1f}x wall clock, "
         f"{r['ratio_p99_cpu']:.1f}x on-CPU; with a CNN on every tick of ours too: "
         f"{r.get('ratio_p99_worst', math.nan):.1f}x wall clock, "
-        f"{r.get('ratio_p99_worst_cpu', math.nan):.1f}x on-CPU",
+        f"{r.get('ratio_p99_worst_cpu', math.nan):.1f}x on-CPU (a non-context CNN)",
         f"eager torch at its faster setting, oneDNN {'on' if mk['enabled'] else 'off'} "
         f"(published pipeline p50 {mk['probe_p50_us']['on']:.0f} µs on, "
         f"{mk['probe_p50_us']['off']:.0f} µs off)",
@@ -94,6 +112,7 @@ def summary_keys() -> Iterable[str]:
     """The keys every bench JSON has (tests check them)."""
     return (
         "twin_step_us", "envelope_step_us", "context_tick_us", "detector_tick_us",
-        "monitor_step_us", "paper_baseline_step_us", "ratio_p99", "offline_x_realtime",
+        "monitor_step_us", "monitor_step_cpu_us", "paper_baseline_step_us", "ratio_p99",
+        "offline_x_realtime",
         "replay_x_realtime", "machine",
     )  # fmt: skip

@@ -5,9 +5,10 @@ simulates a 60 s two-arm 1 kHz Block Transfer log with a grasper fault), this me
 
 - per input sample, wall-clock median / p99 / max µs (and the same on-CPU, which leaves out
   the time other processes held the core): the twin step (all arms), the envelope step, a
-  context tick (features -> classifier -> Markov filter), a detector tick (select features ->
-  the gesture's CNN), and the whole `MonitorStream.step` at the input rate with the learned parts at
-  their model rate — a model tick's cost lands in the sample where it happens;
+  context tick (features -> classifier -> gesture prior), a detector tick (the shared
+  detector's gesture features and model, or a per-gesture CNN's window), and the whole
+  `MonitorStream.step` at the input rate with the learned parts at their model rate — a model
+  tick's cost lands in the sample where it happens, and `max_tick` is the slowest of those;
 - `MonitorStream.step` with the backends "onnx" and eager torch for comparison, and the same
   pipeline built with the published architecture (stacked LSTM
   512 -> 96 + dense 64 evaluated on every input sample, CNN 512 -> 128 detector, eager torch),
@@ -45,6 +46,7 @@ from monitors.fusion import Fusion
 from monitors.markov import MarkovPrior
 from monitors.model_io import load_bundle, save_bundle
 from monitors.monitor import Monitor, MonitorConfig, Sample
+from monitors.priors import prior_kind
 from monitors.train import MonitorBundle, TrainConfig, _ticked, train
 from robots.errors import InputError
 from twin.cli.bench_report import check_targets
@@ -179,8 +181,9 @@ def bench_context_tick(m: Monitor, rec: Recording, n: int, warmup: int):
 
 
 def bench_detector_tick(bundle: MonitorBundle, rec: Recording, n: int, warmup: int):
-    """A detector tick that always runs a CNN: the perfect-boundaries monitor, given a gesture
-    that has a trained detector (the worst case of a tick; other gestures score a constant)."""
+    """A detector tick that always runs a model: the perfect-boundaries monitor, given a
+    gesture that has one (the shared detector has every trained gesture; a per-gesture
+    library scores the others with a constant)."""
     det = bundle.detectors
     if det is None or not det.models_:
         return None
@@ -223,6 +226,8 @@ def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -
         detector_ran = [str(g) in det.models_ for g in keys]
     res: dict[str, Any] = {}
     _record(res, "step_us", wall, cpu)
+    for key, us in (("step_us", wall), ("step_cpu_us", cpu)):  # the slowest model-tick sample
+        res[key]["max_tick"] = round(float(us[tick].max()), 1) if tick.any() else math.nan
     res["tick_us"] = stats(wall[tick])
     res["tick_cpu_us"] = stats(cpu[tick])
     res["no_tick_us"] = stats(wall[~tick])
@@ -395,6 +400,23 @@ def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle
     return train(list(recs), list(recs[:1]), cfg)
 
 
+def stage_labels(m: Monitor) -> dict[str, str]:
+    """Table labels that name the monitor's own parts (classifier, prior, detector)."""
+    clf = {"TCNGestureClassifier": "TCN"}.get(type(m.classifier).__name__, "LSTM")
+    prior = prior_kind(m.prior) if m.uses_prior else "no"
+    det = m.detectors
+    if det is None:
+        what = "none"
+    elif getattr(det, "inputs", "window") == "gesture":
+        what = f"shared {getattr(det.model, 'kind', '')}, numba"
+    else:
+        what = "per-gesture CNN, onnxruntime"
+    return {
+        "context_tick_us": f"context tick (features, {clf}, {prior} prior)",
+        "detector_tick_us": f"detector tick ({what})",
+    }
+
+
 def _stage(progress: bool, name: str) -> None:
     if progress:
         print(f"  {name} ...", flush=True)
@@ -427,8 +449,10 @@ def run_bench(
             "model_rate_hz": ours.config.model_rate_hz,
             "classifier": type(ours.classifier).__name__,
             "size": opts.size,
-            "backend": "fast: TCN step in numpy, LSTM and detectors in onnxruntime (1 thread)",
+            "backend": "fast: TCN step, gesture prior, gesture features and shared detector "
+            "compiled (numba); LSTM and CNN detectors in onnxruntime (1 thread)",
         }
+        result["labels"] = stage_labels(ours)
         _stage(opts.progress, "twin step")
         _record(result, "twin_step_us", *bench_twin(rec, n, w))
         _stage(opts.progress, "envelope step")
