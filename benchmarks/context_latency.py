@@ -1,8 +1,9 @@
 """Per-tick latency of the gesture classifiers' streaming step on one CPU thread.
 
 Times `model.stream().step(x)` in eager torch (inference_mode; oneDNN on and off) and the
-exported ONNX step in onnxruntime (1 thread), for the LSTM baseline and the causal TCN at
-their evaluation sizes (untrained weights: latency does not depend on their values).
+exported ONNX step in onnxruntime (1 thread), and the TCN's backend "fast" (the step
+compiled with numba), for the LSTM baseline and the causal TCN at their evaluation sizes
+(untrained weights: latency does not depend on their values).
 
     .venv/bin/python benchmarks/context_latency.py --steps 2000
 """
@@ -66,6 +67,9 @@ def main() -> int:
             o = OnnxStream(m.export_onnx(Path(tmp) / "step.onnx"), n_threads=1)
             med, p99 = time_stream(o, xs)
             print(f"{name:<14}{'onnxruntime, 1 thread':<28}{med:>10.1f}{p99:>10.1f}")
+            if isinstance(m, TCNGestureClassifier):
+                med, p99 = time_stream(m.stream("fast"), xs)
+                print(f"{name:<14}{'fast (numba)':<28}{med:>10.1f}{p99:>10.1f}")
     return 0
 
 

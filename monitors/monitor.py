@@ -199,7 +199,8 @@ class MonitorStream:
         )
 
     def context_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
-        """Features -> classifier -> Markov filter -> gesture (timed alone by the bench)."""
+        """Features -> classifier -> gesture prior -> gesture (timed alone by the bench); each
+        stage is one compiled call (the TCN on backend "fast"; docs/performance.md)."""
         x = self._features.step(kin, s.q if self._joints else None)
         probs = self._cls.step(x)
         post = self._filter.step(probs) if self._filter is not None else probs

@@ -97,7 +97,8 @@ class GestureDetector:
         return self.model.predict_proba(self.features(arms, gesture), gesture)
 
     def stream(self, backend: str = "torch") -> GestureDetectorStream:
-        """Fresh streaming state (`backend` is accepted for the interface; torch runs)."""
+        """Fresh streaming state (`backend` is accepted for the interface: the compiled
+        step, `GestureDetectorStream`, runs on every backend)."""
         return GestureDetectorStream(self)
 
     def describe(self) -> str:
