@@ -16,7 +16,7 @@ from rosbags.highlevel import AnyReader
 import robots
 from robots.errors import InputError
 from twin import rosbag_msgs as M
-from twin.rosbag_check import check_ros1_lengths
+from twin.rosbag_check import check_ros1_lengths, check_ros2
 
 
 class BagError(InputError):
@@ -45,14 +45,17 @@ class Bag:
         try:
             if self.format == "ros1" and path.is_file():
                 check_ros1_lengths(path)  # rosbags trusts them (a GB allocation on damage)
+            elif self.format != "ros1" and path.exists():
+                check_ros2(path)  # the same for MCAP and sqlite3 storage files
             self.reader = AnyReader([path], default_typestore=self._store)
             self.reader.open()
         except FileNotFoundError as exc:
             raise BagError(f"{path}: no such bag") from exc
         except Exception as exc:  # rosbags raises several types for damaged files
+            hint = "; a ROS 1 bag cut short can be repaired with `rosbag reindex`"
             raise BagError(
-                f"{path}: not a readable ROS bag, truncated or damaged ({_why(exc)}); "
-                "a ROS 1 bag cut short can be repaired with `rosbag reindex`"
+                f"{path}: not a readable ROS bag, truncated or damaged ({_why(exc)})"
+                + (hint if ros == 1 else "")
             ) from exc
         conns = self.reader.connections
         if not all(isinstance(c.topic, str) and isinstance(c.msgtype, str) for c in conns):
