@@ -141,8 +141,31 @@ class Baseline:
     seconds: float
 
 
-def measure(fn: Callable[[Path], str], path: Path) -> tuple[str, int, float, str]:
-    """(outcome, peak traced bytes, seconds, detail) of one read."""
+def _status_kb(field: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    return 0
+
+
+def _reset_rss_peak() -> int:
+    """Reset the kernel's peak-RSS mark (Linux clear_refs 5); the RSS now, in bytes (0: no
+    /proc, then RSS growth is not measured)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return 0
+    return _status_kb("VmRSS") * 1024
+
+
+def measure(fn: Callable[[Path], str], path: Path) -> tuple[str, int, float, str, int]:
+    """(outcome, peak traced bytes, seconds, detail, peak RSS growth in bytes) of one read.
+
+    The traced peak (tracemalloc) sees Python's allocations; the RSS growth (the kernel's
+    peak-RSS mark minus the RSS before) sees C ones too (sqlite, zstd, numpy buffers)."""
+    rss0 = _reset_rss_peak()
     tracemalloc.start()
     t0 = time.perf_counter()
     detail = ""
@@ -157,9 +180,10 @@ def measure(fn: Callable[[Path], str], path: Path) -> tuple[str, int, float, str
     seconds = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    rss = max(0, _status_kb("VmHWM") * 1024 - rss0) if rss0 else 0
     if out.startswith("exit"):
         out, detail = "crash", out
-    return out, peak, seconds, detail
+    return out, peak, seconds, detail, rss
 
 
 def fuzz(
@@ -193,7 +217,7 @@ def fuzz(
                 continue
             case_path.write_bytes(mutate(blobs[src], kind, case_rng))
             for r in runners:
-                out, peak, seconds, detail = measure(RUNNERS[r], case_path)
+                out, peak, seconds, detail, _ = measure(RUNNERS[r], case_path)
                 b = base[(r, src)]
                 if out != "crash" and peak > 2 * b.peak + 2**20:
                     out, detail = "memory", f"peak {peak} B vs {b.peak} B unmutated"
@@ -268,10 +292,21 @@ def _main_inputs(args: argparse.Namespace) -> int:
     for f in res["failures"][:10]:
         print(f"FAIL case {f['case']} ({f['input']}/{f['file']}, {f['mutation']}): "
               f"{f['outcome']}: {f['detail']}")  # fmt: skip
+    _print_peaks(res["peaks"])
     print(f"{args.cases} cases in {res['seconds']} s (seed {args.seed})")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     return 1 if res["failures"] else 0
+
+
+def _print_peaks(peaks: dict) -> None:
+    mib = 2**20
+    for name, p in peaks["unmutated"].items():
+        print(f"  unmutated {name}: traced {p['traced'] / mib:.2f} MiB, "
+              f"RSS growth {p['rss_growth'] / mib:.2f} MiB")  # fmt: skip
+    for key, p in peaks["max"].items():
+        print(f"  largest {key}: {p['bytes'] / mib:.2f} MiB (case {p['case']})")
+    print(f"  process peak RSS: {peaks['max_rss'] / mib:.1f} MiB")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gzip
 import importlib.util
+import resource
 import shutil
 import sys
 import tempfile
@@ -228,24 +229,31 @@ def mutate_input(src: Path, dst: Path, kind: str, rng: np.random.Generator) -> s
     return target.name
 
 
+MAX_FAILURES = 100  # kept in the result (the CLI prints the first 10)
+
+
 def fuzz_parser(
     parser: str, cases: int, seed: int, timed: bool = True, only: Sequence[int] | None = None
 ) -> dict:
     """`cases` mutated inputs through one parser (or just the case numbers in `only`, to replay
-    them): counts per outcome and mutation, failures."""
+    them): counts per outcome, mutation and mutated file, failures, and the largest traced
+    peak and RSS growth of any case next to those of the unmutated inputs."""
     build, parse = PARSERS[parser]
     run = _runner(parse)
     kinds = (*fuzz.MUTATIONS, *TEXT_MUTATIONS)
     counts: Counter = Counter()
     by_mutation: dict[str, Counter] = {k: Counter() for k in kinds}
+    by_file: Counter = Counter()  # which file of the inputs each case mutated
     failures: list[dict] = []
+    peaks = {"traced": [0, None], "rss_growth": [0, None]}  # bytes, case
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         (folder / "in").mkdir()
         inputs = build(folder / "in")
         for p in inputs:  # warm-up: imports, caches
             run(p)
-        base = {i: fuzz.Baseline(*fuzz.measure(run, p)[1:3]) for i, p in enumerate(inputs)}
+        measured = [fuzz.measure(run, p) for p in inputs]
+        base = {i: fuzz.Baseline(*m[1:3]) for i, m in enumerate(measured)}
         t0 = time.perf_counter()
         for case in range(cases) if only is None else only:
             kind = kinds[case % len(kinds)]
@@ -253,7 +261,11 @@ def fuzz_parser(
             src = int(rng.integers(0, len(inputs)))
             dst = folder / "case" / inputs[src].name  # (a JIGSAWS folder's name is its task)
             name = mutate_input(inputs[src], dst, kind, rng)
-            out, peak, seconds, detail = fuzz.measure(run, dst)
+            by_file[name] += 1
+            out, peak, seconds, detail, rss = fuzz.measure(run, dst)
+            for key, value in (("traced", peak), ("rss_growth", rss)):
+                if value > peaks[key][0]:
+                    peaks[key] = [value, case]
             b = base[src]
             if out != "crash" and peak > 2 * b.peak + 2**20:
                 out, detail = "memory", f"peak {peak} B vs {b.peak} B unmutated"
@@ -261,10 +273,10 @@ def fuzz_parser(
                 out, detail = "slow", f"{seconds:.2f} s vs {b.seconds:.3f} s unmutated"
             counts[out] += 1
             by_mutation[kind][out] += 1
-            if out in ("crash", "memory", "slow") and len(failures) < 20:
+            if out in ("crash", "memory", "slow") and len(failures) < MAX_FAILURES:
                 failures.append(
                     {"case": case, "parser": parser, "input": inputs[src].name, "file": name,
-                     "mutation": kind, "outcome": out, "detail": detail}
+                     "mutation": kind, "outcome": out, "detail": detail, "rss_growth": rss}
                 )  # fmt: skip
         seconds = time.perf_counter() - t0
     return {
@@ -274,5 +286,14 @@ def fuzz_parser(
         "seconds": round(seconds, 1),
         "counts": dict(counts),
         "by_mutation": {k: dict(c) for k, c in by_mutation.items()},
+        "by_file": dict(by_file),
         "failures": failures,
+        "peaks": {
+            "unmutated": {
+                p.name: {"traced": m[1], "rss_growth": m[4]}
+                for p, m in zip(inputs, measured, strict=True)
+            },
+            "max": {k: {"bytes": v, "case": c} for k, (v, c) in peaks.items()},
+            "max_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        },
     }

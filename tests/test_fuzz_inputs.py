@@ -41,6 +41,10 @@ def test_seeded_sample_has_no_crash(parser, cases):
     counts = res["counts"]
     assert sum(counts.values()) == cases
     assert counts.get("error", 0) > cases // 4  # the mutations do reach the checks
+    if parser == "rosbag":  # ROS 1, both ROS 2 storage files and the ROS 2 metadata
+        assert set(res["by_file"]) == {
+            "dvrk_ros1.bag", "dvrk_sqlite3.db3", "dvrk_mcap.mcap", "metadata.yaml"
+        }  # fmt: skip
 
 
 def test_damaged_weight_files_found_by_fuzzing_are_clean_errors():
