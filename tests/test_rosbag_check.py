@@ -138,7 +138,7 @@ def test_damaged_sqlite_bag_is_one_clean_error(bags, tmp_path):
     store.write_bytes(_db3_page(data, 3, b"\xff" * 64))  # a b-tree page header destroyed
     peak, exc = _peak(tmp_path / "bag")
     assert isinstance(exc, BagError), exc
-    assert "dvrk_sqlite3.db3" in str(exc) and "\n" not in str(exc)
+    assert "dvrk_sqlite3.db3: SQLite integrity check: " in str(exc) and "\n" not in str(exc)
     assert "rosbag reindex" not in str(exc)  # that hint is for ROS 1 bags
 
 

@@ -199,7 +199,8 @@ def check_sqlite(path: str | Path) -> None:
     try:
         problems = [r[0] for r in con.execute("PRAGMA integrity_check(1)")]
         if problems != ["ok"]:
-            raise ValueError(f"SQLite integrity check: {problems[0]}")
+            lines = [x for x in problems[0].splitlines() if not x.startswith("***")]
+            raise ValueError(f"SQLite integrity check: {'; '.join(lines) or problems[0]}")
         big = con.execute("SELECT max(length(data)) FROM messages").fetchone()[0] or 0
         if big > size:
             raise ValueError(f"a message of {big} B in a {size} B database")
