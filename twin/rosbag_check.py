@@ -1,9 +1,9 @@
 """Length fields of ROS bags checked before rosbags reads them.
 
 rosbags trusts the length fields of a bag: one damaged length made it allocate 3.6 GB for a
-40 kB ROS 1 bag and 1.6 GB for a ROS 2 bag (found by benchmarks/fuzz.py). The checks here
-read no more than the file and raise `ValueError` naming the first field that does not fit,
-which `twin.rosbag_io.Bag` reports as a damaged bag:
+40 kB ROS 1 bag, up to 4.5 GB for a 28 kB ROS 2 bag (found by benchmarks/fuzz.py). The checks
+here read no more than the file and raise `ValueError` naming the first field that does not
+fit, which `twin.rosbag_io.Bag` reports as a damaged bag:
 
 - ROS 1 (`check_ros1_lengths`): every record's header length, header fields and data length
   (inside uncompressed chunks too) within its container; the index position and every chunk
