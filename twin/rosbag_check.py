@@ -22,8 +22,11 @@ fit, which `twin.rosbag_io.Bag` reports as a damaged bag:
 from __future__ import annotations
 
 import io
+import mmap
 import sqlite3
 import struct
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
@@ -97,20 +100,35 @@ def _check_offsets(records: dict[int, dict[bytes, bytes]], end: int) -> None:
             raise ValueError(f"record at {pos}: {name.decode()} {at} is not on a record")
 
 
+@contextmanager
+def _mapped(path: Path) -> Iterator[memoryview]:
+    """The file's bytes, memory-mapped read-only: a multi-GB bag is paged in, not copied."""
+    with open(path, "rb") as f:
+        if not f.seek(0, io.SEEK_END):
+            yield memoryview(b"")
+            return
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
+            view = memoryview(m)
+            try:
+                yield view
+            finally:
+                view.release()
+
+
 def check_ros1_lengths(path: str | Path) -> None:
     """ValueError when a record or header length of a ROS 1 bag runs past its container, or
     an index or chunk position is not on a record."""
-    data = Path(path).read_bytes()
-    if not data.startswith(MAGIC):
-        return  # not ROS 1 v2.0: rosbags says what it is
-    records = _records(memoryview(data), len(MAGIC), len(data), "record", False)
-    _check_offsets(records, len(data))
+    with _mapped(Path(path)) as data:
+        if data[: len(MAGIC)] != MAGIC:
+            return  # not ROS 1 v2.0: rosbags says what it is
+        records = _records(data, len(MAGIC), len(data), "record", False)
+        _check_offsets(records, len(data))
 
 
 # ---------------------------------------------------------------- ROS 2 MCAP
 
 
-def _mcap_records(data: bytes, end: int) -> dict[int, tuple[int, int, int]]:
+def _mcap_records(data: memoryview, end: int) -> dict[int, tuple[int, int, int]]:
     """{offset: (opcode, content start, content end)} of the top-level records before `end`."""
     out, pos = {}, len(MCAP_MAGIC)
     while pos < end:
@@ -124,7 +142,7 @@ def _mcap_records(data: bytes, end: int) -> dict[int, tuple[int, int, int]]:
     return out
 
 
-def _chunk_sizes(data: bytes, start: int, end: int, where: str) -> tuple[bytes, int, int]:
+def _chunk_sizes(data: memoryview, start: int, end: int, where: str) -> tuple[bytes, int, int]:
     """(compression, compressed size, uncompressed size) of the Chunk record start..end."""
     if end - start < 40:  # start, end, uncompressed size, crc, name length, compressed size
         raise ValueError(f"{where}: chunk record of {end - start} B is too short")
@@ -136,13 +154,13 @@ def _chunk_sizes(data: bytes, start: int, end: int, where: str) -> tuple[bytes, 
     (csize,) = _U64.unpack_from(data, at)
     if csize > end - at - 8:
         raise ValueError(f"{where}: chunk data of {csize} B runs past its record")
-    return data[start + 32 : at], csize, usize
+    return bytes(data[start + 32 : at]), csize, usize
 
 
-def _check_index(data: bytes, records: dict, start: int, end: int, where: str) -> None:
+def _check_index(data: memoryview, records: dict, start: int, end: int, where: str) -> None:
     """A chunk index must name a chunk record with the sizes that record declares."""
     try:
-        idx = ChunkIndex.read(ReadDataStream(io.BytesIO(data[start:end])))
+        idx = ChunkIndex.read(ReadDataStream(io.BytesIO(bytes(data[start:end]))))
     except Exception as exc:  # EndOfFile, struct.error, UnicodeDecodeError
         raise ValueError(f"{where}: unreadable chunk index ({type(exc).__name__})") from None
     op, c0, c1 = records.get(idx.chunk_start_offset, (None, 0, 0))
@@ -157,12 +175,8 @@ def _check_index(data: bytes, records: dict, start: int, end: int, where: str) -
         raise ValueError(f"{where}: chunk index sizes differ from its chunk's")
 
 
-def check_mcap(path: str | Path) -> None:
-    """ValueError when a length or offset of an MCAP file that rosbags trusts does not fit."""
-    path = Path(path)
-    data = path.read_bytes()
-    if not data.startswith(MCAP_MAGIC):
-        return  # not MCAP: rosbags says what it is
+def _check_mcap_layout(data: memoryview) -> None:
+    """The footer, every top-level record length, the summary offset and the chunk indexes."""
     footer = len(data) - len(MCAP_MAGIC) - _FOOTER.size
     if footer < len(MCAP_MAGIC) or data[-len(MCAP_MAGIC) :] != MCAP_MAGIC:
         raise ValueError("no MCAP footer (a file cut short)")
@@ -177,7 +191,15 @@ def check_mcap(path: str | Path) -> None:
             _chunk_sizes(data, start, end, f"chunk at {pos}")
         elif op == _CHUNK_INDEX:
             _check_index(data, records, start, end, f"chunk index at {pos}")
-    del data
+
+
+def check_mcap(path: str | Path) -> None:
+    """ValueError when a length or offset of an MCAP file that rosbags trusts does not fit."""
+    path = Path(path)
+    with _mapped(path) as data:
+        if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+            return  # not MCAP: rosbags says what it is
+        _check_mcap_layout(data)
     try:
         for _ in Container(path).messages():  # chunk sizes against their frames, CRCs
             pass
