@@ -21,7 +21,6 @@ from monitors.monitor import Monitor, Sample, tick_mask
 from twin.logs import (
     LogWriter,
 )
-from twin.types import POS, ROT
 
 if TYPE_CHECKING:
     from viz.replay import LogSource, ReplayResult
@@ -31,13 +30,6 @@ POSE_HZ = 100.0  # default rate of /robot/<arm>/tool_pose in the output (a displ
 
 
 # ---------------------------------------------------------------- the output file
-
-
-def _pose(k: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(k[ROT]).reshape(3, 3)
-    T[:3, 3] = k[POS]
-    return T
 
 
 def pose_mask(t: np.ndarray, rate_hz: float | None) -> list[bool] | None:
@@ -110,7 +102,7 @@ class ReplayWriter:
                 w.kinematics(s.t, arm, k)
         if self._pose_due(i, s.t):
             for arm, k in out.kin.items():
-                w.tool_pose(s.t, arm, _pose(k))
+                w.kinematics_pose(s.t, arm, k)
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
             w.context(s.t, out.gesture, post)

@@ -21,6 +21,7 @@ shows the arms' frames; `write_trajectory` computes them at `pose_hz` from the j
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Iterable, Mapping
@@ -29,10 +30,10 @@ from typing import Any
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
 
 import robots as robot_models
 from twin.logs import schemas as S
+from twin.logs.mcap_file import McapFile
 from twin.logs.topics import (
     ALARM,
     CHUNK_SIZE,
@@ -62,11 +63,13 @@ from twin.logs.topics import where as _where
 from twin.types import N_KIN
 
 POSE_HZ = 100.0  # rate of the tool poses and /tf that write_trajectory adds (a display rate)
-_COMPRESSIONS = {
-    "none": CompressionType.NONE,
-    "lz4": CompressionType.LZ4,
-    "zstd": CompressionType.ZSTD,
-}
+_COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}  # flag -> MCAP chunk compression
+
+
+@functools.cache
+def _raw_topic(topic: str) -> tuple[str | None, bool]:
+    """(schema, strictly increasing time?) of a topic `raw` copies (frame topics: strict)."""
+    return schema_for_topic(topic), topic.startswith("/robot/")
 
 
 def _generator() -> str:
@@ -78,25 +81,29 @@ def _generator() -> str:
         return "surgical-twin"
 
 
-def quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix -> unit quaternion (x, y, z, w); the branch on the largest of
-    (w, x, y, z) keeps the square root away from zero."""
-    m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
-    big = int(np.argmax([m00 + m11 + m22, m00, m11, m22]))
-    if big == 0:
-        s = 2.0 * math.sqrt(max(1.0 + m00 + m11 + m22, 0.0))
-        q = (R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], 0.25 * s * s)
-    elif big == 1:
+def quat(R: Any) -> tuple[float, float, float, float]:
+    """Rotation matrix (3x3, or its 9 values row-major) -> unit quaternion (x, y, z, w); the
+    branch on the largest of (w, x, y, z) keeps the square root away from zero."""
+    m = np.asarray(R, dtype=float).reshape(9).tolist() if not isinstance(R, list) else R
+    return _quat(*m)
+
+
+def _quat(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float, float, float]:
+    tr = m00 + m11 + m22
+    big = max(tr, m00, m11, m22)  # the first of equals, as argmax
+    if big == tr:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = (m21 - m12, m02 - m20, m10 - m01, 0.25 * s * s)
+    elif big == m00:
         s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = (0.25 * s * s, R[0, 1] + R[1, 0], R[0, 2] + R[2, 0], R[2, 1] - R[1, 2])
-    elif big == 2:
+        q = (0.25 * s * s, m01 + m10, m02 + m20, m21 - m12)
+    elif big == m11:
         s = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
-        q = (R[0, 1] + R[1, 0], 0.25 * s * s, R[1, 2] + R[2, 1], R[0, 2] - R[2, 0])
+        q = (m01 + m10, 0.25 * s * s, m12 + m21, m02 - m20)
     else:
         s = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
-        q = (R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 0.25 * s * s, R[1, 0] - R[0, 1])
-    x, y, z, w = (float(v) / s for v in q)
-    return x, y, z, w
+        q = (m02 + m20, m12 + m21, 0.25 * s * s, m10 - m01)
+    return q[0] / s, q[1] / s, q[2] / s, q[3] / s
 
 
 _IDENTITY = {
@@ -135,28 +142,6 @@ def _transform(ts: dict, parent: str, child: str, pose: Mapping[str, Any]) -> di
     }
 
 
-class _RawFile:
-    """Unbuffered file for mcap's Writer: every chunk reaches the OS when it is written."""
-
-    def __init__(self, path: Path) -> None:
-        self._f = open(path, "wb", buffering=0)  # noqa: SIM115 (closed in close())
-
-    def write(self, data: bytes) -> int:
-        view = memoryview(data)
-        while view:
-            view = view[self._f.write(view) :]
-        return len(data)
-
-    def tell(self) -> int:
-        return self._f.tell()
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self._f.close()
-
-
 class LogWriter:
     """Streaming MCAP writer for the twin's topics (see the module docstring for crash policy).
 
@@ -187,9 +172,12 @@ class LogWriter:
             meta_json = orjson.dumps(meta, option=orjson.OPT_SERIALIZE_NUMPY).decode()
         except TypeError as exc:
             raise LogError(f"{self.path}: meta is not JSON-able: {exc}") from exc
-        self._file = _RawFile(self.partial_path)
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSIONS[compression])
-        self._w.start(profile="", library=LIBRARY)
+        self._w = McapFile(
+            self.partial_path,
+            library=LIBRARY,
+            chunk_size=chunk_size,
+            compression=_COMPRESSIONS[compression],
+        )
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._count: dict[str, int] = {}
@@ -213,7 +201,7 @@ class LogWriter:
             record["labels"] = ",".join(x for x in LABELS if x in set(labels))
         record["epoch_ns"] = str(self.epoch_ns)
         record["meta_json"] = meta_json
-        self._w.add_metadata(META_NAME, record)
+        self._w.metadata(META_NAME, record)
 
     # -- plumbing
 
@@ -222,22 +210,24 @@ class LogWriter:
         if cid is None:
             sid = self._schemas.get(schema)
             if sid is None:
-                sid = self._w.register_schema(schema, S.ENCODING, S.schema_bytes(schema))
+                sid = self._w.schema(schema, S.ENCODING, S.schema_bytes(schema))
                 self._schemas[schema] = sid
-            cid = self._w.register_channel(topic, S.MESSAGE_ENCODING, sid)
+            cid = self._w.channel(topic, S.MESSAGE_ENCODING, sid)
             self._channels[topic] = cid
             self._count[topic] = 0
         return cid
 
     def _emit(self, topic: str, schema: str, t: float, data: bytes, strict: bool) -> None:
-        if self._closed:
-            raise LogError(f"{self.path}: {topic}: write after close")
-        cid = self._channel(topic, schema)
+        cid = self._channels.get(topic)
+        if cid is None or self._closed:
+            if self._closed:
+                raise LogError(f"{self.path}: {topic}: write after close")
+            cid = self._channel(topic, schema)
         i = self._count[topic]
-        if not (t >= 0.0 and math.isfinite(t)):
+        if not 0.0 <= t < math.inf:  # NaN fails too
             raise LogError(f"{_where(self.path, topic, i)}: time {t} must be finite and >= 0")
-        last = self._last_t.get(topic)
-        if last is not None and (t < last or (strict and t == last)):
+        last = self._last_t.get(topic, -1.0)
+        if t <= last and (strict or t < last):
             raise LogError(
                 f"{_where(self.path, topic, i)}: time goes backwards ({t!r} after {last!r})"
                 if t < last
@@ -245,8 +235,7 @@ class LogWriter:
             )
         if (strict or topic == CONTEXT) and b"null" in data:  # numeric payloads only
             self._check_null(topic, i, data)
-        ns = self.epoch_ns + round(t * 1e9)
-        self._w.add_message(cid, ns, data, ns, sequence=i)
+        self._w.message(cid, self.epoch_ns + round(t * 1e9), data, i)
         self._last_t[topic] = t
         self._count[topic] = i + 1
 
@@ -325,10 +314,12 @@ class LogWriter:
         """One /robot/<arm>/tool_pose (foxglove.PoseInFrame in frame '<arm>_base') and the
         matching /tf (foxglove.FrameTransforms: world -> <arm>_base -> <arm>_tool)."""
         T = np.asarray(T, dtype=float)
-        x, y, z, w = quat(T[:3, :3])
-        p = T[:3, 3].tolist()
-        t = float(t)
-        ts = stamp(t, self.epoch_ns)
+        self._tool_pose(float(t), arm, T[:3, 3].tolist(), T[:3, :3].reshape(9).tolist())
+
+    def _tool_pose(self, t: float, arm: str, p: list[float], rot: list[float]) -> None:
+        """tool_pose from the position (3) and the row-major rotation (9) as Python floats."""
+        x, y, z, w = _quat(*rot)
+        ts = stamp(t, self.epoch_ns) if math.isfinite(t) else {}  # _emit refuses such a t
         pose = {
             "position": {"x": p[0], "y": p[1], "z": p[2]},
             "orientation": {"x": x, "y": y, "z": z, "w": w},
@@ -374,20 +365,16 @@ class LogWriter:
     def kinematics_pose(self, t: float, arm: str, vec19: Any) -> None:
         """The tool pose (and /tf) held by one kinematics sample: position and row-major
         rotation of the 19 variables (for sources with no joints, e.g. JIGSAWS)."""
-        v = np.asarray(vec19, dtype=float)
-        T = np.eye(4)
-        T[:3, :3] = v[3:12].reshape(3, 3)
-        T[:3, 3] = v[0:3]
-        self.tool_pose(t, arm, T)
+        v = vec19.tolist() if isinstance(vec19, np.ndarray) else [float(x) for x in vec19]
+        self._tool_pose(float(t), arm, v[0:3], v[3:12])
 
     def raw(self, topic: str, t: float, data: bytes) -> None:
         """A message of one of the twin's topics already encoded (e.g. copied verbatim from
         another log, see `iter_payloads`): written as it is at time t, with the topic's time
         checks. The payload is not decoded: it must come from a log that `read_log` checked."""
-        schema = schema_for_topic(topic)
+        schema, strict = _raw_topic(topic)
         if schema is None:
             raise LogError(f"{self.path}: {topic}: not a topic of the twin's logs")
-        strict = topic.startswith("/robot/")  # frame topics: time strictly increases
         self._emit(topic, schema, float(t), data, strict)
 
     def gesture(self, t: float, gesture: str, source: str = "truth") -> None:
@@ -489,10 +476,7 @@ class LogWriter:
 
     def _finish(self) -> None:
         self._closed = True
-        try:
-            self._w.finish()
-        finally:
-            self._file.close()
+        self._w.finish()
 
     def __enter__(self) -> LogWriter:
         return self
