@@ -18,14 +18,17 @@ import io
 import os
 import struct
 import warnings
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
 import lz4.frame
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from twin.logs import schemas as S
 from twin.logs.topics import LogError, LogWarning, schema_for_topic, where
@@ -49,6 +52,21 @@ class _Bad(Exception):
     """A record that does not parse; truncation or corruption depending on the footer."""
 
 
+class _Reader(StreamReader):
+    """The library's StreamReader, skipping Message Index records unparsed (this reader
+    does not use them; parsing their entries one by one cost ~2 µs per message)."""
+
+    def _read_record(self, opcode: int, length: int):  # noqa: ANN202 (the library's signature)
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
+_RECORD = struct.Struct("<BQ")  # opcode, length
+_CHANNEL_ID = struct.Struct("<H")
+
+
 class Container:
     """One MCAP file's messages with their schemas, channels and metadata (see module doc)."""
 
@@ -63,7 +81,7 @@ class Container:
     def messages(self) -> Iterator[tuple[int, bytes]]:
         data = self._load()
         complete = len(data) >= 16 and data[-8:] == MAGIC
-        reader = StreamReader(
+        reader = _Reader(
             io.BytesIO(data), emit_chunks=True, validate_crcs=True, record_size_limit=len(data)
         )
         try:
@@ -108,15 +126,36 @@ class Container:
             self.metadata[rec.name] = dict(rec.metadata)
 
     def _chunk(self, chunk: Chunk) -> Iterator[tuple[int, bytes]]:
+        """A chunk's messages, parsed here (struct.unpack_from on the decompressed bytes, every
+        record checked to end inside the chunk), its schemas and channels by the library."""
         _check_chunk_size(chunk)
-        records = breakup_chunk(chunk, validate_crc=True)  # all or nothing: a whole chunk
-        out = []
-        for rec in records:
-            if isinstance(rec, Message):
-                out.append((rec.channel_id, rec.data))
-            else:
-                self._other(rec)
+        data = _decompress(chunk)
+        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+            raise CRCValidationError(chunk.uncompressed_crc, zlib.crc32(data), chunk)
+        out = []  # all or nothing: a whole chunk
+        pos, n = 0, len(data)
+        while pos < n:
+            opcode, length = _RECORD.unpack_from(data, pos)
+            body, end = pos + 9, pos + 9 + length
+            if end > n:
+                raise _Bad(f"record (opcode {opcode}) runs past the end of its chunk")
+            if opcode == Opcode.MESSAGE:
+                if length < 22:
+                    raise _Bad(f"message record of {length} bytes (at least 22)")
+                out.append((_CHANNEL_ID.unpack_from(data, body)[0], data[body + 22 : end]))
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                stream = ReadDataStream(io.BytesIO(data[body:end]))
+                self._other((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
+            pos = end
         yield from out
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    if chunk.compression == "zstd":
+        return zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    if chunk.compression == "lz4":
+        return lz4.frame.decompress(chunk.data)
+    return chunk.data
 
 
 def _check_chunk_size(chunk: Chunk) -> None:

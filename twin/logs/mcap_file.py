@@ -108,9 +108,10 @@ class McapFile:
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         """Register a schema; returns its id (1, 2, ...)."""
         sid = len(self._schemas) + 1
-        rec = _record(_SCHEMA, _U16.pack(sid) + _str(name) + _str(encoding) + _U32.pack(len(data)))
-        self._schemas.append(rec + data)
-        self._add(rec + data)
+        body = _U16.pack(sid) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data
+        rec = _record(_SCHEMA, body)
+        self._schemas.append(rec)
+        self._add(rec)
         return sid
 
     def channel(
