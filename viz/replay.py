@@ -172,6 +172,13 @@ class LogSource:
             Q = [arms[a].q for a in names]
             J = [arms[a].jaw.tolist() for a in names]
             extra = sample_fields(arms)  # robot checks and jaw status of real recordings
+            if all(j.measured_pose is None and j.setpoint_q is None for j in arms.values()):
+                fixed = extra(0)  # no per-frame robot data: the same fields for every frame
+                for i, ti in enumerate(self.t.tolist()):
+                    q = {a: Qa[i] for a, Qa in zip(names, Q, strict=True)}
+                    jaw = {a: Ja[i] for a, Ja in zip(names, J, strict=True)}
+                    yield i, Sample(ti, q, jaw, None, g[i], **fixed)
+                return
             for i, ti in enumerate(self.t.tolist()):
                 q = {a: Qa[i] for a, Qa in zip(names, Q, strict=True)}
                 jaw = {a: Ja[i] for a, Ja in zip(names, J, strict=True)}

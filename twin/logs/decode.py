@@ -153,38 +153,57 @@ def joint_states(
                 f"{_where(path, topic, 0)}: arm {arm!r}: unknown robot {robot!r} ({exc})"
             ) from exc
     i, arm = 0, names[0]
+    flat: dict[str, list] = {a: [] for a in names}  # per arm all positions, then all jaws
+    jaws: dict[str, list] = {a: [] for a in names}
     try:
         for i, m in enumerate(msgs):
             arms = m["arms"]
-            if list(arms) != names:
+            if len(arms) != len(names) or list(arms) != names:
                 raise LogError(
                     f"{_where(path, topic, i)}: arms {list(arms)} differ from the "
                     f"first message's {names}"
                 )
             for arm, (robot, nq) in spec.items():
                 a = arms[arm]
+                pos = a["position"]
                 if a["robot"] != robot:
                     raise LogError(
                         f"{_where(path, topic, i)}: arm {arm!r} robot "
                         f"{a['robot']!r} differs from the first message's {robot!r}"
                     )
-                if type(a["position"]) is not list or len(a["position"]) != nq:
-                    n = len(a["position"]) if isinstance(a["position"], list) else "no"
+                if type(pos) is not list or len(pos) != nq:
+                    n = len(pos) if isinstance(pos, list) else "no"
                     raise LogError(
                         f"{_where(path, topic, i)}: arm {arm!r}: {n} joint values, "
                         f"robot {robot} has {nq}"
                     )
-                a["jaw"]  # noqa: B018 (presence check)
+                flat[arm] += pos
+                jaws[arm].append(a["jaw"])
     except (KeyError, TypeError) as exc:
         raise LogError(
             f"{_where(path, topic, i)}: arm {arm!r}: malformed joint state (missing or bad {exc})"
         ) from exc
     arms_out = {}
-    for arm, (robot, _nq) in spec.items():
-        q = floats(path, topic, f"{arm} position", [m["arms"][arm]["position"] for m in msgs])
-        jaw = floats(path, topic, f"{arm} jaw", [m["arms"][arm]["jaw"] for m in msgs])
+    for arm, (robot, nq) in spec.items():
+        q = _rows_of(path, topic, f"{arm} position", flat[arm], nq, msgs, arm)
+        jaw = floats(path, topic, f"{arm} jaw", jaws[arm])
         arms_out[arm] = ArmJoints(robot, q, jaw)
     return t, arms_out
+
+
+def _rows_of(
+    path: Path, topic: str, what: str, flat: list, width: int, msgs: list[dict], arm: str
+) -> np.ndarray:
+    """The joint rows from their values in one flat list (one array call instead of one per
+    row, the same conversion); a value that does not convert or is not finite goes the
+    row-by-row way of `floats`, which names the message."""
+    try:
+        a = np.array(flat, dtype=float).reshape(-1, width)
+    except (TypeError, ValueError):
+        a = None
+    if a is not None and np.isfinite(a).all():
+        return a
+    return floats(path, topic, what, [m["arms"][arm]["position"] for m in msgs])
 
 
 _KIN_FIELDS = (("position", 3), ("rotation", 9), ("velocity", 3), ("angular_velocity", 3))
