@@ -9,13 +9,18 @@ import zlib
 from pathlib import Path
 
 import lz4.frame
+import numpy as np
+import orjson
 import pytest
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Channel, ChunkIndex, Message, MessageIndex, Schema, SummaryOffset
 
+from twin.logs import JOINT_STATES, LogError, LogWriter, read_log, write_trajectory
 from twin.logs.mcap_file import MAGIC, McapFile
+from twin.logs.topics import SIM_EPOCH_NS
+from twin.types import ArmJoints, Trajectory
 
 PARSERS = {3: Schema, 4: Channel, 7: MessageIndex, 8: ChunkIndex, 14: SummaryOffset}
 
@@ -159,3 +164,51 @@ def test_a_write_error_on_the_thread_reaches_the_caller(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="closed file"):
         f.finish()  # the thread is stopped all the same
     assert f._thread is None
+
+
+def test_a_block_of_messages_gives_the_bytes_of_one_by_one(tmp_path: Path) -> None:
+    datas = [b'{"i": %d}' % i + b" " * (i % 37) for i in range(700)]
+    times = [5_000 + 3 * i for i in range(700)]
+    for name, blocks in (("one", None), ("block", [0, 1, 200, 256, 700])):
+        f = McapFile(tmp_path / f"{name}.mcap", library="t", chunk_size=1024, threaded=False)
+        cid = f.channel("/a", "json", f.schema("s", "jsonschema", b"{}"))
+        if blocks is None:
+            for i, (t, d) in enumerate(zip(times, datas, strict=True)):
+                f.message(cid, t, d, 7 + i)
+        else:
+            for a, b in zip(blocks, blocks[1:], strict=False):  # an empty block among them
+                f.messages(cid, times[a:b], datas[a:b], 7 + a)
+        f.finish()
+    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "block.mcap").read_bytes()
+
+
+def test_raw_block_writes_and_refuses_as_raw_does(tmp_path: Path) -> None:
+    src = tmp_path / "in.mcap"
+    n = 600
+    q = np.random.default_rng(0).random((n, 6)) * 0.1
+    traj = Trajectory(np.arange(n) * 1e-3, {"left": ArmJoints("raven2_left", q, q[:, 0])})
+    write_trajectory(src, traj, pose_hz=None)
+    log = read_log(src, keep_payloads=True)
+    datas, t = log.payloads[JOINT_STATES], log.t.tolist()
+    for name in ("one", "block"):
+        with LogWriter(tmp_path / f"{name}.mcap", {}, epoch_ns=SIM_EPOCH_NS) as w:
+            if name == "one":
+                for ti, d in zip(t, datas, strict=True):
+                    w.raw(JOINT_STATES, ti, d)
+            else:
+                w.raw_block(JOINT_STATES, t[:1], datas[:1])
+                w.raw_block(JOINT_STATES, t[1:300], datas[1:300])
+                w.raw_block(JOINT_STATES, t[300:], datas[300:])
+    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "block.mcap").read_bytes()
+    back = read_log(tmp_path / "block.mcap").require_trajectory()
+    assert back.arms["left"].q.tobytes() == q.tobytes()
+    with LogWriter(tmp_path / "bad.mcap", {}) as w:
+        w.raw_block(JOINT_STATES, t[:10], datas[:10])
+        bad = t[10:20]
+        bad[4] = bad[3]  # a repeated time, as raw() names it
+        with pytest.raises(LogError, match=r"joint_states message 14: time repeats"):
+            w.raw_block(JOINT_STATES, bad, datas[10:20])  # 10..13 written, as by raw()
+        msg = orjson.loads(datas[21])
+        msg["arms"]["left"]["position"][2] = None  # how orjson writes a NaN
+        with pytest.raises(LogError, match=r"message 15: non-finite value in 'position'"):
+            w.raw_block(JOINT_STATES, t[20:22], [datas[20], orjson.dumps(msg)])

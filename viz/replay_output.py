@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from viz.replay import LogSource, ReplayResult
 
 STATUS_HZ = 10.0
+FRAME_BLOCK = 256  # input frames copied per block (a quarter second at 1 kHz)
 POSE_HZ = 100.0  # default rate of /robot/<arm>/tool_pose in the output (a display rate)
 
 
@@ -76,6 +77,10 @@ class ReplayWriter:
         self._poses = pose_mask(source.t, pose_rate_hz)
         self.pose_rate_hz = pose_rate_hz or None
         self.written = 0
+        # the input frames, copied in blocks (`LogWriter.raw_block`) into a file; at once elsewhere
+        self._block = FRAME_BLOCK if type(self.w) is LogWriter else 1
+        self._frames_t: list[float] = []
+        self._frames: list[tuple[tuple[str, bytes], ...]] = []
 
     def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> LogWriter:
         """Where the messages go: an MCAP file (viz.foxglove_live overrides it: a live server)."""
@@ -93,8 +98,10 @@ class ReplayWriter:
             self._write_labels(s.t, self.source.labels(i))
         w = self.w
         if raw is not None:
-            for topic, data in raw:
-                w.raw(topic, s.t, data)
+            self._frames_t.append(s.t)
+            self._frames.append(raw)
+            if len(self._frames) >= self._block:
+                self._write_frames()
         elif s.q is not None:
             w.joint_states(s.t, s.q, s.jaw, self.source.robots)
         else:
@@ -109,6 +116,15 @@ class ReplayWriter:
         self.last_t = s.t
         self.written += 1
         return True
+
+    def _write_frames(self) -> None:
+        """The buffered input frames, one block per topic (time order per topic holds)."""
+        if not self._frames:
+            return
+        t, frames = self._frames_t, self._frames
+        self._frames_t, self._frames = [], []
+        for k, (topic, _) in enumerate(frames[0]):
+            self.w.raw_block(topic, t, [f[k][1] for f in frames])
 
     def _pose_due(self, i: int, t: float) -> bool:
         """Does sample i (time t) get a tool pose? (viz.live decides by t, online)"""
@@ -149,7 +165,10 @@ class ReplayWriter:
         self.w.log(max(t, 0.0), "info", text)
 
     def close(self) -> None:
-        self.w.close()
+        try:
+            self._write_frames()
+        finally:
+            self.w.close()
 
 
 def describe_alarm(a: Alarm | dict, truth: str = "") -> str:

@@ -26,6 +26,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import lz4.frame
+import numpy as np
 import zstandard
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -33,6 +34,9 @@ _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x01, 0x02, 0x03, 0x04, 
 _MESSAGE_INDEX, _CHUNK_INDEX, _STATISTICS, _METADATA = 0x07, 0x08, 0x0B, 0x0C
 _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x0D, 0x0E, 0x0F
 _MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
+_MSG_ARRAY = np.dtype(  # the same header as a packed numpy record (31 bytes)
+    [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")]
+)
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _COMPRESS = {
     "": None,
@@ -148,6 +152,49 @@ class McapFile:
         self._counts[channel_id] += 1
         if self._size > self._chunk_size:
             self._finish_chunk()
+
+    def messages(
+        self, channel_id: int, log_times: np.ndarray, datas: list[bytes], sequence: int = 0
+    ) -> None:
+        """Messages on one channel (sequence numbers counting from `sequence`), built with a
+        few numpy calls: the same bytes as calling `message` for each."""
+        n, k = len(datas), 0
+        log_times = np.asarray(log_times, dtype=np.uint64)
+        sizes = np.fromiter(map(len, datas), np.int64, n) + 31
+        while k < n:  # up to and including the message that fills the chunk, as `message`
+            ends = self._size + np.cumsum(sizes[k:])
+            m = min(int(np.searchsorted(ends, self._chunk_size, side="right")) + 1, n - k)
+            self._block(channel_id, log_times[k : k + m], datas[k : k + m], sizes[k : k + m],
+                        sequence + k)  # fmt: skip
+            k += m
+            if self._size > self._chunk_size:
+                self._finish_chunk()
+
+    def _block(self, cid: int, lt: np.ndarray, datas: list, sizes: np.ndarray, seq: int) -> None:
+        m = len(datas)
+        head = np.empty(m, _MSG_ARRAY)
+        head["op"], head["len"], head["ch"] = _MESSAGE, sizes - 9, cid
+        head["seq"] = np.arange(seq, seq + m) & 0xFFFFFFFF
+        head["log"] = head["pub"] = lt
+        parts: list = [None] * (2 * m)
+        parts[::2] = head.view(np.dtype("V31")).tolist()
+        parts[1::2] = datas
+        entries = np.empty(2 * m, np.uint64)
+        entries[0::2] = lt
+        entries[1::2] = self._size + np.cumsum(sizes) - sizes
+        first, last = int(lt.min()), int(lt.max())
+        if self._n_chunk:
+            self._start, self._end = min(self._start, first), max(self._end, last)
+        else:
+            self._start, self._end = first, last
+        index = self._index.get(cid)
+        if index is None:
+            index = self._index[cid] = []
+        self._parts += parts
+        index += entries.tolist()
+        self._size += int(sizes.sum())
+        self._n_chunk += m
+        self._counts[cid] += m
 
     def metadata(self, name: str, metadata: Mapping[str, str]) -> None:
         """A Metadata record (written between chunks) and its summary index."""

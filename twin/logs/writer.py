@@ -24,7 +24,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -376,6 +376,36 @@ class LogWriter:
         if schema is None:
             raise LogError(f"{self.path}: {topic}: not a topic of the twin's logs")
         self._emit(topic, schema, float(t), data, strict)
+
+    def raw_block(self, topic: str, ts: Sequence[float], datas: Sequence[bytes]) -> None:
+        """`raw` for a run of messages of one topic in time order, checked and framed in
+        a few numpy calls (`McapFile.messages`); the same bytes as `raw` message by message."""
+        schema, strict = _raw_topic(topic)
+        t = np.asarray(ts, dtype=float)
+        if len(t):
+            step = np.diff(t, prepend=self._last_t.get(topic, -1.0))
+            ok = bool(((t >= 0.0) & (t < math.inf) & ((step > 0) if strict else (step >= 0))).all())
+        if (
+            type(self)._emit is not LogWriter._emit  # a writer that sends messages elsewhere
+            or schema is None
+            or not len(t)
+            or not ok
+            or (strict and any(b"null" in d for d in datas))  # a NaN, or a string with null
+        ):  # one by one, with raw()'s checks and errors
+            for ti, data in zip(t.tolist(), datas, strict=True):
+                self.raw(topic, ti, data)
+            return
+        cid = self._channels.get(topic)
+        if cid is None or self._closed:
+            self._emit(topic, schema, float(t[0]), datas[0], strict)  # opens the channel
+            t, datas = t[1:], datas[1:]
+            cid = self._channels[topic]
+        i = self._count[topic]
+        ns = np.rint(t * 1e9).astype(np.int64) + self.epoch_ns  # = round(t * 1e9), as _emit
+        self._w.messages(cid, ns, list(datas), i)
+        if len(datas):
+            self._last_t[topic] = float(t[-1])
+            self._count[topic] = i + len(datas)
 
     def gesture(self, t: float, gesture: str, source: str = "truth") -> None:
         """The gesture from time t on ('' = unlabelled); written on change."""
