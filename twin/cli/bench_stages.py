@@ -257,12 +257,13 @@ def bench_replay(rec: Recording, folder: Path, models: Path, replay: Callable) -
     log_in, log_out = folder / "bench_in.mcap", folder / "bench_out.mcap"
     write_trajectory(log_in, rec.traj)
     duration = float(rec.t[-1] - rec.t[0]) + 1.0 / rec.rate_hz
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     replay(log_in, models, log_out)
-    s = time.perf_counter() - t0
+    s, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {
         "seconds": round(s, 3),
         "x_realtime": round(duration / s, 1),
+        "cpu_s": round(cpu, 3),  # all threads (the output's writer thread too): load-proof
         "output_bytes": log_out.stat().st_size if log_out.exists() else 0,
         "how": getattr(replay, "how", f"{replay.__module__}.{replay.__qualname__}"),
     }
