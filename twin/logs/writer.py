@@ -172,12 +172,6 @@ class LogWriter:
             meta_json = orjson.dumps(meta, option=orjson.OPT_SERIALIZE_NUMPY).decode()
         except TypeError as exc:
             raise LogError(f"{self.path}: meta is not JSON-able: {exc}") from exc
-        self._w = McapFile(
-            self.partial_path,
-            library=LIBRARY,
-            chunk_size=chunk_size,
-            compression=_COMPRESSIONS[compression],
-        )
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._count: dict[str, int] = {}
@@ -201,6 +195,12 @@ class LogWriter:
             record["labels"] = ",".join(x for x in LABELS if x in set(labels))
         record["epoch_ns"] = str(self.epoch_ns)
         record["meta_json"] = meta_json
+        self._w = McapFile(  # after every check: a refused writer leaves no file or thread
+            self.partial_path,
+            library=LIBRARY,
+            chunk_size=chunk_size,
+            compression=_COMPRESSIONS[compression],
+        )
         self._w.metadata(META_NAME, record)
 
     # -- plumbing
