@@ -212,3 +212,20 @@ def test_raw_block_writes_and_refuses_as_raw_does(tmp_path: Path) -> None:
         msg["arms"]["left"]["position"][2] = None  # how orjson writes a NaN
         with pytest.raises(LogError, match=r"message 15: non-finite value in 'position'"):
             w.raw_block(JOINT_STATES, t[20:22], [datas[20], orjson.dumps(msg)])
+
+
+def test_a_job_put_twice_is_written_once(tmp_path: Path) -> None:
+    # a Ctrl-C in the blocking put: `_submit` puts the numbered job again; the thread must
+    # skip the number it has done (else a chunk would be in the file twice)
+    paths = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    for path in paths:
+        f = McapFile(path, library="t", chunk_size=256)
+        cid = f.channel("/a", "json", f.schema("s", "jsonschema", b"{}"))
+        for i in range(50):
+            f.message(cid, i, b"x" * 40)
+        f.flush()
+        if path == paths[1]:
+            f._queue.put((f._jobs, ("raw", b"a record already written", None)))
+            f._queue.join()
+        f.finish()
+    assert paths[0].read_bytes() == paths[1].read_bytes()

@@ -100,6 +100,7 @@ class McapFile:
         self._n_messages = 0
         self._t_first = self._t_last = 0
         self._thread: threading.Thread | None = None
+        self._jobs = 0  # numbered, so that a job put twice is written once
         if threaded:
             self._queue: queue.Queue = queue.Queue(self.QUEUE)
             self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
@@ -224,9 +225,9 @@ class McapFile:
         else:
             self._t_first, self._t_last = self._start, self._end
         self._n_messages += self._n_chunk
-        data = b"".join(self._parts)
-        self._submit(("chunk", data, (self._start, self._end, self._index)))
+        job = ("chunk", b"".join(self._parts), (self._start, self._end, self._index))
         self._new_chunk()
+        self._submit(job)
 
     # -- the writing side (the writer thread, or the caller when not threaded)
 
@@ -235,16 +236,25 @@ class McapFile:
             raise self._error
         if self._thread is None:
             self._do(job)
-        else:
-            self._queue.put(job)
+            return
+        self._jobs += 1
+        numbered = (self._jobs, job)
+        try:
+            self._queue.put(numbered)  # blocks while QUEUE chunks wait
+        except BaseException:  # Ctrl-C while waiting: the chunk still goes out, once
+            self._queue.put(numbered)  # (the thread skips a number it has done)
+            raise
 
     def _run(self) -> None:
+        done = 0
         while True:
-            job = self._queue.get()
+            item = self._queue.get()
             try:
-                if job is None:
+                if item is None:
                     return
-                if self._error is None:
+                n, job = item
+                if n > done and self._error is None:
+                    done = n
                     self._do(job)
             except BaseException as exc:  # reported to the caller at its next call
                 self._error = exc
