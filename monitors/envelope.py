@@ -16,8 +16,8 @@ Two kinds of rule, each reporting a value, its bound and a one-line explanation 
   selects the bounds; a gesture the training data lacked (or "") uses the pooled bounds.
 
 `Envelope.stream().step` (one sample, streaming; `monitors.envelope_stream`) and `Envelope.run`
-(a whole stream, vectorised) give bit-identical values, bounds and violations for the same
-kinematics (tested): both evaluate the same IEEE operations in the same order. The fitted
+(a whole stream) give bit-identical values, bounds and violations for the same kinematics
+(tested): both run the compiled `monitors.envelope_kernel.envelope_step` on every sample. The fitted
 `Envelope` never holds stream state. Rule names, configuration and result types live in
 `monitors.envelope_rules` (re-exported here). A rule whose value is
 not defined yet (the first samples of a stream: no previous sample, or fewer than the
@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from monitors import envelope_robot
+from monitors.envelope_kernel import TIME_BACK, envelope_run, new_state
 from monitors.envelope_rules import (
     DEFAULT_LEARNED,
     LEARNED_FEATURES,
@@ -152,7 +153,17 @@ class Envelope:
         # what the streaming step compares with: NaN in disabled rows (never violated)
         self._lo_chk = np.where(self.table.enabled, self._lo_tab, np.nan)
         self._hi_chk = np.where(self.table.enabled, self._hi_tab, np.nan)
-        self._cen_l, self._wht_l = self.centroid_.tolist(), self.whiten_.tolist()
+        # what the compiled kernel reads (monitors.envelope_kernel)
+        self._check = np.ascontiguousarray(np.stack([self._lo_chk, self._hi_chk], 1))
+        G, A = self.centroid_.shape[:2]
+        self._geo = np.ascontiguousarray(
+            np.concatenate([self.centroid_, self.whiten_.reshape(G, A, 9)], 2), dtype=float
+        )
+        lay = self.layout
+        self._cols = np.array(
+            [self.lag, lay.joint_position.start, lay.joint_velocity.start,
+             lay.joint_acceleration.start, lay.grasper_range, lay.kin.start], dtype=np.int64,
+        )  # fmt: skip
 
     @property
     def fitted(self) -> bool:
@@ -161,7 +172,8 @@ class Envelope:
     # ---- features shared by fit, run and step --------------------------------------------
 
     def _kin_values(self, t: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """[N, A, 5] tool speed, accel, position change, grasper change and grasper; batch."""
+        """[N, A, 5] tool speed, accel, position change, grasper change and grasper (what
+        `fit` learns from: the formulas of the kernel's rows, vectorised)."""
         N, h = len(t), self.lag
         out = np.full((N, K.shape[1], 5), np.nan)
         v = K[:, :, VEL]
@@ -181,16 +193,6 @@ class Envelope:
             out[1:, :, 3] = np.abs(K[1:, :, GRIP] - K[:-1, :, GRIP])
         out[:, :, 4] = K[:, :, GRIP]
         return out
-
-    def _region(self, P: np.ndarray, gidx: np.ndarray) -> np.ndarray:
-        """[N, A] whitened distance of positions P [N, A, 3] from the selected centroids."""
-        d = P - self.centroid_[gidx]
-        w = self.whiten_[gidx]
-        z = [
-            w[..., i, 0] * d[..., 0] + w[..., i, 1] * d[..., 1] + w[..., i, 2] * d[..., 2]
-            for i in range(3)
-        ]
-        return np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
 
     # ---- learning --------------------------------------------------------------------------
 
@@ -310,20 +312,24 @@ class Envelope:
 
     # ---- evaluation ------------------------------------------------------------------------
 
-    def _stack(self, kin: Kinematics) -> np.ndarray:
+    def _stack(self, kin: Kinematics, check: bool = True) -> np.ndarray:
+        """[N, A, 19] of the envelope's arms; `check`: EnvelopeError at a non-finite value
+        (`run` leaves that to the kernel)."""
         missing = [a for a in self.arms if a not in kin.arms]
         if missing:
             raise EnvelopeError(f"kinematics lack arm(s) {missing} (have {sorted(kin.arms)})")
-        K = np.stack([np.asarray(kin.arms[a], dtype=float) for a in self.arms], 1)
-        bad = np.argwhere(~np.isfinite(K))
-        if len(bad):
-            i, a, j = bad[0]
+        K = np.ascontiguousarray(
+            np.stack([np.asarray(kin.arms[a], dtype=float) for a in self.arms], 1)
+        )
+        if check and not np.isfinite(K).all():
+            i, a, j = np.argwhere(~np.isfinite(K))[0]
             raise EnvelopeError(f"arm {self.arms[a]!r}, sample {i}: non-finite kinematics [{j}]")
         return K
 
     def _gesture_index(self, gestures: np.ndarray) -> np.ndarray:
+        names, inverse = np.unique(np.asarray(gestures).astype(str), return_inverse=True)
         gi = self._gindex
-        return np.array([gi.get(str(g), 0) for g in gestures], dtype=int)
+        return np.array([gi.get(str(g), 0) for g in names], dtype=np.int64)[inverse.ravel()]
 
     def _bounds(self, gidx: np.ndarray):
         """[n, A, B] lower/upper bounds for gesture indices gidx [n]."""
@@ -347,42 +353,62 @@ class Envelope:
         gestures: np.ndarray | Sequence[str] | None = None,
     ) -> EnvelopeResult:
         """The envelope over a whole stream. `traj` gives the joint stream (None: joint rules
-        skipped); `gestures` [N] selects the learned bounds (None: the pooled bounds)."""
-        t = np.asarray(kin.t, dtype=float)
-        N, A, h, lay = len(t), len(self.arms), self.lag, self.layout
-        K = self._stack(kin)
+        skipped); `gestures` [N] selects the learned bounds (None: the pooled bounds). The
+        compiled `envelope_step` runs on every sample, as the stream does."""
+        t = np.ascontiguousarray(kin.t, dtype=float)
+        N, A = len(t), len(self.arms)
+        K = self._stack(kin, check=False)
         g = np.full(N, "", dtype=object) if gestures is None else np.asarray(gestures, object)
         if len(g) != N:
             raise EnvelopeError(f"{len(g)} gesture labels for {N} samples")
         gidx = self._gesture_index(g)
-        V = np.full((N, A, self.table.block), np.nan)
         if traj is not None:
             Q, J = self._joints(traj, N)
-            V[:, :, lay.joint_position] = Q
-            if N > 1:
-                V[1:, :, lay.joint_velocity] = (Q[1:] - Q[:-1]) / (t[1:] - t[:-1])[:, None, None]
-            if N > 2 * h:
-                vh = (Q[h:] - Q[:-h]) / (t[h:] - t[:-h])[:, None, None]
-                dt2 = 0.5 * (t[2 * h :] - t[: -2 * h])[:, None, None]
-                V[2 * h :, :, lay.joint_acceleration] = (vh[h:] - vh[:-h]) / dt2
-            V[:, :, lay.grasper_range] = J
-            V[:, :, lay.pose], V[:, :, lay.tracking] = envelope_robot.rows(
-                self.robots, self.arms, traj, K, self.config
-            )
-        f = self._kin_values(t, K)
-        V[:, :, lay.tool_speed] = f[:, :, 0]
-        V[:, :, lay.jump_position] = f[:, :, 2]
-        V[:, :, lay.jump_grasper] = f[:, :, 3]
-        V[:, :, lay.workspace] = K[:, :, POS]
-        L = lay.learned0
-        V[:, :, L : L + 5] = f[:, :, [4, 0, 1, 2, 3]]
-        V[:, :, L + 5] = self._region(K[:, :, POS], gidx)
-        if traj is not None:  # an arm whose jaw is unknown: its jaw rules are skipped
-            V[:, np.flatnonzero(self._jaw_unknown(traj))[:, None], lay.jaw] = np.nan
-        lo, hi = self._lo_tab[gidx], self._hi_tab[gidx]
+        else:
+            Q, J = np.zeros((N, A, self.nq)), np.zeros((N, A))
+        V = np.empty((N, A, self.table.block))
+        viol = np.empty((N, A * self.table.block), dtype=bool)
+        ring, count = new_state(self.lag, A, self.nq)
+        i, code = envelope_run(
+            t, K, Q, J, traj is not None, gidx, ring, count, self._cols, self._check, self._geo,
+            V, viol,
+        )  # fmt: skip
+        if i >= 0:
+            self._raise(i, code, t, K)
         V = V.reshape(N, -1)
-        viol = ((V < lo) | (V > hi)) & self.table.enabled
-        return EnvelopeResult(self.table, V, lo, hi, viol, np.asarray(g).astype(str))
+        if traj is not None:
+            self._rare_rows(traj, K, V.reshape(N, A, -1), viol, gidx)
+        return EnvelopeResult(
+            self.table, V, viol, np.asarray(g).astype(str), gidx, self._lo_tab, self._hi_tab
+        )
+
+    def _rare_rows(self, traj: Trajectory, K, V: np.ndarray, viol: np.ndarray, gidx) -> None:
+        """The rows of real recordings (robot pose, setpoints) and unknown jaws, in place."""
+        lay, A = self.layout, len(self.arms)
+        unknown = np.flatnonzero(self._jaw_unknown(traj))
+        arms = traj.arms.values()
+        if not unknown.size and all(j.measured_pose is None and j.setpoint_q is None for j in arms):
+            return  # simulated logs: those rows stay NaN and unviolated
+        V[:, :, lay.pose], V[:, :, lay.tracking] = envelope_robot.rows(
+            self.robots, self.arms, traj, K, self.config
+        )
+        V[:, unknown[:, None], lay.jaw] = np.nan  # an arm whose jaw is unknown: skipped
+        flat = V.reshape(len(V), -1)
+        cols = np.zeros(self.table.block, bool)
+        cols[lay.pose], cols[lay.tracking], cols[lay.jaw] = True, True, True
+        cols = np.flatnonzero(np.tile(cols, A))
+        lo, hi = self._lo_chk[gidx][:, cols], self._hi_chk[gidx][:, cols]
+        viol[:, cols] = (flat[:, cols] < lo) | (flat[:, cols] > hi)
+
+    def _raise(self, i: int, code: int, t: np.ndarray, K: np.ndarray) -> None:
+        """The error of the kernel's first failed sample i, naming what was wrong."""
+        if code == TIME_BACK:
+            raise EnvelopeError(f"sample {i}: time {t[i]} does not increase")
+        bad = np.argwhere(~np.isfinite(K[i]))
+        if len(bad):
+            a, j = bad[0]
+            raise EnvelopeError(f"arm {self.arms[a]!r}, sample {i}: non-finite kinematics [{j}]")
+        raise EnvelopeError(f"sample {i}: non-finite time {t[i]}")
 
     def _joints(self, traj: Trajectory, N: int) -> tuple[np.ndarray, np.ndarray]:
         if len(traj) != N:

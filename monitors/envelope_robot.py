@@ -103,6 +103,7 @@ class RobotCheckStream:
         self._ring_p = np.full((hold, len(arms), 2), np.nan)
         self._ring_e = np.full((hold, len(arms), next(iter(robots.values())).nq), np.nan)
         self._n = 0
+        self._written = -hold  # the last sample that wrote a value into the rings
         self._nan_p = np.full(self._ring_p.shape[1:], np.nan)
         self._nan_e = np.full(self._ring_e.shape[1:], np.nan)
 
@@ -126,16 +127,28 @@ class RobotCheckStream:
         for a, arm in enumerate(self.arms):
             q = None if q_by_arm is None else q_by_arm.get(arm)
             pose = None if pose_by_arm is None else pose_by_arm.get(arm)
+            sp = None if setpoint_by_arm is None else setpoint_by_arm.get(arm)
+            if pose is not None or sp is not None:
+                self._written = self._n
             if pose is not None:
                 twin_T = kin_poses(np.asarray(kin_by_arm[arm], float)[None])
                 self._ring_p[slot, a] = self._pose(arm, t, twin_T, pose)
-            sp = None if setpoint_by_arm is None else setpoint_by_arm.get(arm)
             if q is not None and sp is not None:
                 self._ring_e[slot, a] = np.abs(np.asarray(sp, float) - np.asarray(q, float))
         self._n += 1
         if self._n < self.config.robot_check_hold:
             return self._nan_p, self._nan_e
         return self._ring_p.min(axis=0), self._ring_e.min(axis=0)
+
+    def skip(self, t: float) -> None:
+        """A sample without robot pose or setpoint (what `step` does then, without building
+        its all-NaN result): the rings only forget what is older than the hold."""
+        if self._t0 is None:
+            self._t0 = t
+        if self._n - self._written < self.config.robot_check_hold:
+            slot = self._n % self.config.robot_check_hold
+            self._ring_p[slot], self._ring_e[slot] = np.nan, np.nan
+        self._n += 1
 
     def _pose(self, arm: str, t: float, twin_T: np.ndarray, pose: np.ndarray) -> np.ndarray:
         if t - self._t0 <= self.config.pose_fit_seconds:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -288,18 +289,33 @@ class EnvelopeSample:
         return self.table.explanation(k, self.values, self.lower, self.upper, self.gesture)
 
 
-@dataclass(frozen=True)
 class EnvelopeResult:
-    """The envelope over a stream: [N, R] values/lower/upper/violated."""
+    """The envelope over a stream: [N, R] values and violated flags; [N, R] lower/upper
+    bounds are built from the gesture indices when first read (the first violations read
+    only the violated samples' rows)."""
 
-    table: RuleTable
-    values: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    violated: np.ndarray
-    gestures: np.ndarray
+    def __init__(
+        self,
+        table: RuleTable,
+        values: np.ndarray,
+        violated: np.ndarray,
+        gestures: np.ndarray,
+        gidx: np.ndarray,
+        lo_tab: np.ndarray,
+        hi_tab: np.ndarray,
+    ) -> None:
+        self.table, self.values, self.violated, self.gestures = table, values, violated, gestures
+        self._gidx, self._lo_tab, self._hi_tab = gidx, lo_tab, hi_tab
 
-    @property
+    @cached_property
+    def lower(self) -> np.ndarray:
+        return self._lo_tab[self._gidx]
+
+    @cached_property
+    def upper(self) -> np.ndarray:
+        return self._hi_tab[self._gidx]
+
+    @cached_property
     def any(self) -> np.ndarray:
         """[N] bool: some rule violated at that sample."""
         return self.violated.any(axis=1)
@@ -317,15 +333,18 @@ class EnvelopeResult:
         """[N] bool: the rule (any item, the arm or any arm) violated at that sample."""
         return self.violated[:, self.columns(rule, arm)].any(axis=1)
 
+    def _first(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(violated samples, their first violated row, values, lower, upper rows there)."""
+        idx = np.flatnonzero(self.any)
+        first = self.violated[idx].argmax(axis=1)
+        gi = self._gidx[idx]
+        return idx, first, self.values[idx], self._lo_tab[gi], self._hi_tab[gi]
+
     def first_violations(self) -> list[str | None]:
         """Per sample, the first violated rule's explanation or None (fusion's `violation`);
         explanations are built only at violated samples."""
         out: list[str | None] = [None] * len(self.values)
-        idx = np.flatnonzero(self.any)
-        if not len(idx):
-            return out
-        V, L, H = self.values[idx], self.lower[idx], self.upper[idx]
-        first = (self.table.enabled & ((V < L) | (V > H))).argmax(axis=1)
+        idx, first, V, L, H = self._first()
         for j, (i, k) in enumerate(zip(idx.tolist(), first.tolist(), strict=True)):
             g = str(self.gestures[i]) if len(self.gestures) else ""
             out[i] = self.table.explanation(k, V[j], L[j], H[j], g)
@@ -335,18 +354,17 @@ class EnvelopeResult:
         """Per sample, the arm of the first violated rule ("" where all hold): the arm an
         envelope alarm starting there names (as the stream's first Verdict does)."""
         out = [""] * len(self.values)
-        idx = np.flatnonzero(self.any)
-        if len(idx):
-            V, L, H = self.values[idx], self.lower[idx], self.upper[idx]
-            first = (self.table.enabled & ((V < L) | (V > H))).argmax(axis=1)
-            for i, k in zip(idx.tolist(), first.tolist(), strict=True):
-                out[i] = self.table.rows[k].arm
+        idx, first = self._first()[:2]
+        rows = self.table.rows
+        for i, k in zip(idx.tolist(), first.tolist(), strict=True):
+            out[i] = rows[k].arm
         return out
 
     def sample(self, i: int) -> EnvelopeSample:
         g = str(self.gestures[i]) if len(self.gestures) else ""
+        gi = self._gidx[i]
         return EnvelopeSample(
-            self.table, self.values[i], self.lower[i], self.upper[i], self.violated[i], g
+            self.table, self.values[i], self._lo_tab[gi], self._hi_tab[gi], self.violated[i], g
         )
 
 

@@ -23,6 +23,7 @@ in place of the estimate).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from monitors.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusi
 from monitors.priors import PriorModel, prior_kind
 from monitors.trace import Trace, fuse, trace
 from monitors.types import TICK_EPS, MonitorConfig, MonitorOutput, MonitorRun, Sample, tick_mask
-from twin.kinematics import Twin
+from twin.kinematics import ArmRows, Twin
 
 __all__ = [
     "Monitor", "MonitorConfig", "MonitorOutput", "MonitorRun", "MonitorStream", "Sample",
@@ -140,6 +141,10 @@ class MonitorStream:
         self._det = m.detectors.stream(det_backend) if m.uses_detectors else None
         self._shared = getattr(m.detectors, "inputs", "window") == "gesture"  # kin + gesture
         self._env = m.envelope.stream() if m.uses_envelope else None
+        # the array path: the twin's buffers go to the envelope as they are (same arm order)
+        tw, env = self._twin, self._env
+        self._arrays = tw is not None and (env is None or env.arms == tw.arms)
+        self._arm_index = {arm: a for a, arm in enumerate(tw.arms)} if tw is not None else {}
         self.fusion = m.fusion.stream()
         self._classes = m.classifier.classes_ if m.uses_context else None
         self._joints = bool(m.feature_config.joints)
@@ -154,12 +159,12 @@ class MonitorStream:
         """Every alarm event of the stream so far (open ones have end None)."""
         return self.fusion.events
 
-    def _kin_sample(self, s: Sample) -> dict[str, np.ndarray]:
+    def _kin_sample(self, s: Sample) -> Mapping[str, np.ndarray]:
         if s.kin is not None:
             return s.kin
         if self._twin is None:
             raise ValueError("this monitor takes kinematics samples (it has no robot models)")
-        return self._twin.step(s.t, s.q, s.jaw or {})
+        return ArmRows(self._arm_index, self._twin.step_rows(s.t, s.q, s.jaw or {}).copy())
 
     def step(self, s: Sample) -> MonitorOutput:
         """One input sample through every stage."""
@@ -176,20 +181,10 @@ class MonitorStream:
                 self.detector_tick(s, kin)
         gesture = s.gesture_truth if self._perfect else self._gesture
         violations, reason, arm = [], None, ""
-        if self._env is not None:
-            v = self._env.step(
-                s.t,
-                kin,
-                s.q,
-                s.jaw,
-                gesture or None,
-                pose_by_arm=s.pose,
-                setpoint_by_arm=s.setpoint,
-                jaw_unknown=s.jaw_unknown,
-            )
-            if v.violated.any():  # explanations are built once, only at violated samples
-                violations = v.violations()
-                reason, arm = violations[0].explanation, violations[0].arm
+        if self._env is not None and self._envelope_step(s, kin, gesture):
+            # explanations are built once, only at violated samples
+            violations = self._env.sample().violations()
+            reason, arm = violations[0].explanation, violations[0].arm
         events = self.fusion.events
         n_events = len(events)
         alarm = self.fusion.step(s.t, gesture, self._p, reason, tick, arm)
@@ -197,6 +192,21 @@ class MonitorStream:
         return MonitorOutput(
             s.t, tick, gesture, self._posterior, self._p, violations, alarm, new, kin
         )
+
+    def _envelope_step(self, s: Sample, kin: Mapping[str, np.ndarray], gesture: str) -> int:
+        """The envelope on this sample: the number of violated rules. Joint samples of a
+        monitor with robots pass the twin's arrays; kinematics samples the mappings."""
+        rare = {"pose_by_arm": s.pose, "setpoint_by_arm": s.setpoint}
+        if s.kin is None and self._arrays and s.jaw is not None and len(s.jaw) == len(kin):
+            Q, J = self._twin.q_rows, self._twin.jaw_rows
+            if s.pose is None and s.setpoint is None and not s.jaw_unknown:
+                return self._env.step_arrays(s.t, kin.rows, Q, J, True, gesture or None)
+            return self._env.step_arrays(
+                s.t, kin.rows, Q, J, True, gesture or None, kin_by_arm=kin,
+                q_by_arm=s.q, jaw_unknown=s.jaw_unknown, **rare,
+            )  # fmt: skip
+        v = self._env.step(s.t, kin, s.q, s.jaw, gesture or None, jaw_unknown=s.jaw_unknown, **rare)
+        return int(v.violated.any())
 
     def context_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
         """Features -> classifier -> Markov filter -> gesture (timed alone by the bench)."""

@@ -1,26 +1,25 @@
 """The twin: joint streams in, the 19 JIGSAWS kinematic variables per arm out.
 
-`Twin` is the fitted-model side (the arms' robots, immutable); `Twin.stream()` gives a
-`TwinStream` holding one stream's state (Pinocchio data, the previous sample) whose `step` is
-the streaming path (one sample, all arms); `Twin.run` is the batch path (a whole Trajectory).
-Velocities are causal backward differences over the previous sample and its timestamp, so both
-paths give the same numbers (to ~1e-12; tested to 1e-9). The first sample of a stream has zero
-velocity.
+`Twin` is the fitted-model side (the arms' robots and their chains, immutable); `Twin.stream()`
+gives a `TwinStream` holding one stream's state (the previous sample) whose `step` is the
+streaming path (one sample, all arms); `Twin.run` is the batch path (a whole Trajectory). Both
+run the compiled kernels of `twin.fk_kernel` (the same function per sample), so they give the
+same bits (tested). Velocities are causal backward differences over the previous sample and its
+timestamp; the first sample of a stream has zero velocity. An arm whose chain `ChainFK` cannot
+compile gets its pose from Pinocchio per sample (both paths).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 import numpy as np
 import pinocchio as pin
 
 from robots import Robot, RobotError, load
-from twin.fk import ChainFK, poses_with_pinocchio
-from twin.types import GRIP, N_KIN, OMEGA, POS, ROT, VEL, Kinematics, Trajectory, TwinInputError
-
-_ZERO3 = np.zeros(3)
+from twin.fk import ChainFK
+from twin.fk_kernel import BAD_TIME, TIME_BACK, pack_chains, twin_run, twin_step
+from twin.types import N_KIN, Kinematics, Trajectory, TwinInputError
 
 
 def log3_batch(R: np.ndarray) -> np.ndarray:
@@ -49,52 +48,26 @@ def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.arctan2(0.5 * np.linalg.norm(vee, axis=1), cos)
 
 
-class _ArmStream:
-    """Per-arm streaming state: Pinocchio scratch data and the previous sample."""
+class ArmRows(Mapping):
+    """{arm: 19 variables} over the rows of one [A, 19] array (what `TwinStream.step_rows`
+    gives, copied): a read-only mapping that costs one object per sample, not a dict."""
 
-    def __init__(self, arm: str, robot: Robot) -> None:
-        self.arm = arm
-        self.robot = robot
-        self.data = robot.new_data()
-        self.fid = robot.tool_frame_id
-        self.config = robot.configuration(np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
-        self.q_index = robot.q_index
-        self.jaw_index = robot.jaw_index
-        self.prev_p: np.ndarray | None = None
-        self.prev_R: np.ndarray | None = None
-        self._zeros = np.zeros(robot.nq)
-        self._shape = (robot.nq,)
-        self._model = robot.model
-        self._jaw = np.zeros(1)  # the GRIP entry as an array: a cheaper concatenate
+    __slots__ = ("_index", "rows")
 
-    def reset(self) -> None:
-        self.prev_p = self.prev_R = None
+    def __init__(self, index: Mapping[str, int], rows: np.ndarray) -> None:
+        self._index, self.rows = index, rows
 
-    def step(self, q: np.ndarray, jaw: float, dt: float, index: int) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
-        if q.shape != self._shape:
-            raise TwinInputError(
-                f"arm {self.arm!r}, sample {index}: {q.size} joint values, "
-                f"robot {self.robot.name!r} has {self.robot.nq}"
-            )
-        # q . 0 is 0 for finite q and NaN otherwise (inf * 0 = NaN): one call, not two
-        if not (math.isfinite(jaw) and math.isfinite(q.dot(self._zeros))):
-            raise TwinInputError(f"arm {self.arm!r}, sample {index}: non-finite joint value")
-        self.config[self.q_index] = q
-        if self.jaw_index >= 0:
-            self.config[self.jaw_index] = 0.5 * jaw
-        pin.forwardKinematics(self._model, self.data, self.config)
-        M = pin.updateFramePlacement(self._model, self.data, self.fid)
-        p, R = M.translation, M.rotation
-        if self.prev_p is None:
-            v = w = _ZERO3
-        else:
-            v = (p - self.prev_p) / dt
-            w = pin.log3(R @ self.prev_R.T) / dt
-        self.prev_p, self.prev_R = p, R
-        # one concatenate instead of five slice assignments (the layout of twin.types)
-        self._jaw[0] = jaw
-        return np.concatenate((p, R.reshape(9), v, w, self._jaw))
+    def __getitem__(self, arm: str) -> np.ndarray:
+        return self.rows[self._index[arm]]
+
+    def __iter__(self):
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def __repr__(self) -> str:
+        return f"ArmRows({dict(self)!r})"
 
 
 def _as_robot(r: Robot | str) -> Robot:
@@ -102,44 +75,99 @@ def _as_robot(r: Robot | str) -> Robot:
 
 
 class TwinStream:
-    """One stream through a twin: `step(t, q_by_arm, jaw_by_arm) -> {arm: 19 variables}`."""
+    """One stream through a twin: `step(t, q_by_arm, jaw_by_arm) -> {arm: 19 variables}`.
 
-    def __init__(self, robots: Mapping[str, Robot]) -> None:
+    The per-sample work is one call of the compiled `twin.fk_kernel.twin_step` on the stream's
+    own buffers; `step_rows` returns them without copying (the monitor's path)."""
+
+    def __init__(self, robots: Mapping[str, Robot], chains: Mapping[str, ChainFK | None]) -> None:
         self.robots = robots
-        self._streams = {arm: _ArmStream(arm, r) for arm, r in robots.items()}
-        self._prev_t: float | None = None
-        self._index = 0
+        self.arms = tuple(robots)
+        self._nq = {arm: r.nq for arm, r in robots.items()}
+        A, nq = len(self.arms), max(self._nq.values())
+        self._mixed = min(self._nq.values()) != nq
+        self._joints, self._spec = pack_chains([chains[a] for a in self.arms])
+        # arms whose chain is not compiled: their pose comes from Pinocchio each sample
+        self._pin = [(a, arm) for a, arm in enumerate(self.arms) if chains[arm] is None]
+        self._data = {arm: robots[arm].new_data() for _, arm in self._pin}
+        # the last sample's joints and jaws in arm order (inputs of the kernel, read by the
+        # monitor's envelope step)
+        self.q_rows = np.zeros((A, nq))
+        self.jaw_rows = np.zeros(A)
+        self._K = np.zeros((A, N_KIN))
+        self._clock = np.zeros(2)  # previous time, samples so far
 
     def reset(self) -> None:
         """Forget the stream's past (the next sample starts with zero velocity)."""
-        self._prev_t = None
-        self._index = 0
-        for s in self._streams.values():
-            s.reset()
+        self._clock[:] = 0.0
 
     def step(
         self, t: float, q_by_arm: Mapping[str, np.ndarray], jaw_by_arm: Mapping[str, float]
     ) -> dict[str, np.ndarray]:
-        """One sample through every arm: returns {arm: 19 variables}."""
-        i = self._index
-        if not math.isfinite(t):
+        """One sample through every arm: returns {arm: 19 variables} (arrays of its own)."""
+        return dict(zip(self.arms, self.step_rows(t, q_by_arm, jaw_by_arm).copy(), strict=True))
+
+    def step_rows(
+        self, t: float, q_by_arm: Mapping[str, np.ndarray], jaw_by_arm: Mapping[str, float]
+    ) -> np.ndarray:
+        """One sample: the [A, 19] variables in arm order, the stream's buffer (overwritten by
+        the next step: copy what you keep)."""
+        Q, J = self.q_rows, self.jaw_rows
+        for a, arm in enumerate(self.arms):
+            try:
+                q = q_by_arm[arm]
+            except (KeyError, TypeError):
+                missing = sorted(set(self.arms) - set(q_by_arm or ()))
+                raise TwinInputError(
+                    f"sample {self.index}: no joint values for arm(s) {missing}"
+                ) from None
+            try:
+                if len(q) != self._nq[arm]:
+                    raise ValueError
+                if self._mixed:  # arms with fewer joints use the first columns
+                    Q[a, : len(q)] = q
+                else:
+                    Q[a] = q
+            except (TypeError, ValueError):
+                raise TwinInputError(
+                    f"arm {arm!r}, sample {self.index}: {np.size(q)} joint values, "
+                    f"robot {self.robots[arm].name!r} has {self._nq[arm]}"
+                ) from None
+            try:
+                J[a] = jaw_by_arm.get(arm, 0.0)
+            except (TypeError, ValueError):
+                raise TwinInputError(
+                    f"arm {arm!r}, sample {self.index}: jaw is not a number"
+                ) from None
+        if self._pin:
+            self._pin_poses(Q)
+        code = twin_step(float(t), Q, J, self._K, self._clock, self._joints, self._spec)
+        if code:
+            self._raise(code, t)
+        return self._K
+
+    @property
+    def index(self) -> int:
+        """The index of the next sample."""
+        return int(self._clock[1])
+
+    def _pin_poses(self, Q: np.ndarray) -> None:
+        for a, arm in self._pin:
+            r = self.robots[arm]
+            pin.forwardKinematics(r.model, self._data[arm], r.configuration(Q[a, : r.nq]))
+            M = pin.updateFramePlacement(r.model, self._data[arm], r.tool_frame_id)
+            self._joints[a, -1, :9] = M.rotation.reshape(9)
+            self._joints[a, -1, 9:12] = M.translation
+
+    def _raise(self, code: int, t: float) -> None:
+        i = self.index
+        if code == BAD_TIME:
             raise TwinInputError(f"sample {i}: non-finite timestamp {t}")
-        if self._prev_t is not None and t <= self._prev_t:
+        if code == TIME_BACK:
             raise TwinInputError(
-                f"sample {i}: time {t} does not increase (previous {self._prev_t})"
+                f"sample {i}: time {t} does not increase (previous {self._clock[0]})"
             )
-        for arm in self._streams:  # (cheaper than a set difference per sample)
-            if arm not in q_by_arm:
-                missing = sorted(self.robots.keys() - q_by_arm.keys())
-                raise TwinInputError(f"sample {i}: no joint values for arm(s) {missing}")
-        dt = 0.0 if self._prev_t is None else t - self._prev_t
-        out = {
-            arm: s.step(q_by_arm[arm], jaw_by_arm.get(arm, 0.0), dt, i)
-            for arm, s in self._streams.items()
-        }
-        self._prev_t = t
-        self._index = i + 1
-        return out
+        raise TwinInputError(f"arm {self.arms[code - 1]!r}, sample {i}: non-finite joint value")
 
 
 class Twin:
@@ -151,7 +179,8 @@ class Twin:
         if not robots_by_arm:
             raise RobotError("a twin needs at least one arm")
         self.robots = {arm: _as_robot(r) for arm, r in robots_by_arm.items()}
-        self._fk: dict[str, ChainFK | None] = {}  # compiled chains: a cache, not stream state
+        # the arms' chains read off their Pinocchio models (None: not compilable)
+        self.chains = {arm: _chain(r) for arm, r in self.robots.items()}
 
     @classmethod
     def for_trajectory(cls, traj: Trajectory) -> Twin:
@@ -159,12 +188,12 @@ class Twin:
         return cls(traj.robots())
 
     def stream(self) -> TwinStream:
-        """Fresh per-stream state (Pinocchio data per arm), as `Model.createData()`."""
-        return TwinStream(self.robots)
+        """Fresh per-stream state (the previous sample per arm), as `Model.createData()`."""
+        return TwinStream(self.robots, self.chains)
 
     def run(self, traj: Trajectory) -> Kinematics:
-        """The whole trajectory at once (same numbers as stepping through it)."""
-        t = np.asarray(traj.t, dtype=float)
+        """The whole trajectory at once (the same bits as stepping through it)."""
+        t = np.ascontiguousarray(traj.t, dtype=float)
         validate_times(t)
         arms = {}
         for arm, robot in self.robots.items():
@@ -174,29 +203,25 @@ class Twin:
         return Kinematics(t, arms)
 
     def _run_arm(self, arm: str, robot: Robot, Q, jaw, t) -> np.ndarray:
-        Q = np.asarray(Q, dtype=float)
-        validate_joints(arm, robot, Q, np.asarray(jaw, dtype=float))
-        T = self._chain(arm, robot, Q)
-        n = len(t)
-        out = np.zeros((n, N_KIN))
-        out[:, POS] = T[:, :3, 3]
-        out[:, ROT] = T[:, :3, :3].reshape(n, 9)
-        if n > 1:
-            dt = np.diff(t)[:, None]
-            out[1:, VEL] = np.diff(T[:, :3, 3], axis=0) / dt
-            rel = T[1:, :3, :3] @ np.transpose(T[:-1, :3, :3], (0, 2, 1))
-            out[1:, OMEGA] = log3_batch(rel) / dt
-        out[:, GRIP] = jaw
+        Q = np.ascontiguousarray(Q, dtype=float)
+        jaw = np.ascontiguousarray(jaw, dtype=float)
+        validate_joints(arm, robot, Q, jaw)
+        if self.chains[arm] is None:  # Pinocchio per sample: the stream's own path
+            stream = TwinStream({arm: robot}, {arm: None})
+            rows = [stream.step_rows(ti, {arm: q}, {arm: j}).copy() for ti, q, j in zip(
+                t, Q, jaw, strict=True)]  # fmt: skip
+            return np.concatenate(rows) if rows else np.zeros((0, N_KIN))
+        joints, spec = pack_chains([self.chains[arm]])
+        out = np.empty((len(t), N_KIN))
+        twin_run(t, Q, jaw, joints[0], spec[0], out)
         return out
 
-    def _chain(self, arm: str, robot: Robot, Q: np.ndarray) -> np.ndarray:
-        if arm not in self._fk:
-            try:
-                self._fk[arm] = ChainFK(robot)
-            except ValueError:
-                self._fk[arm] = None
-        fk = self._fk[arm]
-        return fk.poses(Q) if fk is not None else poses_with_pinocchio(robot, Q)
+
+def _chain(robot: Robot) -> ChainFK | None:
+    try:
+        return ChainFK(robot)
+    except ValueError:
+        return None
 
 
 def validate_times(t: np.ndarray) -> None:
