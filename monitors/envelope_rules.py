@@ -340,15 +340,18 @@ class EnvelopeResult:
         gi = self._gidx[idx]
         return idx, first, self.values[idx], self._lo_tab[gi], self._hi_tab[gi]
 
-    def first_violations(self) -> list[str | None]:
-        """Per sample, the first violated rule's explanation or None (fusion's `violation`);
-        explanations are built only at violated samples."""
-        out: list[str | None] = [None] * len(self.values)
-        idx, first, V, L, H = self._first()
-        for j, (i, k) in enumerate(zip(idx.tolist(), first.tolist(), strict=True)):
-            g = str(self.gestures[i]) if len(self.gestures) else ""
-            out[i] = self.table.explanation(k, V[j], L[j], H[j], g)
-        return out
+    def first_violations(self) -> FirstViolations:
+        """Per sample, the first violated rule's explanation or None (fusion's `violation`):
+        a sequence whose explanations are built when read (fusion reads the flags, and the
+        explanations only where an alarm starts)."""
+        return FirstViolations(self)
+
+    def explain_first(self, i: int) -> str:
+        """The explanation of sample i's first violated rule (i violated)."""
+        k = int(self.violated[i].argmax())
+        gi = self._gidx[i]
+        g = str(self.gestures[i]) if len(self.gestures) else ""
+        return self.table.explanation(k, self.values[i], self._lo_tab[gi], self._hi_tab[gi], g)
 
     def first_violation_arms(self) -> list[str]:
         """Per sample, the arm of the first violated rule ("" where all hold): the arm an
@@ -366,6 +369,43 @@ class EnvelopeResult:
         return EnvelopeSample(
             self.table, self.values[i], self._lo_tab[gi], self._hi_tab[gi], self.violated[i], g
         )
+
+
+class FirstViolations(Sequence):
+    """Per sample of an `EnvelopeResult` the first violated rule's explanation, or None where
+    every rule holds; `flags` [N] says which samples are violated. Explanations are built on
+    first read and kept; a list of the same strings compares equal."""
+
+    def __init__(self, result: EnvelopeResult) -> None:
+        self._result = result
+        self.flags = result.any
+        self._built: dict[int, str] = {}
+
+    def __len__(self) -> int:
+        return len(self.flags)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = range(len(self))[i]  # IndexError past the end; negative indices count back
+        if not self.flags[i]:
+            return None
+        if i not in self._built:
+            self._built[i] = self._result.explain_first(i)
+        return self._built[i]
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and list(self) == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def violated_flags(violation: Sequence[str | None]) -> np.ndarray:
+    """[N] bool: where a per-sample violation sequence is not None (its `flags` if it has)."""
+    flags = getattr(violation, "flags", None)
+    if flags is not None:
+        return np.asarray(flags, dtype=bool)
+    return np.array([v is not None for v in violation], dtype=bool)
 
 
 def _nan_inf(x: Any) -> Any:

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from monitors.alarm_policy import AlarmPolicy
+from monitors.envelope_rules import violated_flags
 from robots.errors import InputError
 from twin.types import true_runs
 
@@ -208,7 +209,7 @@ class Fusion:
         env_on = np.zeros(n, dtype=bool)
         learned_on = np.zeros(n, dtype=bool)
         if self.setup in USES_ENVELOPE:
-            raw = np.array([v is not None for v in violation], dtype=bool)
+            raw = violated_flags(violation)
             env_on = debounce_batch(raw, *self.envelope_debounce)
         ti = np.flatnonzero(tick)
         if self.setup in USES_LEARNED and ti.size:
@@ -237,7 +238,7 @@ class Fusion:
         scores = np.asarray(p_unsafe, float) if self.setup in USES_LEARNED else None
         env = None
         if self.setup in USES_ENVELOPE:
-            env = np.array([v is not None for v in violation], dtype=bool)
+            env = violated_flags(violation)
         return scores, env
 
     def _run_policy(self, t, gesture, p_unsafe, violation, arm) -> FusedRun:

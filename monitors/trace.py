@@ -56,8 +56,9 @@ class Trace:
     def gestures(self, source: str) -> np.ndarray:
         return self.truth if source == TRUTH else self.estimated
 
-    def violations(self, source: str) -> list[str | None]:
-        """Per sample the first violated rule's explanation (built once per source)."""
+    def violations(self, source: str) -> Sequence[str | None]:
+        """Per sample the first violated rule's explanation or None (one sequence per source,
+        its explanations built when read: `EnvelopeResult.first_violations`)."""
         if source not in self._violations:
             self._violations[source] = self.envelope[source].first_violations()
         return self._violations[source]
@@ -158,10 +159,10 @@ def fuse(
     p = tr.p.get(detector_key(setup)) if setup in USES_LEARNED else None
     p = np.zeros(n) if p is None else p
     env = np.zeros(n, dtype=bool)
-    violation: list[str | None] = [None] * n
+    violation: Sequence[str | None] = [None] * n
     if setup in USES_ENVELOPE and src in tr.envelope:
         env, violation = tr.envelope[src].any, tr.violations(src)
-    arms = tr.envelope[src].first_violation_arms() if any(violation) else ""
+    arms = tr.envelope[src].first_violation_arms() if env.any() else ""
     fused = fusion.run(tr.t, gesture, p, violation, tr.tick, arms)
     return MonitorRun(
         tr.t,
