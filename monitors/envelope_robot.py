@@ -142,10 +142,10 @@ class RobotCheckStream:
 
     def skip(self, t: float) -> None:
         """A sample without robot pose or setpoint (what `step` does then, without building
-        its all-NaN result): the rings only forget what is older than the hold."""
+        its all-NaN result): the slot is cleared while it may still hold a written value."""
         if self._t0 is None:
             self._t0 = t
-        if self._n - self._written < self.config.robot_check_hold:
+        if self._n - self._written <= self.config.robot_check_hold:
             slot = self._n % self.config.robot_check_hold
             self._ring_p[slot], self._ring_e[slot] = np.nan, np.nan
         self._n += 1

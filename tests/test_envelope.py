@@ -319,3 +319,68 @@ def test_bad_input_raises_clearly(fitted):
         fitted.run(kin).rule_violated("tool_sped")
     with pytest.raises(EnvelopeError, match="rate_hz"):
         Envelope(ARMS, 0.0)
+
+
+def test_stream_with_and_without_joints_mixed_and_the_array_path(fitted):
+    """Samples without joints reset the joint rules' history; `step_arrays` (the monitor's
+    path) gives what `step` gives; the batch with joints agrees where both have joints."""
+    traj = demo(5, n=200)
+    kin = kin_of(traj)
+    a, b = fitted.stream(), fitted.stream()
+    K = np.zeros((2, 19))
+    Q = np.zeros((2, PSM.nq))
+    J = np.zeros(2)
+    for i in range(len(kin)):
+        joints = not 60 <= i < 70
+        q = {x: traj.arms[x].q[i] for x in ARMS} if joints else None
+        jaw = {x: traj.arms[x].jaw[i] for x in ARMS} if joints else None
+        s = a.step(kin.t[i], {x: kin.arms[x][i] for x in ARMS}, q, jaw, traj.gesture[i])
+        for k, x in enumerate(ARMS):
+            K[k], Q[k], J[k] = kin.arms[x][i], traj.arms[x].q[i], traj.arms[x].jaw[i]
+        n = b.step_arrays(kin.t[i], K, Q, J, joints, traj.gesture[i])
+        got = b.sample()
+        np.testing.assert_array_equal(got.values, s.values)
+        np.testing.assert_array_equal(got.violated, s.violated)
+        assert n == s.violated.sum()
+        vel = s.values[fitted.layout.joint_velocity]
+        assert np.isnan(vel).all() == (not joints or i in (0, 70))
+
+
+def test_first_violations_are_built_when_read(fitted):
+    from monitors.envelope_rules import FirstViolations, violated_flags
+
+    traj = demo(5, n=300)
+    jaw = traj.arms["left"].jaw.copy()
+    jaw[100:140] = 1.2
+    traj = replace_arm(traj, "left", jaw=jaw)
+    res = fitted.run(kin_of(traj), traj, traj.gesture)
+    first = res.first_violations()
+    assert isinstance(first, FirstViolations) and len(first) == len(traj.t)
+    eager = [res.sample(i).first_violation() for i in range(len(traj.t))]
+    assert first == eager and eager == first  # compares as a list, both ways
+    assert first[-1] == eager[-1] and first[95:105] == eager[95:105]
+    np.testing.assert_array_equal(violated_flags(first), [e is not None for e in eager])
+    np.testing.assert_array_equal(violated_flags(eager), violated_flags(first))
+    with pytest.raises(IndexError):
+        first[len(traj.t)]
+    assert res.any.any() and not first == eager[:-1]
+
+
+def test_a_refused_sample_leaves_the_envelope_stream_as_it_was(fitted):
+    traj = demo(7, n=40)
+    kin = kin_of(traj)
+    a, b = fitted.stream(), fitted.stream()
+
+    def step(st, i, k=None):
+        q = {x: traj.arms[x].q[i] for x in ARMS}
+        jaw = {x: traj.arms[x].jaw[i] for x in ARMS}
+        return st.step(kin.t[i], k or {x: kin.arms[x][i] for x in ARMS}, q, jaw, "G1")
+
+    for i in range(20):
+        step(a, i), step(b, i)
+    bad = {x: kin.arms[x][20].copy() for x in ARMS}
+    bad["right"][POS] = np.nan
+    with pytest.raises(EnvelopeError, match="sample 20: non-finite kinematics"):
+        step(a, 20, bad)
+    for i in range(20, 40):
+        np.testing.assert_array_equal(step(a, i).values, step(b, i).values)

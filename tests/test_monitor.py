@@ -103,8 +103,8 @@ def test_streaming_equals_trace_and_fuse(bundle, recordings, setup):
     run = fuse(tr, setup, fusion=bundle.fusion(setup))
     outs = stream(bundle.monitor(setup), rec)
     assert [o.tick for o in outs] == run.tick.tolist()
-    for arm, k in tr.kin.arms.items():  # the twin: streamed FK == the batch kinematics
-        np.testing.assert_allclose(np.stack([o.kin[arm] for o in outs]), k, atol=1e-9)
+    for arm, k in tr.kin.arms.items():  # the twin: streamed FK == the batch kinematics, bits
+        np.testing.assert_array_equal(np.stack([o.kin[arm] for o in outs]), k)
     np.testing.assert_allclose(
         np.stack([o.posterior for o in outs if o.tick]), tr.posterior, atol=1e-5
     )

@@ -169,3 +169,31 @@ def test_the_twin_tool_pose_of_the_kinematics_is_batch_poses(tmp_path):
     kin = Twin.for_trajectory(traj).run(traj)
     T = batch_poses(robots.load("dvrk_psm"), traj.arms["right"].q)
     np.testing.assert_allclose(kin_poses(kin.arms["right"]), T, rtol=0, atol=1e-12)
+
+
+def test_robot_checks_skip_equals_a_step_without_pose_or_setpoint():
+    """`RobotCheckStream.skip` (the envelope's path for samples without robot data) keeps the
+    hold rings as `step(..., None, None)` does, between samples that carry setpoints."""
+    from monitors.envelope_robot import RobotCheckStream
+    from monitors.envelope_rules import EnvelopeConfig
+
+    psm = robots.load("dvrk_psm")
+    cfg = EnvelopeConfig()
+    a = RobotCheckStream({"right": psm}, ("right",), cfg)
+    b = RobotCheckStream({"right": psm}, ("right",), cfg)
+    rng = np.random.default_rng(0)
+    kin = {"right": np.zeros(19)}
+    held = 0
+    for i in range(40):
+        q = {"right": rng.random(6)}
+        if i % 7 < 4:  # setpoints on some samples only
+            sp = {"right": q["right"] + rng.normal(0, 0.2, 6)}
+            pa, ea = a.step(0.01 * i, kin, q, None, sp)
+            pb, eb = b.step(0.01 * i, kin, q, None, sp)
+        else:
+            a.skip(0.01 * i)
+            pb, eb = b.step(0.01 * i, kin, q, None, None)
+            continue
+        np.testing.assert_array_equal(ea, eb)
+        held += np.isfinite(eb).any()
+    assert held >= 10  # the hold saw values between the skipped samples

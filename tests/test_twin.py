@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import robots
@@ -42,16 +43,93 @@ def stream(twin: Twin, traj: Trajectory) -> dict[str, np.ndarray]:
 
 
 def test_streaming_and_batch_agree():
+    """Both paths run the same compiled function per sample: the same bits."""
     traj = smooth_trajectory()
     twin = Twin.for_trajectory(traj)
     batch = twin.run(traj)
     streamed = stream(twin, traj)
     for arm in ARMS:
-        np.testing.assert_allclose(streamed[arm], batch.arms[arm], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(streamed[arm], batch.arms[arm])
         np.testing.assert_allclose(batch.arms[arm][:, GRIP], traj.arms[arm].jaw)
         for i in (0, 100, 399):
             pose = robots.load(ARMS[arm]).tool_pose(traj.arms[arm].q[i])
             np.testing.assert_allclose(batch.arms[arm][i, POS], pose[:3, 3], atol=1e-12)
+
+
+def _pinocchio_rows(robot, t, Q, jaw) -> np.ndarray:
+    """The 19 variables by pinocchio.forwardKinematics + pin.log3 per sample (the reference)."""
+    model, data = robot.model, robot.new_data()
+    out = np.zeros((len(t), 19))
+    for i, q in enumerate(Q):
+        pin.forwardKinematics(model, data, robot.configuration(q))
+        M = pin.updateFramePlacement(model, data, robot.tool_frame_id)
+        out[i, POS], out[i, 3:12], out[i, GRIP] = M.translation, M.rotation.reshape(9), jaw[i]
+        if i:
+            dt = t[i] - t[i - 1]
+            out[i, VEL] = (out[i, POS] - out[i - 1, POS]) / dt
+            R0 = out[i - 1, 3:12].reshape(3, 3)
+            out[i, OMEGA] = pin.log3(M.rotation @ R0.T) / dt
+    return out
+
+
+@pytest.mark.parametrize("name", ["raven2_left", "raven2_right", "dvrk_psm", "example:panda"])
+def test_compiled_chain_matches_pinocchio_on_random_configurations(name):
+    robot = robots.load(name)
+    rng = np.random.default_rng(3)
+    n = 300
+    Q = robot.lower + (robot.upper - robot.lower) * rng.random((n, robot.nq))  # jumps too
+    t = np.cumsum(rng.uniform(5e-4, 2e-3, n))
+    jaw = rng.random(n)
+    k = Twin({"left": robot}).run(Trajectory(t, {"left": ArmJoints(name, Q, jaw)}))
+    ref = _pinocchio_rows(robot, t, Q, jaw)
+    np.testing.assert_allclose(k.arms["left"][:, :12], ref[:, :12], rtol=0, atol=1e-12)
+    # velocities: differences of poses over ~1 ms, so the pose rounding is divided by dt
+    np.testing.assert_allclose(k.arms["left"][:, 12:], ref[:, 12:], rtol=1e-9, atol=1e-8)
+
+
+def test_log3_matches_pinocchio_from_zero_to_near_pi():
+    from scipy.spatial.transform import Rotation
+
+    from twin.fk_kernel import log3
+
+    rng = np.random.default_rng(4)
+    axes = rng.normal(size=(60, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.r_[0.0, 1e-12, 1e-9, 1e-6, rng.uniform(0, np.pi, 40), np.pi - 1e-3,
+                   np.pi - 1e-6, np.pi - 1e-9, rng.uniform(3.0, np.pi, 13)]  # fmt: skip
+    for axis, angle in zip(axes, angles, strict=True):
+        R = Rotation.from_rotvec(angle * axis).as_matrix()
+        got = np.array(log3(*R.reshape(9)))
+        np.testing.assert_allclose(got, pin.log3(R), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got, angle * axis, rtol=0, atol=1e-8)
+
+
+def test_an_arm_without_a_compiled_chain_goes_through_pinocchio():
+    """The twin's fallback (a joint type ChainFK cannot take): Pinocchio per sample, in both
+    paths, with the same velocities."""
+    traj = smooth_trajectory(100)
+    twin = Twin.for_trajectory(traj)
+    compiled = twin.run(traj)
+    twin.chains["left"] = None
+    fallback = twin.run(traj)
+    streamed = stream(twin, traj)
+    np.testing.assert_array_equal(streamed["left"], fallback.arms["left"])
+    np.testing.assert_allclose(fallback.arms["left"], compiled.arms["left"], atol=1e-9)
+    np.testing.assert_array_equal(fallback.arms["right"], compiled.arms["right"])
+
+
+def test_stream_rows_and_lists():
+    """`step_rows` is the stream's buffer; `step` copies; lists of joint values are taken."""
+    twin = Twin({"left": "raven2_left"})
+    st = twin.stream()
+    q = [0.5, 1.0, 0.4, 0.0, 0.0, 0.0]
+    rows = st.step_rows(0.0, {"left": q}, {"left": 0.2}).copy()
+    out = st.step(0.001, {"left": np.array(q) + 0.01}, {"left": 0.2})
+    assert rows.shape == (1, 19) and out["left"].shape == (19,)
+    assert not np.shares_memory(out["left"], st.step_rows(0.002, {"left": q}, {"left": 0.2}))
+    assert np.all(out["left"][VEL] != 0)
+    st.reset()
+    assert np.all(st.step(0.0, {"left": q}, {"left": 0.2})["left"][VEL] == 0)
 
 
 def test_velocities_are_causal():
@@ -87,6 +165,10 @@ def test_velocity_values():
     "bad, message",
     [
         ({"q": np.zeros(5)}, "arm 'left', sample 3: 5 joint values, robot 'raven2_left' has 6"),
+        ({"q": np.zeros(1)}, "arm 'left', sample 3: 1 joint values, robot 'raven2_left' has 6"),
+        ({"q": 0.5}, "arm 'left', sample 3: 1 joint values, robot 'raven2_left' has 6"),
+        ({"q": None}, "arm 'left', sample 3: 1 joint values"),
+        ({"jaw": "open"}, "arm 'left', sample 3: jaw is not a number"),
         ({"q": np.array([0.5, 1.0, np.nan, 0, 0, 0])}, "arm 'left', sample 3: non-finite"),
         ({"jaw": np.inf}, "arm 'left', sample 3: non-finite"),
         ({"t": 0.001}, "sample 3: time 0.001 does not increase"),
@@ -167,3 +249,35 @@ def test_rotation_angle_is_exact_from_zero_to_pi():
     Ra = Rotation.from_rotvec([[0.3, -0.2, 0.1]] * len(angles)).as_matrix()
     Rb = Ra @ Rotation.from_rotvec(angles[:, None] * axis).as_matrix()
     np.testing.assert_allclose(rotation_angle(Ra, Rb), angles, rtol=1e-6, atol=1e-12)
+
+
+def test_a_refused_sample_leaves_the_stream_as_it_was():
+    twin = Twin(ARMS)
+    q = {"left": np.full(6, 0.3), "right": np.full(6, 0.3)}
+    jaw = {"left": 0.2, "right": 0.2}
+    a, b = twin.stream(), twin.stream()
+    a.step(0.001, q, jaw)
+    b.step(0.001, q, jaw)
+    bad = {"left": q["left"], "right": np.r_[0.3, np.nan, 0.3, 0.3, 0.3, 0.3]}
+    with pytest.raises(TwinInputError, match="arm 'right', sample 1: non-finite"):
+        a.step(0.002, bad, jaw)
+    with pytest.raises(TwinInputError, match=r"sample 1: no joint values for arm\(s\) \['right'\]"):
+        a.step(0.002, {"left": q["left"]}, jaw)
+    moved = {arm: v + 0.01 for arm, v in q.items()}
+    got, want = a.step(0.002, moved, jaw), b.step(0.002, moved, jaw)
+    for arm in ARMS:
+        np.testing.assert_array_equal(got[arm], want[arm])
+
+
+def test_arm_rows_is_a_read_only_mapping_of_rows():
+    from twin.kinematics import ArmRows
+
+    rows = np.arange(38.0).reshape(2, 19)
+    kin = ArmRows({"left": 0, "right": 1}, rows)
+    assert list(kin) == ["left", "right"] and len(kin) == 2 and "right" in kin
+    np.testing.assert_array_equal(kin["right"], rows[1])
+    assert dict(kin).keys() == {"left", "right"} and kin.get("middle") is None
+    with pytest.raises(KeyError):
+        kin["middle"]
+    with pytest.raises(TypeError):
+        kin["left"] = rows[0]
