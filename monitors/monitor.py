@@ -145,6 +145,7 @@ class MonitorStream:
         tw, env = self._twin, self._env
         self._arrays = tw is not None and (env is None or env.arms == tw.arms)
         self._arm_index = {arm: a for a, arm in enumerate(tw.arms)} if tw is not None else {}
+        self._n_arms = len(self._arm_index)
         self.fusion = m.fusion.stream()
         self._classes = m.classifier.classes_ if m.uses_context else None
         self._joints = bool(m.feature_config.joints)
@@ -196,16 +197,19 @@ class MonitorStream:
     def _envelope_step(self, s: Sample, kin: Mapping[str, np.ndarray], gesture: str) -> int:
         """The envelope on this sample: the number of violated rules. Joint samples of a
         monitor with robots pass the twin's arrays; kinematics samples the mappings."""
-        rare = {"pose_by_arm": s.pose, "setpoint_by_arm": s.setpoint}
-        if s.kin is None and self._arrays and s.jaw is not None and len(s.jaw) == len(kin):
+        g = gesture or None
+        if s.kin is None and self._arrays and s.jaw is not None and len(s.jaw) == self._n_arms:
             Q, J = self._twin.q_rows, self._twin.jaw_rows
             if s.pose is None and s.setpoint is None and not s.jaw_unknown:
-                return self._env.step_arrays(s.t, kin.rows, Q, J, True, gesture or None)
+                return self._env.step_arrays(s.t, kin.rows, Q, J, True, g)
             return self._env.step_arrays(
-                s.t, kin.rows, Q, J, True, gesture or None, kin_by_arm=kin,
-                q_by_arm=s.q, jaw_unknown=s.jaw_unknown, **rare,
+                s.t, kin.rows, Q, J, True, g, kin_by_arm=kin, q_by_arm=s.q,
+                pose_by_arm=s.pose, setpoint_by_arm=s.setpoint, jaw_unknown=s.jaw_unknown,
             )  # fmt: skip
-        v = self._env.step(s.t, kin, s.q, s.jaw, gesture or None, jaw_unknown=s.jaw_unknown, **rare)
+        v = self._env.step(
+            s.t, kin, s.q, s.jaw, g, pose_by_arm=s.pose, setpoint_by_arm=s.setpoint,
+            jaw_unknown=s.jaw_unknown,
+        )  # fmt: skip
         return int(v.violated.any())
 
     def context_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:

@@ -18,7 +18,6 @@ import pinocchio as pin
 
 from robots import Robot, RobotError, load
 from twin.fk import ChainFK
-from twin.fk_kernel import BAD_TIME, TIME_BACK, pack_chains, twin_run, twin_step
 from twin.types import N_KIN, Kinematics, Trajectory, TwinInputError
 
 
@@ -70,6 +69,14 @@ class ArmRows(Mapping):
         return f"ArmRows({dict(self)!r})"
 
 
+def _kernels():
+    """`twin.fk_kernel`, imported on first use: numba takes ~0.5 s to import, which commands
+    that never run the twin (`twin fk`, `twin info`: `import twin` loads this module) skip."""
+    from twin import fk_kernel
+
+    return fk_kernel
+
+
 def _as_robot(r: Robot | str) -> Robot:
     return r if isinstance(r, Robot) else load(r)
 
@@ -86,7 +93,8 @@ class TwinStream:
         self._nq = {arm: r.nq for arm, r in robots.items()}
         A, nq = len(self.arms), max(self._nq.values())
         self._mixed = min(self._nq.values()) != nq
-        self._joints, self._spec = pack_chains([chains[a] for a in self.arms])
+        self._kernels = _kernels()
+        self._joints, self._spec = self._kernels.pack_chains([chains[a] for a in self.arms])
         # arms whose chain is not compiled: their pose comes from Pinocchio each sample
         self._pin = [(a, arm) for a, arm in enumerate(self.arms) if chains[arm] is None]
         self._data = {arm: robots[arm].new_data() for _, arm in self._pin}
@@ -141,7 +149,9 @@ class TwinStream:
                 ) from None
         if self._pin:
             self._pin_poses(Q)
-        code = twin_step(float(t), Q, J, self._K, self._clock, self._joints, self._spec)
+        code = self._kernels.twin_step(
+            float(t), Q, J, self._K, self._clock, self._joints, self._spec
+        )
         if code:
             self._raise(code, t)
         return self._K
@@ -161,9 +171,9 @@ class TwinStream:
 
     def _raise(self, code: int, t: float) -> None:
         i = self.index
-        if code == BAD_TIME:
+        if code == self._kernels.BAD_TIME:
             raise TwinInputError(f"sample {i}: non-finite timestamp {t}")
-        if code == TIME_BACK:
+        if code == self._kernels.TIME_BACK:
             raise TwinInputError(
                 f"sample {i}: time {t} does not increase (previous {self._clock[0]})"
             )
@@ -211,9 +221,10 @@ class Twin:
             rows = [stream.step_rows(ti, {arm: q}, {arm: j}).copy() for ti, q, j in zip(
                 t, Q, jaw, strict=True)]  # fmt: skip
             return np.concatenate(rows) if rows else np.zeros((0, N_KIN))
-        joints, spec = pack_chains([self.chains[arm]])
+        kernels = _kernels()
+        joints, spec = kernels.pack_chains([self.chains[arm]])
         out = np.empty((len(t), N_KIN))
-        twin_run(t, Q, jaw, joints[0], spec[0], out)
+        kernels.twin_run(t, Q, jaw, joints[0], spec[0], out)
         return out
 
 
