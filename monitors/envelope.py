@@ -55,7 +55,7 @@ from monitors.envelope_rules import (
 )
 from monitors.envelope_stream import EnvelopeStream
 from robots import Robot, load
-from twin.kinematics import Twin
+from twin.kinematics import Twin, kernel_array
 from twin.types import GRIP, POS, VEL, Kinematics, Trajectory, gesture_key
 
 __all__ = [
@@ -355,7 +355,7 @@ class Envelope:
         """The envelope over a whole stream. `traj` gives the joint stream (None: joint rules
         skipped); `gestures` [N] selects the learned bounds (None: the pooled bounds). The
         compiled `envelope_step` runs on every sample, as the stream does."""
-        t = np.ascontiguousarray(kin.t, dtype=float)
+        t = kernel_array(kin.t)
         N, A = len(t), len(self.arms)
         K = self._stack(kin, check=False)
         g = np.full(N, "", dtype=object) if gestures is None else np.asarray(gestures, object)

@@ -281,3 +281,29 @@ def test_arm_rows_is_a_read_only_mapping_of_rows():
         kin["middle"]
     with pytest.raises(TypeError):
         kin["left"] = rows[0]
+
+
+def test_read_only_and_other_dtype_inputs_reuse_the_compiled_kernel():
+    """numba compiles anew for each array type (a read-only array, decoded from a log, is one
+    of its own; a compile takes seconds): the batch paths hand the kernels one type."""
+    from monitors import envelope_kernel
+    from monitors.envelope import Envelope
+    from twin import fk_kernel
+
+    traj = smooth_trajectory(30)
+    twin = Twin.for_trajectory(traj)
+    kin = twin.run(traj)
+    env = Envelope(ARMS, 1000.0)
+    env.run(kin, traj)
+    frozen = {}
+    for arm, j in traj.arms.items():
+        q, jaw = j.q.astype(np.float32).astype(float), j.jaw.copy()
+        q.flags.writeable = jaw.flags.writeable = False
+        frozen[arm] = ArmJoints(j.robot, q, jaw)
+    t = traj.t.copy()
+    t.flags.writeable = False
+    ro = Trajectory(t, frozen)
+    kin_ro = twin.run(ro)
+    env.run(type(kin)(t, kin_ro.arms), ro)
+    assert len(fk_kernel.twin_run.signatures) == 1
+    assert len(envelope_kernel.envelope_run.signatures) == 1

@@ -69,6 +69,13 @@ class ArmRows(Mapping):
         return f"ArmRows({dict(self)!r})"
 
 
+def kernel_array(x) -> np.ndarray:
+    """x as a writable C-contiguous float64 array, copied only when it is not one: numba
+    compiles a kernel anew for each array type it sees (read-only arrays, e.g. decoded from a
+    log, are a type of their own), and a compile costs seconds."""
+    return np.require(x, dtype=np.float64, requirements=("C", "W"))
+
+
 def _kernels():
     """`twin.fk_kernel`, imported on first use: numba takes ~0.5 s to import, which commands
     that never run the twin (`twin fk`, `twin info`: `import twin` loads this module) skip."""
@@ -203,7 +210,7 @@ class Twin:
 
     def run(self, traj: Trajectory) -> Kinematics:
         """The whole trajectory at once (the same bits as stepping through it)."""
-        t = np.ascontiguousarray(traj.t, dtype=float)
+        t = kernel_array(traj.t)
         validate_times(t)
         arms = {}
         for arm, robot in self.robots.items():
@@ -213,8 +220,7 @@ class Twin:
         return Kinematics(t, arms)
 
     def _run_arm(self, arm: str, robot: Robot, Q, jaw, t) -> np.ndarray:
-        Q = np.ascontiguousarray(Q, dtype=float)
-        jaw = np.ascontiguousarray(jaw, dtype=float)
+        Q, jaw = kernel_array(Q), kernel_array(jaw)
         validate_joints(arm, robot, Q, jaw)
         if self.chains[arm] is None:  # Pinocchio per sample: the stream's own path
             stream = TwinStream({arm: robot}, {arm: None})
