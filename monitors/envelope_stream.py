@@ -43,6 +43,12 @@ class EnvelopeStream:
         self._gi = 0
         self._gesture = ""
         self.reset()
+        # load (or compile) the kernel now, not at the first sample of a live stream
+        ring, count = new_state(self.lag, A, self.nq)
+        envelope_step(
+            0.0, self._K, self._Q, self._J, True, 0, ring, count, env._cols, env._check,
+            env._geo, self._V.copy(), self._viol.copy(),
+        )  # fmt: skip
 
     def reset(self) -> None:
         """Forget the stream's past (the next sample is the first of a stream)."""

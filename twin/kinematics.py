@@ -111,6 +111,11 @@ class TwinStream:
         self.jaw_rows = np.zeros(A)
         self._K = np.zeros((A, N_KIN))
         self._clock = np.zeros(2)  # previous time, samples so far
+        # load (or compile) the kernel now, not at the first sample of a live stream
+        self._kernels.twin_step(
+            0.0, self.q_rows.copy(), self.jaw_rows.copy(), self._K.copy(), np.zeros(2),
+            self._joints, self._spec,
+        )  # fmt: skip
 
     def reset(self) -> None:
         """Forget the stream's past (the next sample starts with zero velocity)."""
