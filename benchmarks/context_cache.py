@@ -70,17 +70,25 @@ def rotated(kin: Kinematics, deg: float) -> Kinematics:
     return Kinematics(kin.t, arms)
 
 
+def led(y: np.ndarray, lead: int) -> np.ndarray:
+    """Training targets `lead` ticks ahead (the label at t + lead; the last one repeated), so
+    that the causal output anticipates its own lag at gesture boundaries."""
+    if lead <= 0:
+        return y
+    return np.concatenate([y[lead:], np.repeat(y[-1:], lead)])
+
+
 def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
     xs = {t.name: features(t.kinematics, cfg) for t in list(train) + list(test)}
     Xtr = [xs[t.name][::STRIDE] for t in train]
-    ytr = [t.gesture[::STRIDE] for t in train]
+    ytr = [led(t.gesture[::STRIDE], a.lead) for t in train]
     groups = [t.name for t in train]
     rng = np.random.default_rng(a.seed + 1000)
     for t in train if a.rotate > 0 else []:  # augmented copies join their trial's group
         for _ in range(a.copies):
             x = features(rotated(t.kinematics, rng.uniform(-a.rotate, a.rotate)), cfg)
             Xtr.append(x[::STRIDE])
-            ytr.append(t.gesture[::STRIDE])
+            ytr.append(led(t.gesture[::STRIDE], a.lead))
             groups.append(t.name)
     seed = a.seed
     model = make_tcn(seed, a.layers, a.smooth)
@@ -108,6 +116,7 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
         "smooth": a.smooth,
         "rotate": a.rotate,
         "copies": a.copies,
+        "lead": a.lead,
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return meta
@@ -123,6 +132,7 @@ def main() -> int:
     p.add_argument("--smooth", type=float, default=0.15, help="smoothing-loss weight")
     p.add_argument("--rotate", type=float, default=0.0, help="augment: max rotation, deg")
     p.add_argument("--copies", type=int, default=1, help="rotated copies per training trial")
+    p.add_argument("--lead", type=int, default=0, help="targets this many ticks ahead")
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
     torch.set_num_threads(1)

@@ -9,6 +9,14 @@ trained on and that are not the test fold (e.g. its early-stopping validation tr
 
 `class_prior(label_sequences, classes)` gives the frame frequencies that turn a calibrated
 posterior into the hybrid NN/HMM scaled likelihood p / prior (monitors/duration.py).
+
+`LeadCompensator(gain, ticks)` undoes part of a causal classifier's lag before a filter adds
+its own: a causal network's posterior trails the true gesture by about a tick at every
+boundary (its output at t still leans on the old gesture's history), so the filter is fed
+the first-order extrapolation of the log-posterior over `ticks`,
+log q_t = log p_t + gain * (log p_t - log p_{t-ticks}), renormalised. Inside a gesture p is
+steady and q = p; at a boundary the rising class is boosted. Causal (uses p <= t only);
+`step` streams, `transform` is the batch form (the same numbers).
 """
 
 from __future__ import annotations
@@ -94,3 +102,35 @@ def class_prior(
             if g in idx:
                 n[idx[g]] += 1
     return n / n.sum()
+
+
+class LeadCompensator:
+    """Streaming log-probability extrapolation q_t ~ p_t**(1 + gain) / p_{t-ticks}**gain;
+    the first `ticks` steps extrapolate from the first input (no change there)."""
+
+    def __init__(self, gain: float, ticks: int, floor: float = 1e-4) -> None:
+        if ticks < 1 or not np.isfinite(gain):
+            raise CalibrationError(f"lead compensation needs ticks >= 1, got {ticks}, {gain}")
+        self.gain, self.ticks, self.floor = float(gain), int(ticks), float(floor)
+        self.reset()
+
+    def reset(self) -> None:
+        self._ring: np.ndarray | None = None  # [ticks, C] past log-probabilities
+        self._i = 0
+
+    def step(self, p: np.ndarray) -> np.ndarray:
+        """Compensated probabilities [C] for one tick's probabilities [C]."""
+        lp = _log(p, self.floor)
+        if self._ring is None:
+            self._ring = np.repeat(lp[None], self.ticks, axis=0)
+        z = (1.0 + self.gain) * lp - self.gain * self._ring[self._i]
+        self._ring[self._i] = lp  # becomes p_{t-ticks} `ticks` steps from now
+        self._i = (self._i + 1) % self.ticks
+        return np.exp(_log_softmax(z))
+
+    def transform(self, probs: np.ndarray) -> np.ndarray:
+        """The batch form [N, C] from a fresh state (what `step` gives tick by tick)."""
+        self.reset()
+        out = np.stack([self.step(p) for p in np.asarray(probs)]) if len(probs) else probs
+        self.reset()
+        return np.asarray(out)

@@ -17,7 +17,10 @@ The update is `filterpy.discrete_bayes.update` on the gesture marginal: the like
 depends on g only, so the duration profile inside each gesture is carried over unchanged
 (exact, and C-sized instead of C x D-sized). Likelihood = max(p, floor)**(1/temperature) /
 class_freq**freq_power, the hybrid NN/HMM scaled likelihood (see monitors/calibration.py for
-the temperature). Causal: the output at t uses probabilities <= t only.
+the temperature). With `lead_gain` > 0 the probabilities first pass through
+`calibration.LeadCompensator` (extrapolation of log p over `lead_s` seconds), which cancels
+most of the classifier's own lag at boundaries that the filter would otherwise add to
+(docs/context_prior.md). Causal: the output at t uses probabilities <= t only.
 
 `DurationPrior.fit(label_sequences, rate_hz)` learns; `filter(probs)` (batch) and
 `stream().step(p)` (streaming) give the same numbers; `to_dict`/`from_dict` are the JSON form.
@@ -32,6 +35,7 @@ import numpy as np
 from filterpy.discrete_bayes import update
 from scipy.stats import norm
 
+from monitors.calibration import LeadCompensator
 from monitors.markov import GesturePrior, segment_counts
 from robots.errors import InputError
 
@@ -68,6 +72,8 @@ class DurationPrior(GesturePrior):
     `min_segments`: gestures with fewer training segments use the pooled duration fit.
     `quantile`: durations are tracked explicitly up to this quantile of the longest gesture
     (then the geometric tail); `hazard_floor`: the least chance of leaving at any duration.
+    `lead_gain`, `lead_s`: lag compensation of the input (0 = off), gain a and span in
+    seconds (`lead_ticks_` at the model rate), see monitors/calibration.py.
     """
 
     error = DurationError
@@ -83,6 +89,8 @@ class DurationPrior(GesturePrior):
         min_segments: int = 3,
         quantile: float = 0.995,
         hazard_floor: float = 1e-3,
+        lead_gain: float = 0.0,
+        lead_s: float = 0.2,
     ) -> None:
         self.model_rate_hz = model_rate_hz
         self.smoothing = smoothing
@@ -93,6 +101,8 @@ class DurationPrior(GesturePrior):
         self.min_segments = min_segments
         self.quantile = quantile
         self.hazard_floor = hazard_floor
+        self.lead_gain = lead_gain
+        self.lead_s = lead_s
 
     # ------------------------------------------------------------------ learning
     def fit(
@@ -113,7 +123,15 @@ class DurationPrior(GesturePrior):
         self.initial_ = sc.smoothed(sc.first, self.smoothing)
         self.class_freq_ = sc.smoothed(sc.frames, self.smoothing)
         self.rate_hz_ = float(self.model_rate_hz or rate_hz)
+        if not (self.lead_gain >= 0 and self.lead_s > 0):
+            raise DurationError(f"lead_gain must be >= 0 and lead_s > 0 ({self.lead_gain}, "
+                                f"{self.lead_s})")  # fmt: skip
         return self
+
+    @property
+    def lead_ticks_(self) -> int:
+        """The lag compensation's span in model ticks (at least one)."""
+        return max(1, int(round(self.lead_s * self.rate_hz_)))
 
     def _fit_durations(self, lengths: list[list[float]]) -> None:
         """Log-normal (mu, sigma) per gesture in ticks, then the hazard table [C, D]."""
@@ -149,7 +167,10 @@ class DurationPrior(GesturePrior):
         "min_segments",
         "quantile",
         "hazard_floor",
+        "lead_gain",
+        "lead_s",
     )
+    _OPTIONAL = {"lead_gain": 0.0, "lead_s": 0.2}  # records written before lag compensation
     _LEARNED = ("transition_", "initial_", "class_freq_", "log_mu_", "log_sigma_", "hazard_")
 
     def to_dict(self) -> dict[str, Any]:
@@ -163,7 +184,7 @@ class DurationPrior(GesturePrior):
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DurationPrior:
         try:
-            m = cls(**{k: d[k] for k in cls._CONFIG})
+            m = cls(**{k: d[k] if k in d else cls._OPTIONAL[k] for k in cls._CONFIG})
             m.classes_ = np.array(d["classes"])
             for k in cls._LEARNED:
                 setattr(m, k, np.array(d[k.rstrip("_")], dtype=np.float64))
@@ -185,10 +206,17 @@ class DurationFilter:
     def __init__(self, prior: DurationPrior) -> None:
         self.prior = prior
         self._stay = 1.0 - prior.hazard_
+        self._lead = (
+            LeadCompensator(prior.lead_gain, prior.lead_ticks_, prior.floor)
+            if prior.lead_gain > 0
+            else None
+        )
         self.reset()
 
     def reset(self) -> None:
         self.belief: np.ndarray | None = None
+        if self._lead is not None:
+            self._lead.reset()
 
     def predict(self) -> np.ndarray:
         """P(g, d) at the next tick before its observation."""
@@ -208,6 +236,8 @@ class DurationFilter:
 
     def step(self, probs: np.ndarray) -> np.ndarray:
         p = self.prior.check(probs)
+        if self._lead is not None:  # lag compensation of the input (fit side's lead_gain)
+            p = self._lead.step(p)
         pred = self.predict()
         marg = pred.sum(axis=1)
         post = update(self.prior.likelihood(p), marg.copy())

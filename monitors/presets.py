@@ -35,7 +35,7 @@ class Preset:
 # docs/context.md's best TCN on JIGSAWS (docs/results.md "$CTX"): 128 x 6 layers at 10 Hz.
 JIGSAWS_30HZ = Preset(
     "jigsaws-30hz",
-    "~30 Hz tool kinematics (JIGSAWS): TCN 128x6 at 10 Hz, 12 context epochs, prior 0.5",
+    "~30 Hz tool kinematics (JIGSAWS): TCN 128x6 at 10 Hz, 12 context epochs",
     values={
         "size": "full",
         "model_rate": 10.0,
@@ -61,8 +61,7 @@ JIGSAWS_30HZ = Preset(
             "patience": 4,
             "label_smoothing": 0.0,
         },
-        "prior": {"freq_power": 0.5},
-    },
+    },  # the prior: monitors.priors.DEFAULTS (the same for every kind of data)
 )
 # docs/results.md's simulated Raven II runs: input at 100 Hz, small models, few epochs.
 RAVEN_1KHZ = Preset(

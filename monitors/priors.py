@@ -2,11 +2,12 @@
 
 Kinds (`TrainConfig.prior`, `twin train/evaluate --prior`):
 - "duration" (default): `monitors.duration.DurationPrior`, the explicit-duration (semi-Markov)
-  forward filter, with freq_power 0.25 and temperature 0.33 (docs/context_prior.md: on the
-  JIGSAWS LOSO folds it keeps accuracy within 0.5-1.0 point of the raw classifier, NP 74.83
-  vs 75.31 %, KT 82.05 vs 83.01 %, and raises the edit score by 31.6 / 14.4; the geometric
-  Markov prior with its defaults loses 17.7 / 3.5 points at no better an edit score, NP 59.3
-  vs 71.7, KT 76.3 both);
+  forward filter, fed lag-compensated probabilities (lead_gain 1 over lead_s 0.2 s), with
+  freq_power 0.5 and temperature 0.5 (docs/context_prior.md "Lag compensation": on the
+  JIGSAWS LOSO folds of the cached TCNs it is within -0.1..+0.5 point of the raw classifier's
+  accuracy, with +8..+24 edit points and boundary jitter -80..-150 ms; without the
+  compensation, freq_power 0.25 / temperature 0.33, the filter was 0.5-1.2 points below raw
+  and 240-320 ms late);
 - "markov": `monitors.markov.MarkovPrior` (geometric durations), as before;
 - "none": no prior, the classifier's own argmax.
 
@@ -31,7 +32,8 @@ from monitors.markov import MarkovError, MarkovPrior
 PRIORS = ("duration", "markov", "none")
 DEFAULT_PRIOR = "duration"
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "duration": {"freq_power": 0.25, "temperature": 0.33},  # docs/context_prior.md
+    # docs/context_prior.md "Lag compensation": within ~0.5 point of raw, jitter -80..-150 ms
+    "duration": {"freq_power": 0.5, "temperature": 0.5, "lead_gain": 1.0, "lead_s": 0.2},
     "markov": {},
 }
 PriorModel = MarkovPrior | DurationPrior  # (on main both now derive from markov.GesturePrior)

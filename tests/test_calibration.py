@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monitors.calibration import CalibrationError, TemperatureScaler, class_prior
+from monitors.calibration import (
+    CalibrationError,
+    LeadCompensator,
+    TemperatureScaler,
+    class_prior,
+)
 
 
 def softmax(z: np.ndarray) -> np.ndarray:
@@ -52,3 +57,28 @@ def test_class_prior_counts_frames():
     np.testing.assert_allclose(
         class_prior([["G1", "G1", ""], ["G2", "G1"]], ["G1", "G2"], smoothing=0.0), [0.75, 0.25]
     )
+
+
+def test_lead_compensation_extrapolates_log_probabilities():
+    # gain 1 over 2 ticks: q_t ~ p_t**2 / p_{t-2}; a steady input passes unchanged.
+    lead = LeadCompensator(1.0, 2)
+    p = np.array([[0.5, 0.5], [0.6, 0.4], [0.8, 0.2], [0.8, 0.2], [0.8, 0.2]])
+    q = lead.transform(p)
+    np.testing.assert_allclose(q[0], [0.5, 0.5])
+    np.testing.assert_allclose(q[1], [0.36, 0.16] / np.float64(0.52))  # from p_0 (the start)
+    np.testing.assert_allclose(q[2], [0.64 / 0.5, 0.04 / 0.5] / np.float64(1.36))
+    np.testing.assert_allclose(q[4], [0.8, 0.2])  # p_2 == p_4: no change once steady
+    s = LeadCompensator(1.0, 2)
+    np.testing.assert_array_equal(np.stack([s.step(x) for x in p]), q)  # stream == batch
+
+
+def test_lead_compensation_is_causal_and_checks_its_span():
+    rng = np.random.default_rng(0)
+    p = rng.dirichlet(np.ones(3), size=30)
+    r = p.copy()
+    r[20:] = r[20:, ::-1]
+    a, b = LeadCompensator(0.7, 3).transform(p), LeadCompensator(0.7, 3).transform(r)
+    np.testing.assert_array_equal(a[:20], b[:20])
+    assert not np.allclose(a[20:], b[20:])
+    with pytest.raises(CalibrationError, match="ticks >= 1"):
+        LeadCompensator(1.0, 0)

@@ -154,3 +154,43 @@ def test_bad_input_is_a_clear_input_error():
         DurationPrior().fit([["", ""]], 10.0)
     with pytest.raises(DurationError, match="lacks key"):
         DurationPrior.from_dict({"classes": ["G1"]})
+
+
+def lagging_classifier(truth: np.ndarray, ramp: int) -> np.ndarray:
+    """Probabilities of a causal classifier that moves to each new gesture over `ramp` ticks
+    (its argmax switches half way, like the JIGSAWS TCN's posteriors at a boundary)."""
+    is_g1 = (truth == "G1").astype(float)
+    k = np.ones(ramp) / ramp
+    w = np.convolve(np.concatenate([np.full(ramp - 1, is_g1[0]), is_g1]), k, mode="valid")
+    w = 0.1 + 0.8 * w  # never fully sure
+    return np.stack([w, 1.0 - w], axis=1)
+
+
+def first_switch(prior: DurationPrior, p: np.ndarray, after: int) -> int:
+    g = prior.filter(p).argmax(axis=1)
+    return int(np.flatnonzero(g[after:] != g[after - 1])[0])
+
+
+def test_lag_compensation_switches_sooner_and_keeps_stream_equal_batch():
+    truth = np.array((["G1"] * 30 + ["G2"] * 30) * 2)
+    p = lagging_classifier(truth, 6)
+    seqs = [list(truth)] * 4
+    plain = DurationPrior(min_sigma=0.3, temperature=0.5).fit(seqs, 10.0)
+    lead = DurationPrior(min_sigma=0.3, temperature=0.5, lead_gain=1.0, lead_s=0.2).fit(seqs, 10.0)
+    assert lead.lead_ticks_ == 2 and plain.lead_gain == 0.0
+    assert first_switch(lead, p, 30) < first_switch(plain, p, 30)  # ticks after the boundary
+    s = lead.stream()
+    np.testing.assert_array_equal(lead.filter(p), np.stack([s.step(q) for q in p]))
+    back = DurationPrior.from_dict(json.loads(json.dumps(lead.to_dict())))
+    np.testing.assert_array_equal(back.filter(p), lead.filter(p))
+    s.reset()  # the compensation's history restarts too
+    np.testing.assert_array_equal(s.step(p[0]), lead.filter(p[:1])[0])
+
+
+def test_lead_span_follows_the_model_rate_and_old_records_load_without_it():
+    seqs = alternating(3, 30, 90, 2)
+    assert DurationPrior(model_rate_hz=20.0, lead_gain=1.0).fit(seqs, 30.0).lead_ticks_ == 4
+    old = {k: v for k, v in fitted()[0].to_dict().items() if not k.startswith("lead")}
+    assert DurationPrior.from_dict(old).lead_gain == 0.0
+    with pytest.raises(DurationError, match="lead_gain"):
+        DurationPrior(lead_gain=-1.0).fit(seqs, 30.0)

@@ -69,8 +69,11 @@ def _streamed_gestures(monitor, rec) -> list[str]:
 def test_default_is_the_duration_prior_with_the_documented_options(duration_bundle):
     assert DEFAULT_PRIOR == "duration" and TrainConfig().prior == "duration"
     p = duration_bundle.prior
-    assert isinstance(p, DurationPrior) and (p.freq_power, p.temperature) == (0.25, 0.33)
-    assert DEFAULTS["duration"] == {"freq_power": 0.25, "temperature": 0.33}
+    assert isinstance(p, DurationPrior) and (p.freq_power, p.temperature) == (0.5, 0.5)
+    assert (p.lead_gain, p.lead_s) == (1.0, 0.2)
+    assert DEFAULTS["duration"] == {
+        "freq_power": 0.5, "temperature": 0.5, "lead_gain": 1.0, "lead_s": 0.2,
+    }  # fmt: skip
     assert list(p.classes_) == list(duration_bundle.classifier.classes_)
     assert "duration prior" in duration_bundle.monitor("learned").describe()
 
