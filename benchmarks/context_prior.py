@@ -1,6 +1,8 @@
 """Score gesture priors on cached LOSO posteriors (benchmarks/context_cache.py): raw argmax,
 today's Markov prior, the hybrid NN/HMM likelihood (temperature from validation) and the
-explicit-duration (semi-Markov) filter, with frame accuracy, edit, F1@10/25/50 and jitter.
+explicit-duration (semi-Markov) filter with and without lag compensation (`--lead`), with
+frame accuracy, edit, F1@10/25/50, jitter, and the accuracy in the first 0.5 s after each
+true boundary (`near`) and elsewhere (`far`).
 
     .venv/bin/python benchmarks/context_prior.py /work/shared/data/jigsaws/Needle_Passing \
         /tmp/context_cache/Needle_Passing --seeds 0
@@ -57,17 +59,27 @@ def frame_pred(classes: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
     return np.repeat(classes[q.argmax(axis=1)], STRIDE)[:n]
 
 
+NEAR = 15  # frames (0.5 s) after a true boundary: where a lagging filter loses accuracy
+
+
 def score(classes, trials: list[tuple[np.ndarray, np.ndarray]], post) -> dict[str, float]:
-    """gesture_summary over the labelled frames; `post` maps 10 Hz probs to posteriors."""
-    ts, true, pred = [], [], []
+    """gesture_summary over the labelled frames; `post` maps 10 Hz probs to posteriors.
+    `near_acc` / `far_acc`: accuracy within / beyond 0.5 s after a true boundary."""
+    ts, true, pred, near = [], [], [], []
     for p, y in trials:
         g = frame_pred(classes, post(p), len(y))
         lab = y != ""
+        b = np.zeros(len(y), dtype=bool)
+        for i in np.flatnonzero(y[1:] != y[:-1]) + 1:
+            b[i : i + NEAR] = True
         ts.append(np.arange(len(y))[lab] / RATE_HZ)
         true.append(y[lab])
         pred.append(g[lab])
+        near.append(b[lab])
     out = gesture_summary(ts, true, pred)
     out["accuracy"] *= 100.0
+    hit, b = np.concatenate(true) == np.concatenate(pred), np.concatenate(near)
+    out["near_acc"], out["far_acc"] = 100.0 * hit[b].mean(), 100.0 * hit[~b].mean()
     return out
 
 
@@ -81,10 +93,10 @@ def variants(classes, train_labels, val, a) -> dict:
     def markov(fp):
         return MarkovPrior(model_rate_hz=rate, freq_power=fp).fit(train_labels, RATE_HZ, cls)
 
-    def hsmm(fp, temp):
-        return DurationPrior(model_rate_hz=rate, freq_power=fp, temperature=temp).fit(
-            train_labels, RATE_HZ, cls
-        )
+    def hsmm(fp, temp, gain=0.0, lead_s=0.2):
+        return DurationPrior(
+            model_rate_hz=rate, freq_power=fp, temperature=temp, lead_gain=gain, lead_s=lead_s
+        ).fit(train_labels, RATE_HZ, cls)
 
     out = {"raw": lambda p: p}
     m1, m05 = markov(1.0), markov(0.5)
@@ -95,6 +107,8 @@ def variants(classes, train_labels, val, a) -> dict:
         out[f"hsmm-T-fp{fp:g}"] = hsmm(fp, t).filter
     for fp, tau in a.fixed:
         out[f"hsmm-fp{fp:g}-t{tau:g}"] = hsmm(fp, tau).filter
+    for fp, tau, gain, lead_s in a.lead:  # lag-compensated input (the product's default)
+        out[f"lead-fp{fp:g}-t{tau:g}-a{gain:g}-{lead_s:g}s"] = hsmm(fp, tau, gain, lead_s).filter
     if a.select:  # nested: the grid point chosen on the fold's validation trials only
         grid = [(fp, tau) for fp in FREQ_POWERS for tau in (t, *SHARPEN)]
         val_scores = {g: score(classes, val, hsmm(*g).filter) for g in grid}
@@ -129,6 +143,15 @@ def main() -> int:
         metavar=("FP", "T"),
         help="also score the duration filter at this freq_power and temperature",
     )
+    p.add_argument(
+        "--lead",
+        type=float,
+        nargs=4,
+        action="append",
+        default=[],
+        metavar=("FP", "T", "GAIN", "S"),
+        help="also score the lag-compensated duration filter (lead_gain GAIN over S seconds)",
+    )
     p.add_argument("--tag", default="s", help="cache file prefix (context_cache.py --tag)")
     p.add_argument("--json", type=Path)
     a = p.parse_args()
@@ -156,7 +179,7 @@ def main() -> int:
     names = [n for n, r in folds[a.folds[0]].items() if isinstance(r, dict)]
     print(
         f"{'variant':18s} {'acc':>6s} {'edit':>6s} {'F1@10':>6s} {'F1@25':>6s} "
-        f"{'F1@50':>6s} {'jit ms':>7s} {'missed':>6s}"
+        f"{'F1@50':>6s} {'jit ms':>7s} {'missed':>6s} {'near':>6s} {'far':>6s}"
     )
     mean = {}
     for n in names:
@@ -167,6 +190,7 @@ def main() -> int:
         print(
             f"{n:18s} {m['accuracy']:6.2f} {m['edit']:6.1f} {m['f1@10']:6.1f} {m['f1@25']:6.1f}"
             f" {m['f1@50']:6.1f} {m['jitter_ms_mean']:7.0f} {m['jitter_missed']:6.1f}"
+            f" {m['near_acc']:6.1f} {m['far_acc']:6.1f}"
         )
     if a.json:
         a.json.write_text(

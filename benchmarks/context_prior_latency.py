@@ -5,7 +5,9 @@
 The duration prior is fitted on synthetic transcriptions sized like JIGSAWS (10 gestures,
 log-normal durations with medians 1-12 s, 10 Hz model rate), so its duration table has a
 few hundred bins per gesture; `--max-s` sets the longest median. Reports median and p99 of
-`step(p)` in microseconds (the budget is one context tick <= 200 us median on one core).
+`step(p)` in microseconds for the Markov filter, the plain duration filter and the default
+prior (`monitors.priors.fit_prior("duration")`: the duration filter fed lag-compensated
+probabilities) (the budget is one context tick <= 200 us median on one core).
 """
 
 from __future__ import annotations
@@ -17,16 +19,21 @@ import numpy as np
 
 from monitors.duration import DurationPrior
 from monitors.markov import MarkovPrior
+from monitors.priors import fit_prior
+
+
+def names(n: int) -> list[str]:
+    return [f"G{i + 1}" for i in range(n)]
 
 
 def synthetic_labels(rng: np.random.Generator, n_classes: int, max_s: float, rate: float):
     medians = np.linspace(1.0, max_s, n_classes) * rate
-    names = [f"G{i + 1}" for i in range(n_classes)]
+    gestures = names(n_classes)
     seqs = []
     for _ in range(20):
         g = rng.integers(0, n_classes, 40)
         d = np.maximum(1, rng.lognormal(np.log(medians[g]), 0.5)).astype(int)
-        seqs.append([names[k] for k, n in zip(g, d, strict=True) for _ in range(n)])
+        seqs.append([gestures[k] for k, n in zip(g, d, strict=True) for _ in range(n)])
     return seqs
 
 
@@ -51,6 +58,7 @@ def main() -> int:
     priors = {
         "markov": MarkovPrior().fit(seqs, 10.0),
         "duration": DurationPrior(freq_power=0.5).fit(seqs, 10.0),
+        "default": fit_prior("duration", seqs, 10.0, names(a.classes)),  # + lag compensation
     }
     print(f"duration table: {a.classes} gestures x {priors['duration'].max_ticks_} ticks")
     for name, prior in priors.items():

@@ -131,7 +131,7 @@ def test_calibrated_temperature_uses_the_classifiers_validation_trials(recording
     held = bundle.classifier.val_groups_
     assert len(held) == 1 and 0 <= held[0] < 4  # one of the 4 training recordings
     t = bundle.prior.temperature
-    assert isinstance(t, float) and 0.05 <= t <= 50.0 and t != 0.33
+    assert isinstance(t, float) and 0.05 <= t <= 50.0 and t != DEFAULTS["duration"]["temperature"]
 
 
 def test_prior_flag_reaches_the_model_folder(recordings, tmp_path, capsys):
