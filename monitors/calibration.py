@@ -119,8 +119,11 @@ class LeadCompensator:
         self._i = 0
 
     def step(self, p: np.ndarray) -> np.ndarray:
-        """Compensated probabilities [C] for one tick's probabilities [C]."""
+        """Compensated probabilities [C] for one tick's probabilities [C]; a non-finite input
+        is refused before it can enter the history."""
         lp = _log(p, self.floor)
+        if not np.isfinite(lp).all():
+            raise CalibrationError("non-finite classifier probabilities")
         if self._ring is None:
             self._ring = np.repeat(lp[None], self.ticks, axis=0)
         z = (1.0 + self.gain) * lp - self.gain * self._ring[self._i]

@@ -82,3 +82,8 @@ def test_lead_compensation_is_causal_and_checks_its_span():
     assert not np.allclose(a[20:], b[20:])
     with pytest.raises(CalibrationError, match="ticks >= 1"):
         LeadCompensator(1.0, 0)
+    lead = LeadCompensator(0.7, 3)
+    lead.step(p[0])
+    with pytest.raises(CalibrationError, match="non-finite"):
+        lead.step(np.array([np.nan, 0.5, 0.5]))
+    np.testing.assert_array_equal(lead.step(p[1]), a[1])  # the bad tick left no trace
