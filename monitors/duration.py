@@ -13,12 +13,15 @@ d), the duration-expanded HMM of a hidden semi-Markov model:
 - the last duration bin (`max_ticks_`) loops on itself with a constant hazard (a geometric
   tail), so any duration stays possible.
 
-The update is `filterpy.discrete_bayes.update`'s (likelihood x prior, normalised; one
-compiled call with the prediction, `_duration_step`) on the gesture marginal: the likelihood
+The update is `filterpy.discrete_bayes.update` (likelihood x prior, normalised) on the
+gesture marginal, between the compiled prediction and re-weighting: the likelihood
 depends on g only, so the duration profile inside each gesture is carried over unchanged
 (exact, and C-sized instead of C x D-sized). Likelihood = max(p, floor)**(1/temperature) /
 class_freq**freq_power, the hybrid NN/HMM scaled likelihood (see monitors/calibration.py for
-the temperature). Causal: the output at t uses probabilities <= t only.
+the temperature). With `lead_gain` > 0 the probabilities first pass through
+`calibration.LeadCompensator` (extrapolation of log p over `lead_s` seconds), which cancels
+most of the classifier's own lag at boundaries that the filter would otherwise add to
+(docs/context_prior.md). Causal: the output at t uses probabilities <= t only.
 
 `DurationPrior.fit(label_sequences, rate_hz)` learns; `filter(probs)` (batch) and
 `stream().step(p)` (streaming) give the same numbers; `to_dict`/`from_dict` are the JSON form.
@@ -30,9 +33,11 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from filterpy.discrete_bayes import update
 from numba import njit
 from scipy.stats import norm
 
+from monitors.calibration import LeadCompensator
 from monitors.markov import GesturePrior, segment_counts
 from robots.errors import InputError
 
@@ -69,6 +74,8 @@ class DurationPrior(GesturePrior):
     `min_segments`: gestures with fewer training segments use the pooled duration fit.
     `quantile`: durations are tracked explicitly up to this quantile of the longest gesture
     (then the geometric tail); `hazard_floor`: the least chance of leaving at any duration.
+    `lead_gain`, `lead_s`: lag compensation of the input (0 = off), gain a and span in
+    seconds (`lead_ticks_` at the model rate), see monitors/calibration.py.
     """
 
     error = DurationError
@@ -84,6 +91,8 @@ class DurationPrior(GesturePrior):
         min_segments: int = 3,
         quantile: float = 0.995,
         hazard_floor: float = 1e-3,
+        lead_gain: float = 0.0,
+        lead_s: float = 0.2,
     ) -> None:
         self.model_rate_hz = model_rate_hz
         self.smoothing = smoothing
@@ -94,6 +103,8 @@ class DurationPrior(GesturePrior):
         self.min_segments = min_segments
         self.quantile = quantile
         self.hazard_floor = hazard_floor
+        self.lead_gain = lead_gain
+        self.lead_s = lead_s
 
     # ------------------------------------------------------------------ learning
     def fit(
@@ -114,7 +125,15 @@ class DurationPrior(GesturePrior):
         self.initial_ = sc.smoothed(sc.first, self.smoothing)
         self.class_freq_ = sc.smoothed(sc.frames, self.smoothing)
         self.rate_hz_ = float(self.model_rate_hz or rate_hz)
+        if not (self.lead_gain >= 0 and self.lead_s > 0):
+            raise DurationError(f"lead_gain must be >= 0 and lead_s > 0 ({self.lead_gain}, "
+                                f"{self.lead_s})")  # fmt: skip
         return self
+
+    @property
+    def lead_ticks_(self) -> int:
+        """The lag compensation's span in model ticks (at least one)."""
+        return max(1, int(round(self.lead_s * self.rate_hz_)))
 
     def _fit_durations(self, lengths: list[list[float]]) -> None:
         """Log-normal (mu, sigma) per gesture in ticks, then the hazard table [C, D]."""
@@ -150,7 +169,10 @@ class DurationPrior(GesturePrior):
         "min_segments",
         "quantile",
         "hazard_floor",
+        "lead_gain",
+        "lead_s",
     )
+    _OPTIONAL = {"lead_gain": 0.0, "lead_s": 0.2}  # records written before lag compensation
     _LEARNED = ("transition_", "initial_", "class_freq_", "log_mu_", "log_sigma_", "hazard_")
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,7 +186,7 @@ class DurationPrior(GesturePrior):
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DurationPrior:
         try:
-            m = cls(**{k: d[k] for k in cls._CONFIG})
+            m = cls(**{k: d[k] if k in d else cls._OPTIONAL[k] for k in cls._CONFIG})
             m.classes_ = np.array(d["classes"])
             for k in cls._LEARNED:
                 setattr(m, k, np.array(d[k.rstrip("_")], dtype=np.float64))
@@ -180,9 +202,9 @@ class DurationPrior(GesturePrior):
 class DurationFilter:
     """Streaming forward filter over (gesture, ticks in it): `step(probs [C]) -> [C]`.
 
-    `belief[g, d]` is P(gesture g, in it for d + 1 ticks | inputs so far). One step is one
-    compiled call (`_duration_step`: predict, scaled likelihood, update; ~8 C D flops), the
-    same operations as `predict` + `filterpy.discrete_bayes.update` in numpy.
+    `belief[g, d]` is P(gesture g, in it for d + 1 ticks | inputs so far). One step: the
+    compiled prediction (`_duration_predict`, ~4 C D flops), filterpy's discrete Bayes
+    `update` on the gesture marginal, and the compiled re-weighting of the durations.
     """
 
     def __init__(self, prior: DurationPrior) -> None:
@@ -191,15 +213,21 @@ class DurationFilter:
         self._stay = 1.0 - self._hazard
         self._trans = np.ascontiguousarray(prior.transition_, dtype=np.float64)
         self._initial = np.ascontiguousarray(prior.initial_, dtype=np.float64)
-        self._freq = np.asarray(prior.class_freq_, dtype=np.float64) ** prior.freq_power
-        t = float(prior.temperature)
-        self._inv_t = 1.0 if t == 1.0 else 1.0 / t
+        self._lead = (
+            LeadCompensator(prior.lead_gain, prior.lead_ticks_, prior.floor)
+            if prior.lead_gain > 0
+            else None
+        )
         self.reset()
 
     def reset(self) -> None:
         self.belief: np.ndarray | None = None
         self._belief = np.zeros_like(self._hazard)
+        self._pred = np.zeros_like(self._hazard)
+        self._marg = np.zeros_like(self._initial)
         self._started = False
+        if self._lead is not None:
+            self._lead.reset()
 
     def predict(self) -> np.ndarray:
         """P(g, d) at the next tick before its observation."""
@@ -221,34 +249,37 @@ class DurationFilter:
         p = np.asarray(probs, dtype=np.float64)
         if p.shape != self._initial.shape:
             p = self.prior.check(probs)  # the clear error for a wrong width
-        post = np.empty_like(self._initial)
-        args = (self._hazard, self._stay, self._trans, self._initial, self._freq)
-        if not _duration_step(p, self._belief, self._started, *args, self.prior.floor,
-                              self._inv_t, post):  # fmt: skip
+        if self._lead is not None:  # lag compensation of the input (fit side's lead_gain)
+            p = self._lead.step(p)
+        pred, marg = self._pred, self._marg
+        args = (self._hazard, self._stay, self._trans, self._initial)
+        if not _duration_predict(p, self._belief, self._started, *args, pred, marg):
             raise self.prior.error("non-finite classifier probabilities")
+        post = update(self.prior.likelihood(p), marg.copy())  # filterpy's discrete Bayes
+        _reweight(pred, marg, post, self._belief)
         self._started = True
         self.belief = self._belief
         return post
 
 
 @njit(cache=True)
-def _duration_step(p, belief, started, hazard, stay, trans, initial, freq, floor, inv_t, post):
-    """One filter step in place on `belief` [C, D]; writes the gesture posterior to `post`.
-    False (and nothing changed) when `p` holds a non-finite value."""
+def _duration_predict(p, belief, started, hazard, stay, trans, initial, pred, marg):
+    """The prediction P(g, d) into `pred` [C, D] and its gesture marginal into `marg` [C].
+    False (and nothing written) when `p` holds a non-finite value."""
     c, nd = hazard.shape
     for g in range(c):
         if not np.isfinite(p[g]):
             return False
-    pred = np.zeros((c, nd))
+    pred[:] = 0.0
     if not started:
         pred[:, 0] = initial
     else:
         ended = np.zeros(c)
         for g in range(c):
-            s = 0.0
+            e = 0.0
             for d in range(nd):
-                s += belief[g, d] * hazard[g, d]
-            ended[g] = s
+                e += belief[g, d] * hazard[g, d]
+            ended[g] = e
         for g2 in range(c):  # transition.T @ ended
             s = 0.0
             for g in range(c):
@@ -258,20 +289,20 @@ def _duration_step(p, belief, started, hazard, stay, trans, initial, freq, floor
             for d in range(1, nd):
                 pred[g, d] = belief[g, d - 1] * stay[g, d - 1]
             pred[g, nd - 1] += belief[g, nd - 1] * stay[g, nd - 1]  # the geometric tail
-    total = 0.0
-    for g in range(c):  # the scaled likelihood times the predicted gesture marginal
-        q = max(p[g], floor)
-        if inv_t != 1.0:
-            q = q**inv_t
-        marg = 0.0
-        for d in range(nd):
-            marg += pred[g, d]
-        post[g] = marg * (q / freq[g])
-        belief[g, 0] = marg  # scratch: the marginal, until the update below
-        total += post[g]
     for g in range(c):
-        post[g] /= total
-        w = post[g] / max(belief[g, 0], 1e-300)
+        m = 0.0
+        for d in range(nd):
+            m += pred[g, d]
+        marg[g] = m
+    return True
+
+
+@njit(cache=True)
+def _reweight(pred, marg, post, belief):
+    """belief = pred with each gesture's row scaled from its predicted to its posterior mass
+    (the likelihood depends on the gesture only, so the duration profile is kept)."""
+    c, nd = pred.shape
+    for g in range(c):
+        w = post[g] / max(marg[g], 1e-300)
         for d in range(nd):
             belief[g, d] = pred[g, d] * w
-    return True
