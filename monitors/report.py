@@ -61,7 +61,8 @@ DEFINITIONS = """\
   path) per input sample.
 - **Gestures**: frame accuracy pooled over labelled frames, edit score averaged per trial,
   F1@k from pooled segment counts, jitter = true onset - first report (positive = early);
-  "prior" = Markov-filtered, "raw" = the classifier's causal argmax.
+  "with the prior" = filtered by the model's gesture prior (explicit-duration by default,
+  `--prior`), "raw" = the classifier's causal argmax.
 - With several seeds: mean ± std (sample std) over seeds.
 """
 
@@ -140,7 +141,7 @@ def _gesture_table(r: dict) -> list[str]:
         "| | accuracy (%) | edit | F1@10 | F1@25 | F1@50 | jitter mean (ms) | missed segments |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for label, d in (("with Markov prior", g), ("raw (no prior)", raw_d)):
+    for label, d in (("with the prior", g), ("raw (no prior)", raw_d)):
         rows.append(
             f"| {label} | {_pm(d, 'accuracy', 2, 100)} | {_pm(d, 'edit', 1)} | "
             f"{_pm(d, 'f1@10', 1)} | {_pm(d, 'f1@25', 1)} | {_pm(d, 'f1@50', 1)} | "
