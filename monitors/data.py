@@ -21,7 +21,7 @@ from robots.errors import InputError
 from twin.kinematics import Twin
 from twin.labels import fault_active_from, unsafe_labels
 from twin.progress import progress as show_progress
-from twin.types import LABEL_NAMES, Kinematics, Trajectory, gesture_array
+from twin.types import LABEL_NAMES, Kinematics, Trajectory, gesture_array, runs
 
 
 class DataError(InputError):
@@ -48,6 +48,10 @@ class Recording:
     # the causal truth (docs/alarms.md), bool per sample; None = derived from the labels
     fault_active: np.ndarray | None = None
     unsafe: np.ndarray | None = None
+    # a high-rate recording kept in memory at its model ticks only (`at_ticks`): `sizes` holds
+    # what the whole recording's labels say, `full_recording` reads it back from `path`
+    ticks_only: bool = False
+    sizes: dict[str, dict[str, int]] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.kin.t)
@@ -68,6 +72,45 @@ class Recording:
     @property
     def rate_hz(self) -> float:
         return float(self.meta.get("rate_hz") or 1.0 / np.median(np.diff(self.kin.t)))
+
+    @property
+    def samples_hz(self) -> float:
+        """The rate of the samples held: the model rate of a ticks-only recording."""
+        return float(self.meta["ticks_hz"]) if self.ticks_only else self.rate_hz
+
+    def label_sizes(self) -> dict[str, dict[str, int]]:
+        """Per gesture of the whole recording: samples, erroneous samples, segments and
+        erroneous segments (`ticks_only`: as counted when it was read)."""
+        return self.sizes if self.sizes is not None else label_sizes(self.gesture, self.erroneous)
+
+
+def label_sizes(gesture: np.ndarray, erroneous: np.ndarray) -> dict[str, dict[str, int]]:
+    """Per gesture (unlabelled frames left out): samples, erroneous samples, gesture segments
+    and erroneous segments of one label sequence."""
+    out: dict[str, dict[str, int]] = {}
+    g = np.asarray(gesture)
+    for s, e in runs(g):
+        name = g[s].item()
+        if name == "":
+            continue
+        d = out.setdefault(name, {"samples": 0, "erroneous": 0, "segments": 0, "err_segments": 0})
+        n_err = int(erroneous[s:e].sum())
+        d["samples"] += e - s
+        d["erroneous"] += n_err
+        d["segments"] += 1
+        d["err_segments"] += int(n_err > 0)
+    return out
+
+
+def add_sizes(parts: Sequence[dict[str, dict[str, int]]]) -> dict[str, dict[str, int]]:
+    """The sum of several `label_sizes` (gestures in first-seen order)."""
+    out: dict[str, dict[str, int]] = {}
+    for part in parts:
+        for g, d in part.items():
+            acc = out.setdefault(g, dict.fromkeys(d, 0))
+            for key, v in d.items():
+                acc[key] += v
+    return out
 
 
 def _labels(n: int, gesture, erroneous, onset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -243,24 +286,98 @@ def load_recordings(
     labels_path=None,
     decimate_by: int = 1,
     progress: bool = False,
+    ticks_hz: float | None = None,
+    cluster: Any = None,
 ) -> list[Recording]:
     """`monitors.data.load_folder`, optionally keeping every k-th sample while reading (a
-    1 kHz campaign is then never held in memory at full rate)."""
+    1 kHz campaign is then never held in memory at full rate).
+
+    With `ticks_hz` (the model rate) the faulty runs of a folder of joint logs are kept at
+    their model ticks only (`at_ticks`): what training needs of them, ~1/50 of a 1 kHz log;
+    `full_recording` reads one back when it is evaluated. Each log is read once here, on
+    `cluster` (twin.cluster) when given, so two workers read two logs at a time."""
     path = Path(path)
     if decimate_by < 1:
         raise DataError(f"decimation must be >= 1, got {decimate_by}")
-    if decimate_by == 1 or (path / "kinematics").is_dir() or not path.is_dir():
+    if (path / "kinematics").is_dir() or not path.is_dir():
         recs = load_folder(path, labels, labels_path, progress)
         return [decimate(r, decimate_by) for r in recs]
+    items = [(str(p), str(p.relative_to(path).with_suffix(""))) for p in _log_files(path)]
+    if cluster is None:
+        return [
+            read_recording(it, decimate_by, ticks_hz)
+            for it in iter_progress(items, "reading logs", progress)
+        ]
+    from twin.cluster import map_tasks
+
+    mapped = map_tasks(
+        read_recording, items, keys=[name for _, name in items], cluster=cluster,
+        shared={"decimate_by": decimate_by, "ticks_hz": ticks_hz}, retries=0,
+        progress=progress, desc="reading logs", unit="rec",
+    )  # fmt: skip
+    if mapped.failures:  # a bad log is the user's error: the first one's message
+        name, msg = next(iter(mapped.failures.items()))
+        raise DataError(f"{path}: {name}: {msg}")
+    return list(mapped.results.values())
+
+
+def read_recording(
+    item: tuple[str, str], decimate_by: int = 1, ticks_hz: float | None = None
+) -> Recording:
+    """One log (path, name) as `load_recordings` keeps it (module-level: a cluster task)."""
+    p, name = item
+    rec = _read_full(p, name, decimate_by)
+    if ticks_hz is not None and rec.faulty and rec.traj is not None:
+        return at_ticks(rec, ticks_hz)
+    return rec
+
+
+def _read_full(p: str, name: str, decimate_by: int) -> Recording:
     from twin.logs import read_log  # (as from_log: the log reader is loaded on use)
 
-    logs = _log_files(path)
-    out = []
-    for p in iter_progress(logs, "reading logs", progress):
-        name = str(p.relative_to(path).with_suffix(""))
-        log = read_log(p)
-        if log.trajectory is not None:
-            out.append(from_trajectory(_decimate_traj(log.trajectory, decimate_by), name))
-        else:
-            out.append(decimate(from_log(p, name), decimate_by))
-    return out
+    if decimate_by == 1:
+        return from_log(p, name)
+    log = read_log(p)
+    if log.trajectory is not None:
+        rec = from_trajectory(_decimate_traj(log.trajectory, decimate_by), name)
+        return replace(rec, path=str(p))
+    return decimate(from_log(p, name), decimate_by)
+
+
+def at_ticks(rec: Recording, ticks_hz: float) -> Recording:
+    """The recording at its model ticks only (`monitors.types.tick_mask`): kinematics, joints
+    and labels of those samples, the whole recording's label sizes, `ticks_only` set. The
+    input rate (`rate_hz`) stays the log's; training gets the same ticks from it as from the
+    whole recording (its first sample is a tick, so the tick clock reproduces itself)."""
+    from monitors.types import tick_mask
+
+    tick = tick_mask(rec.t, ticks_hz)
+    kin = Kinematics(rec.kin.t[tick], {a: x[tick] for a, x in rec.kin.arms.items()})
+    traj = None if rec.traj is None else take_samples(rec.traj, tick)
+    return dataclasses.replace(
+        rec,
+        kin=kin,
+        traj=traj,
+        gesture=rec.gesture[tick],
+        erroneous=rec.erroneous[tick],
+        error_onset=rec.error_onset[tick],
+        fault_active=rec.fault_active[tick],
+        unsafe=rec.unsafe[tick],
+        meta=dict(rec.meta) | {"ticks_hz": float(ticks_hz)},
+        ticks_only=True,
+        sizes=rec.label_sizes(),
+    )
+
+
+def take_samples(traj: Trajectory, idx: np.ndarray) -> Trajectory:
+    """The trajectory at the samples `idx` (indices or a mask): joints, labels, meta."""
+    arms = {a: j.take(idx) for a, j in traj.arms.items()}
+    labels = {n: (None if getattr(traj, n) is None else getattr(traj, n)[idx]) for n in LABEL_NAMES}
+    return Trajectory(traj.t[idx], arms, meta=dict(traj.meta), **labels)
+
+
+def full_recording(rec: Recording) -> Recording:
+    """The whole recording: itself, or (ticks-only) read again from its log, as loaded."""
+    if not rec.ticks_only:
+        return rec
+    return _read_full(rec.path, rec.name, int(rec.meta.get("decimated_by", 1)))

@@ -45,7 +45,16 @@ import numpy as np
 
 from monitors import metrics as M
 from monitors import safety_report as SR
-from monitors.data import DataError, Recording, decimate, iter_progress, load_recordings  # noqa: F401 - names the CLI uses
+from monitors.data import (  # noqa: F401 - DataError, decimate, load_recordings: the CLI's
+    DataError,
+    Recording,
+    add_sizes,
+    decimate,
+    full_recording,
+    iter_progress,
+    label_sizes,
+    load_recordings,
+)
 from monitors.envelope import EnvelopeResult
 from monitors.fusion import SETUP_TITLES, SETUPS
 from monitors.report import aggregate, report_markdown  # noqa: F401 - names the CLI uses
@@ -133,28 +142,24 @@ class Evaluation:
 
 def anomaly_rates(recs: Sequence[Recording]) -> dict[str, float]:
     """Share of erroneous samples per gesture over recordings (the identity baseline)."""
-    g = np.concatenate([r.gesture for r in recs])
-    e = np.concatenate([r.erroneous for r in recs])
-    return {str(k): float(e[g == k].mean()) for k in np.unique(g) if k}
+    sizes = add_sizes([r.label_sizes() for r in recs])
+    return {g: sizes[g]["erroneous"] / sizes[g]["samples"] for g in sorted(sizes)}
 
 
 def gesture_sizes(recs: Sequence[Recording] | Sequence[Truth]) -> dict[str, dict[str, int]]:
     """Per gesture: samples, erroneous samples, gesture segments and erroneous segments (of
     recordings or held-out truths: anything with `gesture` and `erroneous`)."""
-    out: dict[str, dict[str, int]] = {}
-    for r in recs:
-        for g, s, e in M.segments(r.gesture, ignore=("",)):
-            d = out.setdefault(g, {"samples": 0, "erroneous": 0, "segments": 0, "err_segments": 0})
-            n_err = int(r.erroneous[s:e].sum())
-            d["samples"] += e - s
-            d["erroneous"] += n_err
-            d["segments"] += 1
-            d["err_segments"] += int(n_err > 0)
-    return out
+    return add_sizes(
+        [r.label_sizes() if isinstance(r, Recording) else label_sizes(r.gesture, r.erroneous)
+         for r in recs]
+    )  # fmt: skip
 
 
 def _identity(gesture: np.ndarray, rates: dict[str, float]) -> np.ndarray:
-    return np.array([rates.get(str(g), 0.0) for g in gesture], dtype=float)
+    """Per sample the gesture's anomaly rate (0 for a gesture without one)."""
+    names, inverse = np.unique(np.asarray(gesture), return_inverse=True)
+    values = np.array([rates.get(str(g), 0.0) for g in names], dtype=float)
+    return values[inverse.reshape(-1)] if len(names) else np.zeros(len(gesture))
 
 
 def envelope_margin(res: EnvelopeResult) -> np.ndarray:
@@ -192,16 +197,22 @@ def evaluate_fold(
     """Every setup of a trained bundle on the held-out recordings, appended to `ev`: one
     trace per recording, fused once per setup."""
     for rec in iter_progress(test, f"{fold}: held-out", progress):
+        rec = full_recording(rec)  # a ticks-only recording is read from its log again
         tr = bundle.trace(rec, setups)
+        shared: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id(gestures) -> identity
         for setup in setups:
             run = fuse(tr, setup, fusion=bundle.fusion(setup))
+            # setups acting on the same gestures share the array and its identity scores
+            if id(run.gesture) not in shared:
+                shared[id(run.gesture)] = (run.gesture, _identity(run.gesture, rates))
+            gesture, identity = shared[id(run.gesture)]
             ev.outputs.setdefault(setup, []).append(
                 Output(
-                    run.gesture.copy(),
+                    gesture,
                     run.p_unsafe.astype(np.float32),
                     np.asarray(_score(setup, run, tr), dtype=float),
                     run.alarm.copy(),
-                    _identity(run.gesture, rates),
+                    identity,
                     run.compute_s,
                     _event_flags(run.t, run.alarms),
                 )
@@ -222,6 +233,7 @@ def evaluate_fold(
                 rec.unsafe,
             )
         )
+        del rec, tr  # one whole recording in memory at a time
 
 
 def _event_flags(t: np.ndarray, events) -> np.ndarray:

@@ -19,7 +19,6 @@ import numpy as np
 from robots.errors import InputError
 
 LOW_RATE_HZ = 60.0  # below: kinematics-like (JIGSAWS 30 Hz); at or above: joint-log-like
-JOINT_MODEL_INPUT_HZ = 100.0  # joint logs are read at ~100 Hz (docs/results.md --decimate 10)
 
 
 @dataclass(frozen=True)
@@ -64,15 +63,17 @@ JIGSAWS_30HZ = Preset(
         "prior": {"freq_power": 0.5},
     },
 )
-# docs/results.md's simulated Raven II runs: input at 100 Hz, small models, few epochs.
+# docs/results.md's simulated Raven II runs: input at its native rate, small models, few
+# epochs. The models run at 20 Hz whatever the input rate; the evaluation keeps the faulty
+# runs at their model ticks in memory (monitors.data.at_ticks), so 1 kHz needs no decimation.
 RAVEN_1KHZ = Preset(
     "raven-1khz",
-    "~1 kHz joint logs (Raven II / dVRK): input at 100 Hz, size small, 10 + 5 epochs",
+    "~1 kHz joint logs (Raven II / dVRK): native input rate, size small, 10 + 5 epochs",
     values={
         "size": "small",
         "context_epochs": 10,
         "detector_epochs": 5,
-        "decimate": 10,
+        "decimate": 1,
         "threads": 1,
     },  # fmt: skip
 )
@@ -92,15 +93,13 @@ class DataKind:
 
 
 def choose(kind: DataKind | None, name: str | None = None) -> Preset:
-    """The preset for a kind of data (or the one named); raven-1khz decimates to ~100 Hz."""
-    if name is not None and name != RAVEN_1KHZ.name:
+    """The preset for a kind of data (or the one named): below LOW_RATE_HZ jigsaws-30hz,
+    else raven-1khz."""
+    if name is not None:
         return PRESETS[name]
-    if kind is None:
-        return RAVEN_1KHZ
-    if name is None and kind.rate_hz < LOW_RATE_HZ:
+    if kind is not None and kind.rate_hz < LOW_RATE_HZ:
         return JIGSAWS_30HZ
-    k = max(1, int(round(kind.rate_hz / JOINT_MODEL_INPUT_HZ)))
-    return Preset(RAVEN_1KHZ.name, RAVEN_1KHZ.description, {**RAVEN_1KHZ.values, "decimate": k})
+    return RAVEN_1KHZ
 
 
 def detect(path: str | Path) -> DataKind | None:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from monitors.data import Recording
+from monitors.data import Recording, take_samples
 from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope, EnvelopeResult
 from monitors.features import FeatureConfig, features
@@ -110,11 +110,15 @@ def trace(
     truth = gesture_array(rec.gesture)
     est = est_raw = gesture_array(None, n)
     post = post_raw = None
+    # the models see the samples at their ticks only: features are per sample, so computing
+    # them at the ticks gives the rows a whole-recording computation would give there
+    kin_ti = Kinematics(t[ti], {a: np.asarray(k)[ti] for a, k in kin.arms.items()})
+    traj_ti = take_samples(rec.traj, ti) if rec.traj is not None else None
     if classifier is not None:
         fcfg = FeatureConfig.from_dict(config.features)
-        joints = {a: rec.traj.arms[a].q for a in rec.traj.arms} if rec.traj else None
-        X = features(kin, fcfg, joints if fcfg.joints else None)
-        post_raw = classifier.predict_proba(X[ti])
+        joints = {a: traj_ti.arms[a].q for a in traj_ti.arms} if traj_ti else None
+        X = features(kin_ti, fcfg, joints if fcfg.joints else None)
+        post_raw = classifier.predict_proba(X)
         classes = gesture_array(classifier.classes_)
         est_raw = _hold(classes[post_raw.argmax(axis=1)], tick)
         post, est = post_raw, est_raw
@@ -129,13 +133,12 @@ def trace(
         if det is None:
             continue
         if Xd is None and getattr(det, "inputs", "window") == "window":
-            Xd = select_features(kin, config.detector_groups, config.arms, rec.traj)
+            Xd = select_features(kin_ti, config.detector_groups, config.arms, traj_ti)
         g = tr.gestures(TRUTH if key == TRUTH else ESTIMATED)
         if getattr(det, "inputs", "window") == "gesture":  # the shared detector
-            arms = {a: np.asarray(k)[ti] for a, k in kin.arms.items()}
-            tr.p[key] = _hold(np.asarray(det.predict_ticks(arms, g[ti])), tick)
+            tr.p[key] = _hold(np.asarray(det.predict_ticks(kin_ti.arms, g[ti])), tick)
             continue
-        tr.p[key] = _hold(np.asarray(det.predict_proba(Xd[ti], g[ti])), tick)
+        tr.p[key] = _hold(np.asarray(det.predict_proba(Xd, g[ti])), tick)
     if envelope is not None:
         for src in dict.fromkeys(gesture_source(s) for s in setups if s in USES_ENVELOPE):
             tr.envelope[src] = envelope.run(kin, rec.traj, gestures=tr.gestures(src))

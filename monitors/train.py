@@ -30,7 +30,7 @@ import numpy as np
 
 from monitors.alarm_policy import AlarmPolicy
 from monitors.context import LSTMGestureClassifier, TCNGestureClassifier
-from monitors.data import Recording, iter_progress
+from monitors.data import Recording, full_recording, iter_progress
 from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope
 from monitors.features import FeatureConfig, features
@@ -141,9 +141,15 @@ class MonitorBundle:
         )
 
 
+def model_rate(input_rate_hz: float, cfg: TrainConfig) -> float:
+    """The models' rate for an input rate: the configured one, else the input rate up to
+    30 Hz (JIGSAWS), else 20 Hz."""
+    return float(cfg.model_rate_hz or (input_rate_hz if input_rate_hz <= 30.5 else 20.0))
+
+
 def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, int]:
     rate = float(np.median([r.rate_hz for r in recs]))
-    model = cfg.model_rate_hz or (rate if rate <= 30.5 else 20.0)
+    model = model_rate(rate, cfg)
     window = cfg.window or (5 if rate <= 30.5 else 10)
     return rate, float(model), int(window)
 
@@ -190,6 +196,8 @@ class _Ticked:
 
 
 def _ticked(rec: Recording, mcfg: MonitorConfig, fcfg: FeatureConfig) -> _Ticked:
+    if rec.ticks_only and rec.meta.get("ticks_hz") != mcfg.model_rate_hz:
+        rec = full_recording(rec)  # kept at another model rate: read it whole
     tick = tick_mask(rec.t, mcfg.model_rate_hz)
     joints = {a: rec.traj.arms[a].q for a in rec.traj.arms} if rec.traj and fcfg.joints else None
     xc = features(rec.kin, fcfg, joints)[tick]
@@ -217,7 +225,7 @@ def train(
     timings: dict[str, float] = {}
     rate, model_rate, window = _rates(recs, cfg)
     robots = recs[0].robots
-    gestures = sorted({g for r in recs for g in np.unique(r.gesture) if g}, key=gesture_key)
+    gestures = sorted({g for r in recs for g in _gesture_names(r)}, key=gesture_key)
     fcfg = FeatureConfig(arms=tuple(sorted(recs[0].kin.arms)))
     mcfg = MonitorConfig(
         setup=setup,
@@ -281,6 +289,12 @@ def train(
     return bundle
 
 
+def _gesture_names(rec: Recording) -> list[str]:
+    if rec.ticks_only:  # every gesture of the whole recording, not only those at ticks
+        return list(rec.label_sizes())
+    return [str(g) for g in np.unique(rec.gesture) if g]
+
+
 def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int, library: bool = True):
     if not any(k.erroneous.any() for k in ticked):
         return None, None  # no erroneous examples: learned detectors would always say safe
@@ -296,7 +310,8 @@ def _fit_detectors(ticked: list[_Ticked], cfg: TrainConfig, window: int, library
 def _fit_envelope(recs: Sequence[Recording], mcfg: MonitorConfig, rate: float) -> Envelope:
     robots = mcfg.robots or {a: "dvrk_psm" for a in mcfg.arms}  # JIGSAWS: PSM arms
     env = Envelope(robots, rate)
-    clean = [r for r in recs if not r.faulty] or list(recs)
+    clean = [full_recording(r) for r in recs if not r.faulty]
+    clean = clean or [full_recording(r) for r in recs]
     env.fit(
         [r.kin for r in clean],
         gestures=[r.gesture for r in clean],
@@ -307,7 +322,7 @@ def _fit_envelope(recs: Sequence[Recording], mcfg: MonitorConfig, rate: float) -
 
 def fault_free(recs: Sequence[Recording]) -> list[Recording]:
     """The recordings with no injected fault and no erroneous sample."""
-    return [r for r in recs if not r.fault_active.any() and not r.erroneous.any()]
+    return [r for r in recs if not (r.faulty or r.fault_active.any() or r.erroneous.any())]
 
 
 def fit_setup_policies(
@@ -321,7 +336,7 @@ def fit_setup_policies(
         msg = "no fault-free validation recordings: alarm levels fitted on all of them"
         warnings.warn(msg, stacklevel=3)
         clean = list(val)
-    traces = [bundle.trace(rec) for rec in clean]  # one computation per recording
+    traces = [bundle.trace(full_recording(rec)) for rec in clean]  # one per recording
     out: dict[str, AlarmPolicy] = {}
     for setup in SETUPS:
         learned = setup in USES_LEARNED and detector_key(setup) in traces[0].p
@@ -361,20 +376,22 @@ def choose_setup_thresholds(
     if bundle.detectors is None:
         return out
     setups = ("learned", "non-context", "perfect-boundaries")
-    traces = [bundle.trace(rec, setups) for rec in val]  # one computation per recording
     debounce = Fusion().learned_debounce
-    for setup in setups:
-        ps, ys, gs = [], [], []
-        for rec, tr in zip(val, traces, strict=True):
+    cols: dict[str, tuple[list, list, list]] = {s: ([], [], []) for s in setups}
+    for rec in val:  # one recording at a time, whole, one computation each
+        rec = full_recording(rec)
+        tr = bundle.trace(rec, setups)
+        for setup in setups:
             tick = tr.tick
             p, y = tr.p[detector_key(setup)][tick], rec.erroneous[tick]
             g = tr.gestures(gesture_source(setup))[tick]
             g = np.full(len(g), "*") if setup == "non-context" else g
             if mode == "segment":
                 p, y, g = segment_scores(p, y, g, *debounce)
-            ps.append(p)
-            ys.append(y)
-            gs.append(g)
+            for col, v in zip(cols[setup], (p, y, g), strict=True):
+                col.append(v)
+    for setup in setups:
+        ps, ys, gs = cols[setup]
         by = "tpr" if mode == "tpr" else "f1"
         out[setup] = choose_thresholds(
             np.concatenate(ps), np.concatenate(ys), np.concatenate(gs), by

@@ -50,8 +50,8 @@ def test_detect_reads_the_rate_and_kind_of_the_data(joint_logs, kinematics_task)
     assert detect(joint_logs) == DataKind(1000.0, True)
     assert detect(kinematics_task) == DataKind(30.0, False)
     assert choose(DataKind(30.0, False)).name == "jigsaws-30hz"
-    assert choose(DataKind(1000.0, True)).values["decimate"] == 10
-    assert choose(DataKind(100.0, True)).values["decimate"] == 1  # already at ~100 Hz
+    assert choose(DataKind(1000.0, True)).values["decimate"] == 1  # native rate (issue 16)
+    assert choose(DataKind(100.0, True)).name == "raven-1khz"
 
 
 def test_jigsaws_preset_from_30_hz_kinematics(kinematics_task):
@@ -69,7 +69,7 @@ def test_raven_preset_from_1_khz_joint_logs(joint_logs):
     assert shown == "preset: raven-1khz (from the data: 1000 Hz joint logs)"
     cfg = train_config(args)
     assert (args.decimate, cfg.size, cfg.context_epochs, cfg.detector_epochs) == (
-        10, "small", 10, 5,
+        1, "small", 10, 5,
     )  # fmt: skip
     assert cfg.extra["context"] == {}
     args, _ = _resolve(str(joint_logs), keep_rate=True)  # twin train: models fit 1 kHz logs

@@ -16,7 +16,7 @@ from monitors import evaluate as E
 from monitors.evaluate_tasks import run_protocols
 from monitors.model_io import fingerprint, save_bundle
 from monitors.splits import validation_split
-from monitors.train import train
+from monitors.train import model_rate, train
 from robots.errors import InputError
 from twin.cli.args import (
     add_command,
@@ -104,19 +104,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     apply_preset(args)
     cfg = train_config(args)
     kind, path = labels_arg(args.labels)
-    recs = E.load_recordings(args.data, kind, path, args.decimate, True)
-    if not recs:
-        raise InputError(f"{args.data}: no recordings")
-    tests = {
-        Path(d).name: E.load_recordings(d, kind, path, args.decimate, True) for d in args.test or []
-    }
-    per_seed, evals = {}, {}
-    bundle = load_model(args, recs) if args.models else None
-    setups = parse_setups(args.setups)  # (a fallback to the envelope narrows them)
-    if args.cluster is not None and tests:
+    if args.cluster is not None and args.test:
         raise InputError("--test with --cluster: separate test sets are scored locally only")
-    if bundle is None and args.cluster is not None:  # every fold of every seed: one task map
-        with cluster_from_args(args) as cluster:
+    ticks = None if args.models else _ticks_hz(args, cfg)
+    per_seed, evals = {}, {}
+    with cluster_from_args(args) as cluster:  # reading the logs, then the fold trainings
+        recs = E.load_recordings(args.data, kind, path, args.decimate, True, ticks, cluster)
+        if not recs:
+            raise InputError(f"{args.data}: no recordings")
+        tests = {
+            Path(d).name: E.load_recordings(d, kind, path, args.decimate, True, ticks)
+            for d in args.test or []
+        }
+        bundle = load_model(args, recs) if args.models else None
+        setups = parse_setups(args.setups)  # (a fallback to the envelope narrows them)
+        if bundle is None and cluster is not None:  # every fold of every seed: one task map
             evals = run_protocols(recs, args.split, cfg, seeds, setups, args.folds,
                                   args.max_folds, True, cluster)  # fmt: skip
     for i, seed in enumerate(seeds, start=1):
@@ -135,6 +137,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )  # fmt: skip
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
     protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
+    protocol["faulty_runs_held_at_hz"] = ticks  # monitors.data.at_ticks (None: whole)
     if bundle is not None:  # how the model was trained, not this command's training flags
         protocol |= model_protocol(bundle, evals[seeds[0]].model)
     results = E.aggregate(per_seed, protocol)
@@ -147,6 +150,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     write_json(args.json, results)
     print_evaluate_summary(results, out)
     return 0
+
+
+def _ticks_hz(args: argparse.Namespace, cfg) -> float | None:
+    """The model rate at which the faulty runs of high-rate joint logs are kept in memory
+    (`monitors.data.at_ticks`), None when that saves nothing (e.g. JIGSAWS at 30 Hz)."""
+    data = getattr(args, "data_kind", None)
+    if data is None or not data.joints:
+        return None
+    rate = data.rate_hz / args.decimate
+    ticks = model_rate(rate, cfg)
+    return ticks if ticks < rate / 2 else None
 
 
 def _protocol(args, cfg, recs, seeds, evals, per_seed, kind) -> dict:

@@ -13,6 +13,7 @@ from monitors.analysis import distribution_analysis, gesture_chain
 from monitors.detectors import select_features
 from monitors.evaluate import Evaluation, plot_data
 from monitors.train import MonitorBundle
+from monitors.types import tick_mask
 from viz import plots
 
 # The one sign convention of every reaction time the command line prints (docs/results.md).
@@ -51,15 +52,16 @@ def evaluate_plots(out: Path, ev: Evaluation, recs: list, seed: int) -> list[Pat
             )
         )  # fmt: skip
     paths.append(plots.plot_reaction_histogram(d["reaction_ms"], out / "reaction_times.png"))
-    rate = float(np.median([r.rate_hz for r in recs]))
-    step = max(1, round(rate / 30))  # the analysis at ~30 Hz: neighbouring frames add little
+    # the analysis at ~30 Hz: neighbouring frames add little (a ticks-only recording,
+    # monitors.data.at_ticks, is at the 20 Hz model rate already)
+    steps = [max(1, round(r.samples_hz / 30)) for r in recs]
     arms = sorted(recs[0].kin.arms)
-    feats = [select_features(r.kin, "CRGV", arms)[::step] for r in recs]
+    feats = [select_features(r.kin, "CRGV", arms)[::k] for r, k in zip(recs, steps, strict=True)]
     try:
         res = distribution_analysis(
             feats,
-            [r.gesture[::step] for r in recs],
-            [r.erroneous[::step] for r in recs],
+            [r.gesture[::k] for r, k in zip(recs, steps, strict=True)],
+            [r.erroneous[::k] for r, k in zip(recs, steps, strict=True)],
             np.random.default_rng(seed),
         )
         paths.append(
@@ -70,10 +72,18 @@ def evaluate_plots(out: Path, ev: Evaluation, recs: list, seed: int) -> list[Pat
         )  # fmt: skip
     except ValueError as exc:
         print(f"  no JSD heatmap: {exc}", file=sys.stderr)
-    chain = gesture_chain([r.gesture for r in recs], rate)
+    chain = gesture_chain(*_gesture_sequences(recs))
     trans, init, dur = chain.as_dicts()
     paths.append(plots.plot_markov_graph(trans, init, dur, out / "markov_chain.png"))
     return paths
+
+
+def _gesture_sequences(recs: list) -> tuple[list[np.ndarray], float]:
+    """Every recording's gestures on one clock (the model ticks when some are kept at them)."""
+    hz = next((r.samples_hz for r in recs if r.ticks_only), None)
+    if hz is None:
+        return [r.gesture for r in recs], float(np.median([r.rate_hz for r in recs]))
+    return [r.gesture if r.ticks_only else r.gesture[tick_mask(r.t, hz)] for r in recs], hz
 
 
 def _cell(v: float | None, fmt: str, width: int) -> str:

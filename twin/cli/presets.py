@@ -48,10 +48,10 @@ def apply_preset(args: argparse.Namespace, out=None, keep_rate: bool = False) ->
     """Resolve the preset (named, or detected from args.data), fill the flags left unset,
     print what was chosen and why; returns the preset. `keep_rate` (twin train): no preset
     decimation, as a model folder only monitors logs at the rate it was trained on."""
+    kind = args.data_kind = detect(args.data)  # (the evaluation's tick storage uses it too)
     if args.preset:
-        kind = detect(args.data) if args.preset == "raven-1khz" else None  # decimation
         preset, why = choose(kind, args.preset), "named by --preset"
-    elif (kind := detect(args.data)) is not None:
+    elif kind is not None:
         preset, why = choose(kind), f"from the data: {kind.describe()}"
     else:
         preset, why = PRESETS["none"], "no data recognised"
