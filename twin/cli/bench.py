@@ -18,7 +18,7 @@ from scenarios.block_transfer import simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
-from twin.cli import bench_stages
+from twin.cli import bench_grid, bench_stages
 from twin.cli.args import add_command, add_json, add_threads, write_json
 from twin.cli.bench_report import format_table
 from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, model_monitor
@@ -47,6 +47,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the log and the models")
     p.add_argument("--quiet", action="store_true", help="no stage messages")
+    p.add_argument(
+        "--grid",
+        metavar="DIR",
+        help="also time the paper-grid campaign and its 1 kHz evaluation (twin/cli/bench_grid.py; "
+        "minutes, not with --quick) in DIR",
+    )
+    p.add_argument(
+        "--grid-campaign",
+        metavar="C",
+        help="with --grid: evaluate this campaign folder, no campaign",
+    )
     add_threads(p, default=1)
     add_json(p, "the results")
 
@@ -81,6 +92,8 @@ def bench_options(args: argparse.Namespace) -> bench_stages.BenchOptions:
 def cmd_bench(args: argparse.Namespace) -> int:
     """Per-sample latency and throughput of the monitor, side by side with the published
     architecture, on one core (see docs/performance.md)."""
+    if args.grid and args.quick:
+        raise InputError("--grid takes minutes: not with --quick")
     duration = args.duration or (15.0 if args.quick else 60.0)
     if duration < 10.0:
         raise InputError(f"--duration must be >= 10 s (the simulator's shortest), not {duration:g}")
@@ -97,9 +110,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench: training {args.size} models ({opts.context_epochs} epoch(s): speed only)")
         bundle = bench_stages.train_models([faulty, clean], opts)
     result = bench_stages.run_bench(faulty, bundle, opts, [faulty, clean], replay_fast)
+    if args.grid:  # the offline jobs as subprocesses, after the per-sample figures
+        result |= bench_grid.run_grid(args.grid, campaign=args.grid_campaign)
     result["options"] = {k: v for k, v in vars(args).items() if k not in ("func", "command")}
     result["elapsed_s"] = round(time.perf_counter() - t0, 1)
     print(format_table(result))
+    if args.grid:
+        print(bench_grid.format_grid(result))
     if args.json:
         write_json(args.json, result)
         print(f"wrote {args.json}")
