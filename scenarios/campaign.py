@@ -429,9 +429,27 @@ class _Manifest:
 # ---------------------------------------------------------------- campaign
 
 
-def _make_demos(specs: list[tuple], workers: int, cluster: Cluster | None, progress: bool):
+def _demo_task(item: tuple[int, tuple, str | None]) -> Trajectory:
+    """A pool worker's demonstration: made, and its labelled log written when `folder` is set
+    (the writing is most of a demonstration's cost: in the workers, not after them)."""
+    index, spec, folder = item
+    demo = _make_demo(spec)
+    if folder is not None:
+        _write_atomic(Path(folder) / f"{demo_name(demo, index)}.mcap", label(demo))
+    return demo
+
+
+def _make_demos(
+    specs: list[tuple], workers: int, cluster: Cluster | None, progress: bool,
+    folder: Path | None = None,
+) -> list[Trajectory]:  # fmt: skip
+    """The demonstrations; without a cluster their logs are written to `folder` as they are
+    made (with a cluster, by the caller)."""
     if cluster is None:
-        return list(_pool_map(_make_demo, specs, workers, "demonstrations", progress))
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+        items = [(i, spec, None if folder is None else str(folder)) for i, spec in enumerate(specs)]
+        return list(_pool_map(_demo_task, items, workers, "demonstrations", progress))
     mapped = map_tasks(
         _make_demo, specs, cluster=cluster, progress=progress, desc="demonstrations", unit="demo"
     )
@@ -486,7 +504,8 @@ def run_campaign(
     others are written and recorded: running again with the same `out` does only those.
     """
     specs = _demo_specs(campaign.demos)
-    demos = _make_demos(specs, workers, cluster, progress)
+    demo_folder = None if out is None or cluster is not None else Path(out) / "demos"
+    demos = _make_demos(specs, workers, cluster, progress, demo_folder)
     runs = plan_runs(campaign, len(demos))
     names = [demo_name(d, i) for i, d in enumerate(demos)]
     keys = {r.index: run_key(campaign, r, names[r.demo]) for r in runs}
@@ -494,7 +513,8 @@ def run_campaign(
     manifest = None
     if out is not None:
         (Path(out) / "runs").mkdir(parents=True, exist_ok=True)
-        _write_demos(demos, Path(out) / "demos")
+        if demo_folder is None:  # (a cluster's demonstrations: written here)
+            _write_demos(demos, Path(out) / "demos")
         done = complete_runs(out, keys)
         manifest = _Manifest(out, keys)
     shared_out = out is not None and (cluster is None or cluster.sees_folder(out))
