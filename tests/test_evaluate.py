@@ -15,6 +15,7 @@ import pytest
 
 from monitors import evaluate as E
 from monitors.data import load_folder
+from monitors.train import TrainConfig
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
@@ -251,3 +252,38 @@ def test_results_json_is_strict_json(evaluated):
         raise AssertionError(f"results.json holds {name}")
 
     json.loads((out / "results.json").read_text(), parse_constant=refuse)
+
+
+def _strip_timings(x):
+    """A summary without its timing fields (they differ run to run)."""
+    if isinstance(x, dict):
+        return {
+            k: _strip_timings(v)
+            for k, v in x.items()
+            if k not in ("train_s", "timings", "compute_ms_per_sample")
+        }
+    if isinstance(x, list):
+        return [_strip_timings(v) for v in x]
+    return x
+
+
+def test_faulty_runs_kept_at_ticks_give_the_same_evaluation(campaign):
+    """Issue 16's storage: faulty runs held at their model ticks between training and test
+    (read whole again when evaluated) give the results of holding them whole."""
+    whole = E.load_recordings(campaign)
+    held = E.load_recordings(campaign, ticks_hz=20.0)
+    faulty = [r for r in held if r.faulty]
+    assert faulty and all(r.ticks_only and len(r.t) * 4 < len(w.t) for r, w in
+                          zip(faulty, [w for w in whole if w.faulty], strict=True))  # fmt: skip
+    assert not any(r.ticks_only for r in held if not r.faulty)
+    for r, w in zip(held, whole, strict=True):
+        assert r.label_sizes() == E.gesture_sizes([w])
+        back = E.full_recording(r)
+        assert np.array_equal(back.t, w.t) and np.array_equal(
+            back.kin.arms["left"], w.kin.arms["left"]
+        )
+        assert np.array_equal(back.unsafe, w.unsafe) and (back.gesture == w.gesture).all()
+    assert E.anomaly_rates(held) == E.anomaly_rates(whole)
+    cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    runs = [E.summarize(E.run_protocol(r, "kfold", cfg, k=2)) for r in (whole, held)]
+    assert to_jsonable(_strip_timings(runs[0])) == to_jsonable(_strip_timings(runs[1]))
