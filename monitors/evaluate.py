@@ -287,7 +287,22 @@ def evaluate_one_fold(
     progress: bool = False,
 ) -> MonitorBundle:
     """One fold into `ev`: validation split, training, the fold's record, held-out evaluation
-    (the local loop and the cluster's fold tasks both run this); returns the fold's bundle."""
+    (the local loop runs this; the cluster runs `train_fold` and `evaluate_fold` as separate
+    tasks); returns the fold's bundle."""
+    bundle, info = train_fold(name, train_part, test, split, cfg)
+    ev.folds.append(info)
+    evaluate_fold(bundle, test, ev.setups, info.anomaly_rate, name, ev, progress)
+    return bundle
+
+
+def train_fold(
+    name: str,
+    train_part: Sequence[Recording],
+    test: Sequence[Recording],
+    split: str,
+    cfg: TrainConfig,
+) -> tuple[MonitorBundle, FoldInfo]:
+    """A fold's training (validation split, `train`) and its record."""
     fit, val = validation_split(train_part, split)
     if not any(r.erroneous.any() for r in train_part):
         # gestures only (no error labels): no detector, so no thresholds to choose; the
@@ -296,22 +311,18 @@ def evaluate_one_fold(
     t0 = time.perf_counter()
     bundle = train(fit, val, dataclasses.replace(cfg, progress=False))
     train_s = time.perf_counter() - t0
-    rates = anomaly_rates(train_part)
-    ev.folds.append(
-        FoldInfo(
-            name,
-            [r.name for r in fit],
-            [r.name for r in val],
-            [r.name for r in test],
-            train_s,
-            dict(bundle.info.get("timings", {})),
-            _levels(bundle),
-            rates,
-            gesture_sizes(train_part),
-        )
+    info = FoldInfo(
+        name,
+        [r.name for r in fit],
+        [r.name for r in val],
+        [r.name for r in test],
+        train_s,
+        dict(bundle.info.get("timings", {})),
+        _levels(bundle),
+        anomaly_rates(train_part),
+        gesture_sizes(train_part),
     )
-    evaluate_fold(bundle, test, ev.setups, rates, name, ev, progress)
-    return bundle
+    return bundle, info
 
 
 def _levels(bundle: MonitorBundle) -> dict[str, dict[str, float | None]]:

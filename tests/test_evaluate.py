@@ -287,3 +287,19 @@ def test_faulty_runs_kept_at_ticks_give_the_same_evaluation(campaign):
     cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
     runs = [E.summarize(E.run_protocol(r, "kfold", cfg, k=2)) for r in (whole, held)]
     assert to_jsonable(_strip_timings(runs[0])) == to_jsonable(_strip_timings(runs[1]))
+
+
+def test_protocol_as_tasks_in_chunks_equals_the_local_loop(campaign):
+    """run_protocols' two maps (trainings, then held-out chunks of one recording each) merge
+    into the Evaluation of the local per-fold loop."""
+    from monitors.evaluate_tasks import run_protocols
+
+    recs = E.load_recordings(campaign, ticks_hz=20.0)
+    cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    local = E.run_protocol(recs, "kfold", cfg, k=2)
+    tasks = run_protocols(recs, "kfold", cfg, [0], k=2, chunk=1)[0]
+    assert [t.name for t in tasks.truths] == [t.name for t in local.truths]
+    assert [f.name for f in tasks.folds] == [f.name for f in local.folds]
+    assert to_jsonable(_strip_timings(E.summarize(tasks))) == to_jsonable(
+        _strip_timings(E.summarize(local))
+    )
