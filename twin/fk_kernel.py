@@ -51,11 +51,19 @@ def pack_chains(chains: Sequence[ChainFK | None]) -> tuple[np.ndarray, np.ndarra
 
 
 @njit(cache=True)
-def _compose(T, c):  # pragma: no cover - compiled
-    """T * placement, T and the placement as 12-tuples (rotation row-major, translation)."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22, ax, ay, az = T
-    b00, b01, b02, b10, b11, b12 = c[0], c[1], c[2], c[3], c[4], c[5]
-    b20, b21, b22, bx, by, bz = c[6], c[7], c[8], c[9], c[10], c[11]
+def _rotate(T, b00, b01, b02, b10, b11, b12, b20, b21, b22):  # pragma: no cover - compiled
+    """The rotation part of T times the rotation b (row-major), as a 9-tuple."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = (
+        T[0],
+        T[1],
+        T[2],
+        T[3],
+        T[4],
+        T[5],
+        T[6],
+        T[7],
+        T[8],
+    )
     return (
         a00 * b00 + a01 * b10 + a02 * b20,
         a00 * b01 + a01 * b11 + a02 * b21,
@@ -66,41 +74,42 @@ def _compose(T, c):  # pragma: no cover - compiled
         a20 * b00 + a21 * b10 + a22 * b20,
         a20 * b01 + a21 * b11 + a22 * b21,
         a20 * b02 + a21 * b12 + a22 * b22,
-        a00 * bx + a01 * by + a02 * bz + ax,
-        a10 * bx + a11 * by + a12 * bz + ay,
-        a20 * bx + a21 * by + a22 * bz + az,
     )
+
+
+@njit(cache=True)
+def _translate(T, x, y, z):  # pragma: no cover - compiled
+    """T applied to the point (x, y, z)."""
+    return (
+        T[0] * x + T[1] * y + T[2] * z + T[9],
+        T[3] * x + T[4] * y + T[5] * z + T[10],
+        T[6] * x + T[7] * y + T[8] * z + T[11],
+    )
+
+
+@njit(cache=True)
+def _compose(T, c):  # pragma: no cover - compiled
+    """T * placement, T and the placement as 12-tuples (rotation row-major, translation)."""
+    r = _rotate(T, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8])
+    return r + _translate(T, c[9], c[10], c[11])
 
 
 @njit(cache=True)
 def _motion(T, kind, x, y, z, v):  # pragma: no cover - compiled
     """T * the joint's motion: rotation by v about (x, y, z), or translation v along it."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22, ax, ay, az = T
     if kind == PRISMATIC:
-        tx, ty, tz = v * x, v * y, v * z
-        return (
-            a00, a01, a02, a10, a11, a12, a20, a21, a22,
-            a00 * tx + a01 * ty + a02 * tz + ax,
-            a10 * tx + a11 * ty + a12 * tz + ay,
-            a20 * tx + a21 * ty + a22 * tz + az,
-        )  # fmt: skip
+        return (T[0], T[1], T[2], T[3], T[4], T[5], T[6], T[7], T[8]) + _translate(
+            T, v * x, v * y, v * z
+        )
     s, c = math.sin(v), math.cos(v)
     k = 1.0 - c  # Rodrigues: c I + s [axis]x + (1 - c) axis axis^T
-    b00, b01, b02 = c + k * x * x, k * x * y - s * z, k * x * z + s * y
-    b10, b11, b12 = k * y * x + s * z, c + k * y * y, k * y * z - s * x
-    b20, b21, b22 = k * z * x - s * y, k * z * y + s * x, c + k * z * z
-    return (
-        a00 * b00 + a01 * b10 + a02 * b20,
-        a00 * b01 + a01 * b11 + a02 * b21,
-        a00 * b02 + a01 * b12 + a02 * b22,
-        a10 * b00 + a11 * b10 + a12 * b20,
-        a10 * b01 + a11 * b11 + a12 * b21,
-        a10 * b02 + a11 * b12 + a12 * b22,
-        a20 * b00 + a21 * b10 + a22 * b20,
-        a20 * b01 + a21 * b11 + a22 * b21,
-        a20 * b02 + a21 * b12 + a22 * b22,
-        ax, ay, az,
+    r = _rotate(
+        T,
+        c + k * x * x, k * x * y - s * z, k * x * z + s * y,
+        k * y * x + s * z, c + k * y * y, k * y * z - s * x,
+        k * z * x - s * y, k * z * y + s * x, c + k * z * z,
     )  # fmt: skip
+    return r + (T[9], T[10], T[11])
 
 
 @njit(cache=True)
