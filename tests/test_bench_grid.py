@@ -3,7 +3,13 @@ and CPU time, the memory of the whole process tree); `--grid` is refused with `-
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import threading
+import time
+
+import pytest
 
 from twin.cli import main
 from twin.cli.bench_grid import timed_run
@@ -35,3 +41,21 @@ def test_timed_run_keeps_the_exit_code_and_the_output(tmp_path):
 def test_grid_is_refused_with_quick(tmp_path, capsys):
     assert main(["bench", "--quick", "--grid", str(tmp_path)]) == 2
     assert "--grid" in capsys.readouterr().err
+
+
+def test_an_interrupted_timed_run_stops_its_command(tmp_path):
+    pid_file = tmp_path / "pid"
+    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(60)"
+
+    def interrupt() -> None:  # Ctrl-C once the command is running
+        while not pid_file.exists() or not pid_file.read_text():
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        timed_run([sys.executable, "-c", child], tmp_path / "x")
+    assert time.monotonic() - t0 < 20
+    with pytest.raises(ProcessLookupError):  # gone and reaped, not left running
+        os.kill(int(pid_file.read_text()), 0)

@@ -64,6 +64,18 @@ def _tree_rss_kb(root: int) -> int:
     return sum(rss.get(pid, 0) for pid in keep) * page_kb
 
 
+def _stop(proc: subprocess.Popen) -> None:
+    """End a timed command as a user's stop would: SIGTERM (the command closes its workers and
+    files, tested in tests/test_shutdown.py), then SIGKILL if it is still there after 5 s."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def timed_run(cmd: list[str], log: Path, env: dict[str, str] | None = None) -> dict[str, Any]:
     """Run `cmd` (output to `log`); its wall and CPU seconds, peak tree RSS and exit code."""
     load0 = os.getloadavg()[0]
@@ -79,7 +91,12 @@ def timed_run(cmd: list[str], log: Path, env: dict[str, str] | None = None) -> d
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
-        _, status, usage = os.wait4(proc.pid, 0)  # this child's own resource usage
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)  # this child's own resource usage
+        except BaseException:  # Ctrl-C or SIGTERM (twin.cli.shutdown): stop the command too
+            done.set()
+            _stop(proc)
+            raise
         proc.returncode = rc = os.waitstatus_to_exitcode(status)
         done.set()
         sampler.join()
