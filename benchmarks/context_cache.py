@@ -31,10 +31,11 @@ from twin.types import OMEGA, POS, ROT, VEL, Kinematics
 STRIDE = 3  # 10 Hz model rate
 
 
-def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15) -> TCNGestureClassifier:
+def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15, **over) -> TCNGestureClassifier:
     """The TCN preset of benchmarks/context_jigsaws.py (`layers` sets the receptive field:
-    1 + 2 (2**layers - 1) ticks; `smooth` the MS-TCN smoothing-loss weight)."""
-    return TCNGestureClassifier(
+    1 + 2 (2**layers - 1) ticks; `smooth` the MS-TCN smoothing-loss weight; `over` overrides
+    other options, e.g. epochs)."""
+    opts = dict(
         channels=128,
         layers=layers,
         kernel=3,
@@ -51,6 +52,14 @@ def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15) -> TCNGestureClas
         chunk=150,
         seed=seed,
     )
+    return TCNGestureClassifier(**{**opts, **over})
+
+
+def with_master(trial) -> Kinematics:
+    """PSM and master (MTM) kinematics as one four-arm stream (master arms "m<side>")."""
+    arms = dict(trial.kinematics.arms)
+    arms.update({f"m{a}": k for a, k in trial.master.arms.items()})
+    return Kinematics(trial.kinematics.t, arms)
 
 
 def rotated(kin: Kinematics, deg: float) -> Kinematics:
@@ -79,10 +88,15 @@ def led(y: np.ndarray, lead: int) -> np.ndarray:
 
 
 def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
-    xs = {t.name: features(t.kinematics, cfg) for t in list(train) + list(test)}
+    kin = with_master if a.master else (lambda t: t.kinematics)
+    xs = {t.name: features(kin(t), cfg) for t in list(train) + list(test)}
     Xtr = [xs[t.name][::STRIDE] for t in train]
     ytr = [led(t.gesture[::STRIDE], a.lead) for t in train]
     groups = [t.name for t in train]
+    for ph in range(1, STRIDE) if a.phases else []:  # the other subsampling phases
+        Xtr += [xs[t.name][ph::STRIDE] for t in train]
+        ytr += [led(t.gesture[ph::STRIDE], a.lead) for t in train]
+        groups += [t.name for t in train]
     rng = np.random.default_rng(a.seed + 1000)
     for t in train if a.rotate > 0 else []:  # augmented copies join their trial's group
         for _ in range(a.copies):
@@ -91,7 +105,7 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
             ytr.append(led(t.gesture[::STRIDE], a.lead))
             groups.append(t.name)
     seed = a.seed
-    model = make_tcn(seed, a.layers, a.smooth)
+    model = make_tcn(seed, a.layers, a.smooth, **dict(json.loads(a.opts)))
     t0 = time.perf_counter()
     model.fit(Xtr, ytr, groups=groups)
     fit_s = time.perf_counter() - t0
@@ -117,6 +131,9 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
         "rotate": a.rotate,
         "copies": a.copies,
         "lead": a.lead,
+        "phases": a.phases,
+        "master": a.master,
+        "opts": json.loads(a.opts),
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return meta
@@ -133,12 +150,15 @@ def main() -> int:
     p.add_argument("--rotate", type=float, default=0.0, help="augment: max rotation, deg")
     p.add_argument("--copies", type=int, default=1, help="rotated copies per training trial")
     p.add_argument("--lead", type=int, default=0, help="targets this many ticks ahead")
+    p.add_argument("--phases", action="store_true", help="train on all 3 subsampling phases")
+    p.add_argument("--master", action="store_true", help="add the master (MTM) kinematics")
+    p.add_argument("--opts", default="{}", help='classifier options as JSON, e.g. {"epochs": 30}')
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
     torch.set_num_threads(1)
     a.out_dir.mkdir(parents=True, exist_ok=True)
     trials = [t for t in read_task(a.task_dir) if t.transcribed]
-    cfg = FeatureConfig()
+    cfg = FeatureConfig(arms=("left", "right", "mleft", "mright")) if a.master else FeatureConfig()
     for name, train, test in loso_folds(trials):
         k = int(name.split("-")[1])
         if k not in a.folds:

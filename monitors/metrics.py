@@ -18,6 +18,11 @@ Gestures (per-frame str labels, "" = unlabelled)
     starts at the previous true segment's start (or its end when it has the same label g; 0 for
     the first segment), so one jitter is at most one segment early. A segment with no overlapping
     run of g is "missed": NaN, counted apart and never averaged in.
+  - `gesture_summary` (the gesture block of every report) scores edit and F1 on the labelled
+    frames only, as the accuracy: predictions where the truth is "" (before the first or after
+    the last annotated gesture, gaps) are dropped first, as in the usual JIGSAWS protocol
+    (Lea et al. 2016, trimmed to the annotated range). The per-trial primitives score the
+    sequences they are given.
 
 Erroneous gestures (binary per sample, True = erroneous)
   - `Confusion` / `confusion`: TP/FP/TN/FN; `+` pools trials, so TPR, TNR, PPV, NPV and the F1 of
@@ -186,8 +191,11 @@ def gesture_summary(ts: Trials, true: Trials, pred: Trials) -> dict[str, float]:
         [[]] + [jitter(t, y, p) for t, (y, p) in zip(_trials(ts), pairs, strict=True)]
     )
     found = j[np.isfinite(j)]
-    out = {"accuracy": frame_accuracy(true, pred), "edit": mean_edit_score(true, pred)}
-    out |= {f"f1@{round(k * 100)}": segmental_f1(true, pred, k) for k in F1_OVERLAPS}
+    # segments on the labelled frames only, as the accuracy: what an estimator says before
+    # the first or after the last annotated gesture (or in a gap) is not scored
+    y_lab, p_lab = zip(*[(y[y != ""], p[y != ""]) for y, p in pairs], strict=True) or ((), ())
+    out = {"accuracy": frame_accuracy(true, pred), "edit": mean_edit_score(y_lab, p_lab)}
+    out |= {f"f1@{round(k * 100)}": segmental_f1(y_lab, p_lab, k) for k in F1_OVERLAPS}
     out["jitter_ms_mean"] = float(np.mean(found) * 1e3) if len(found) else float("nan")
     out["jitter_missed"] = int(len(j) - len(found))
     return out

@@ -77,7 +77,7 @@ def save_bundle(bundle: MonitorBundle, folder: str | Path, onnx: bool = False) -
             if onnx:
                 det.export_onnx(folder, name)
             parts[name] = name
-    if onnx:
+    if onnx and hasattr(bundle.classifier, "export_onnx"):  # (ensembles run as "fast")
         bundle.classifier.export_onnx(folder / "classifier.onnx")
     doc = {
         "format": FORMAT,

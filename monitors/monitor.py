@@ -94,7 +94,10 @@ class Monitor:
         parts = []
         if self.uses_context:
             prior = f" + {prior_kind(self.prior)} prior" if self.uses_prior else ""
-            parts.append(f"context {type(self.classifier).__name__}{prior}")
+            members = getattr(self.classifier, "members", [self.classifier])
+            name = type(members[0]).__name__
+            name = f"{len(members)} x {name}" if len(members) > 1 else name
+            parts.append(f"context {name}{prior}")
         if self.uses_detectors:
             parts.append("non-context detector" if not self.detectors.context else "detectors")
         if self.uses_envelope:

@@ -39,6 +39,9 @@ JIGSAWS_30HZ = Preset(
         "size": "full",
         "model_rate": 10.0,
         "context_epochs": 12,
+        # three classifiers averaged: +1.7 points on Needle_Passing LOSO over one (cached
+        # posteriors, docs/context_prior.md); each tick ~3 x 38 us, within the 200 us budget
+        "context_members": 3,
         "detector_epochs": 15,
         "decimate": 1,
         "threads": 1,
@@ -74,6 +77,9 @@ RAVEN_1KHZ = Preset(
         "detector_epochs": 5,
         "decimate": 1,
         "threads": 1,
+        # hundreds of recordings: refitting the classifier on the validation part would add
+        # ~50 s per fold of the paper grid (issue 16's evaluate budget) for little more data
+        "refit_context": False,
     },  # fmt: skip
 )
 NONE = Preset("none", "no preset: the built-in defaults of every flag")

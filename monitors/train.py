@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from monitors.alarm_policy import AlarmPolicy
-from monitors.context import LSTMGestureClassifier, TCNGestureClassifier
+from monitors.context import GestureEnsemble, LSTMGestureClassifier, TCNGestureClassifier
 from monitors.data import Recording, full_recording, iter_progress
 from monitors.detectors import ErrorDetectors, select_features
 from monitors.envelope import Envelope
@@ -85,6 +85,10 @@ class TrainConfig:
     context_epochs: int = 60
     detector_epochs: int = 15
     use_prior: bool = True
+    # after the thresholds are chosen on the validation recordings, train the gesture
+    # classifier and prior again on training + validation recordings (the deployed ones)
+    refit_context: bool = True
+    context_members: int = 1  # > 1: an ensemble of classifiers (mean probability), seeds apart
     prior: str = DEFAULT_PRIOR  # "duration", "markov" or "none" (monitors/priors.py)
     detector: str = "shared"  # "shared" (one gesture-conditioned model) or "library" (method)
     # "policy" (an AlarmPolicy per setup on fault-free validation recordings), or the older
@@ -155,8 +159,19 @@ def _rates(recs: Sequence[Recording], cfg: TrainConfig) -> tuple[float, float, i
 
 
 def _classifier(cfg: TrainConfig, model_rate: float):
+    """The gesture classifier; with `context_members` > 1 an ensemble of that many, seeded
+    seed * n + i so that the members of different seeds never coincide."""
+    n = cfg.context_members
+    if n < 1:
+        raise TrainError(f"context_members must be >= 1, got {n}")
+    if n == 1:
+        return _one_classifier(cfg, cfg.seed)
+    return GestureEnsemble([_one_classifier(cfg, cfg.seed * n + i) for i in range(n)])
+
+
+def _one_classifier(cfg: TrainConfig, seed: int):
     s = SIZES[cfg.size]
-    common = {"epochs": cfg.context_epochs, "seed": cfg.seed, "progress": cfg.progress}
+    common = {"epochs": cfg.context_epochs, "seed": seed, "progress": cfg.progress}
     extra = cfg.extra.get("context", {})  # further classifier options, e.g. dropout, chunk
     if cfg.classifier == "lstm":
         return LSTMGestureClassifier(
@@ -225,7 +240,8 @@ def train(
     timings: dict[str, float] = {}
     rate, model_rate, window = _rates(recs, cfg)
     robots = recs[0].robots
-    gestures = sorted({g for r in recs for g in _gesture_names(r)}, key=gesture_key)
+    known = [*recs, *val] if cfg.refit_context else recs  # the deployed classifier's data
+    gestures = sorted({g for r in known for g in _gesture_names(r)}, key=gesture_key)
     fcfg = FeatureConfig(arms=tuple(sorted(recs[0].kin.arms)))
     mcfg = MonitorConfig(
         setup=setup,
@@ -243,13 +259,7 @@ def train(
     timings["features_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    classifier = _classifier(cfg, model_rate)
-    classifier.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
-    gestures_ticked, x_ticked = [k.gesture for k in ticked], [k.x_context for k in ticked]
-    prior = fit_prior(
-        cfg.prior, gestures_ticked, model_rate, classifier.classes_, cfg.extra.get("prior"),
-        classifier, x_ticked,
-    )  # fmt: skip
+    classifier, prior = _fit_context(ticked, cfg, model_rate)
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -278,6 +288,13 @@ def train(
     else:
         bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
     timings["thresholds_s"] = time.perf_counter() - t0
+    if cfg.refit_context and val:
+        # the thresholds were chosen with a classifier that never saw `val`; the deployed
+        # one learns from every training recording (the gesture estimate gains most from data)
+        t0 = time.perf_counter()
+        more = [_ticked(r, mcfg, fcfg) for r in iter_progress(val, "features", cfg.progress)]
+        bundle.classifier, bundle.prior = _fit_context(ticked + more, cfg, model_rate)
+        timings["context_refit_s"] = time.perf_counter() - t0
     bundle.info = {
         "n_train": len(recs),
         "n_val": len(val),
@@ -287,6 +304,17 @@ def train(
         "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
     }
     return bundle
+
+
+def _fit_context(ticked: list[_Ticked], cfg: TrainConfig, model_rate: float):
+    """The gesture classifier and its prior, both fitted on `ticked`."""
+    x, g = [k.x_context for k in ticked], [k.gesture for k in ticked]
+    classifier = _classifier(cfg, model_rate)
+    classifier.fit(x, g)
+    prior = fit_prior(
+        cfg.prior, g, model_rate, classifier.classes_, cfg.extra.get("prior"), classifier, x
+    )
+    return classifier, prior
 
 
 def _gesture_names(rec: Recording) -> list[str]:

@@ -175,6 +175,16 @@ def test_gesture_summary_keys_and_values():
     assert s["jitter_missed"] == 1
 
 
+def test_gesture_summary_scores_segments_on_labelled_frames_only():
+    true = L("_ _ G1 G1 _ G2 G2 _")
+    pred = L("G5 G6 G1 G1 G7 G2 G2 G8")  # chatter where nothing is annotated
+    s = m.gesture_summary([T10[:8]], [true], [pred])
+    assert s["accuracy"] == 1.0 and s["edit"] == 100.0 and s["f1@50"] == 100.0
+    assert m.edit_score(true, pred) < 50.0  # the primitive scores what it is given
+    worse = m.gesture_summary([T10[:8]], [true], [L("G5 G6 G1 G2 G7 G1 G2 G8")])
+    assert worse["edit"] == pytest.approx(50.0)  # [G1 G2] vs [G1 G2 G1 G2]: 2 / 4
+
+
 # ---------------------------------------------------------------- erroneous gestures
 
 

@@ -59,6 +59,7 @@ def test_jigsaws_preset_from_30_hz_kinematics(kinematics_task):
     assert shown == "preset: jigsaws-30hz (from the data: 30 Hz kinematics)"
     cfg = train_config(args)
     assert (cfg.size, cfg.model_rate_hz, cfg.context_epochs) == ("full", 10.0, 12)
+    assert (cfg.context_members, cfg.refit_context) == (3, True)  # issue 14
     assert cfg.extra["context"]["channels"] == 128 and cfg.extra["context"]["layers"] == 6
     assert not cfg.extra.get("prior")  # the prior's own defaults (monitors.priors.DEFAULTS)
     assert args.threads == 1
@@ -72,6 +73,7 @@ def test_raven_preset_from_1_khz_joint_logs(joint_logs):
         1, "small", 10, 5,
     )  # fmt: skip
     assert cfg.extra["context"] == {}
+    assert (cfg.context_members, cfg.refit_context) == (1, False)  # the paper grid's budget
     args, _ = _resolve(str(joint_logs), keep_rate=True)  # twin train: models fit 1 kHz logs
     assert (args.decimate, args.size) == (1, "small")
     args, _ = _resolve(str(joint_logs), "--decimate", "5", keep_rate=True)
@@ -96,3 +98,6 @@ def test_named_preset_and_none(joint_logs):
     args, _ = _resolve(str(joint_logs), "--preset", "none")
     cfg = train_config(args)
     assert (cfg.size, cfg.context_epochs, cfg.detector_epochs, args.decimate) == ("full", 60, 15, 1)
+    assert (cfg.context_members, cfg.refit_context) == (1, True)
+    args, _ = _resolve(str(joint_logs), "--context-members", "2", "--refit-context")
+    assert (train_config(args).context_members, train_config(args).refit_context) == (2, True)

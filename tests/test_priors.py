@@ -3,6 +3,7 @@ loaded back (old folders without a kind as markov), and streamed == traced eithe
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -13,7 +14,7 @@ from monitors.duration import DurationPrior
 from monitors.markov import MarkovError, MarkovPrior
 from monitors.model_io import load_bundle, save_bundle
 from monitors.priors import DEFAULT_PRIOR, DEFAULTS, fit_prior, prior_from_dict, prior_kind
-from monitors.train import TrainConfig, train
+from monitors.train import TrainConfig, TrainError, train
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
@@ -129,9 +130,45 @@ def test_no_prior_and_bad_kinds(recordings):
 def test_calibrated_temperature_uses_the_classifiers_validation_trials(recordings):
     bundle = _train(recordings, "duration", temperature="calibrated")
     held = bundle.classifier.val_groups_
-    assert len(held) == 1 and 0 <= held[0] < 4  # one of the 4 training recordings
+    assert len(held) == 1 and 0 <= held[0] < 6  # refit on the 4 training + 2 validation ones
     t = bundle.prior.temperature
     assert isinstance(t, float) and 0.05 <= t <= 50.0 and t != DEFAULTS["duration"]["temperature"]
+
+
+def test_deployed_classifier_is_refit_on_training_and_validation(recordings):
+    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
+    refit = train(recordings[:4], recordings[4:], cfg)
+    once = train(recordings[:4], recordings[4:], dataclasses.replace(cfg, refit_context=False))
+    with pytest.warns(UserWarning, match="no validation"):  # (so nothing to refit)
+        direct = train(recordings, [], cfg)
+    assert "context_refit_s" in refit.info["timings"]
+    assert "context_refit_s" not in once.info["timings"]
+    assert refit.policies.keys() == once.policies.keys()
+    for setup, pol in once.policies.items():  # chosen before the refit, with the first classifier
+        assert refit.policies[setup].thresholds_ == pol.thresholds_
+    x = np.random.default_rng(0).normal(size=(40, refit.classifier.n_features_in_))
+    x = x.astype(np.float32)
+    p = refit.classifier.predict_proba(x)
+    assert np.array_equal(p, direct.classifier.predict_proba(x))  # trained on all 6
+    assert not np.allclose(p, once.classifier.predict_proba(x))  # ... not on the first 4
+    assert refit.prior.to_dict() == direct.prior.to_dict()
+
+
+def test_context_members_train_an_ensemble_that_streams_and_round_trips(recordings, tmp_path):
+    cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False,
+                      context_members=2, seed=1)  # fmt: skip
+    bundle = train(recordings[:4], recordings[4:], cfg)
+    ens = bundle.classifier
+    assert [m.seed for m in ens.members] == [2, 3]  # seed * n + i: no member shared by seeds
+    assert "2 x TCNGestureClassifier" in bundle.monitor().describe()
+    save_bundle(bundle, tmp_path / "m", onnx=True)  # (the members run as "fast", no graph)
+    back = load_bundle(tmp_path / "m", backend="fast")
+    rec = recordings[5]
+    tr = bundle.trace(rec, ("learned",))
+    assert np.array_equal(back.trace(rec, ("learned",)).estimated, tr.estimated)
+    assert _streamed_gestures(back.monitor("learned"), rec) == list(tr.estimated)
+    with pytest.raises(TrainError, match="context_members"):
+        train(recordings[:4], recordings[4:], dataclasses.replace(cfg, context_members=0))
 
 
 def test_prior_flag_reaches_the_model_folder(recordings, tmp_path, capsys):

@@ -397,13 +397,16 @@ def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle
         detector_epochs=opts.detector_epochs,
         seed=opts.seed,
         progress=False,
+        refit_context=False,  # its validation recording is one of recs
     )
     return train(list(recs), list(recs[:1]), cfg)
 
 
 def stage_labels(m: Monitor) -> dict[str, str]:
     """Table labels that name the monitor's own parts (classifier, prior, detector)."""
-    clf = {"TCNGestureClassifier": "TCN"}.get(type(m.classifier).__name__, "LSTM")
+    members = getattr(m.classifier, "members", [m.classifier])
+    clf = {"TCNGestureClassifier": "TCN"}.get(type(members[0]).__name__, "LSTM")
+    clf = f"{len(members)} x {clf}" if len(members) > 1 else clf
     prior = prior_kind(m.prior) if m.uses_prior else "no"
     det = m.detectors
     if det is None:

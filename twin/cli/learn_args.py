@@ -44,6 +44,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}")  # fmt: skip
     p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
     p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
+    p.add_argument("--context-members", type=positive_int,
+                   help="gesture classifiers averaged (an ensemble; seeds seed*n..seed*n+n-1) "
+                   f"{preset_help(1)}")  # fmt: skip
     p.add_argument("--context-epochs", type=positive_int,
                    help=f"gesture classifier epochs {preset_help(60)}")  # fmt: skip
     p.add_argument("--detector-epochs", type=positive_int,
@@ -56,6 +59,12 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
         f"(default {DEFAULT_PRIOR}; docs/context_prior.md)",
     )
     p.add_argument("--no-prior", action="store_true", help="the same as --prior none")
+    p.add_argument(
+        "--refit-context",
+        action=argparse.BooleanOptionalAction,
+        help="after the alarm thresholds are chosen, train the gesture classifier and prior "
+        f"again on the training and validation recordings {preset_help('on')}",
+    )
     p.add_argument("--detector", choices=("shared", "library"), default="shared",
                    help="error detector: shared (one gesture-conditioned model, default) or "
                    "library (the method's per-gesture CNNs)")  # fmt: skip
@@ -114,8 +123,10 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         window=args.window,
         detector_groups=args.groups,
         context_epochs=args.context_epochs,
+        context_members=args.context_members or 1,
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior and args.prior != "none",
+        refit_context=args.refit_context is not False,  # None: not resolved by a preset
         prior="none" if args.no_prior else args.prior,
         detector=args.detector,
         threshold_mode=args.threshold_mode,

@@ -18,6 +18,8 @@ BASE = {
     "decimate": 1,
     "threads": None,
     "threshold_mode": "policy",
+    "refit_context": True,
+    "context_members": 1,
 }
 OPTION_FLAGS = {
     "context": "context_option",
