@@ -23,7 +23,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -259,7 +259,11 @@ def train(
     timings["features_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    classifier, prior = _fit_context(ticked, cfg, model_rate)
+    refit = cfg.refit_context and bool(val)
+    # a classifier that only routes the validation recordings for the thresholds: one
+    # member is enough (the deployed ensemble is fitted after, on all the data)
+    first = replace(cfg, context_members=1) if refit else cfg
+    classifier, prior = _fit_context(ticked, first, model_rate)
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -288,7 +292,7 @@ def train(
     else:
         bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
     timings["thresholds_s"] = time.perf_counter() - t0
-    if cfg.refit_context and val:
+    if refit:
         # the thresholds were chosen with a classifier that never saw `val`; the deployed
         # one learns from every training recording (the gesture estimate gains most from data)
         t0 = time.perf_counter()

@@ -79,7 +79,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not recs:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
-    print(f"training on {len(fit)} recordings, {len(val)} held out for thresholds ({args.split})")
+    refit = " (then the gesture classifier on all)" if cfg.refit_context and val else ""
+    print(
+        f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
+        f"({args.split}){refit}"
+    )
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)
     bundle.info["split"] = args.split
