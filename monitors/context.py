@@ -474,7 +474,12 @@ class _EnsembleStream:
             s.reset()
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        return np.mean([s.step(x) for s in self.streams], axis=0)
+        # summed in place: np.mean over a list costs ~20 us here, more than the sum
+        out = np.array(self.streams[0].step(x), dtype=np.float64)
+        for s in self.streams[1:]:
+            out += s.step(x)
+        out /= len(self.streams)
+        return out
 
 
 class GestureEnsemble:
