@@ -31,16 +31,18 @@ class Preset:
     options: dict[str, dict[str, Any]] = field(default_factory=dict)  # context/detector/prior
 
 
-# docs/context.md's best TCN on JIGSAWS (docs/results.md "$CTX"): 128 x 6 layers at 10 Hz.
+# docs/context.md's best TCN on JIGSAWS (docs/results.md "$CTX"): 6 layers at 10 Hz, here three
+# of 96 channels averaged (issue 14; one of 128 before).
 JIGSAWS_30HZ = Preset(
     "jigsaws-30hz",
-    "~30 Hz tool kinematics (JIGSAWS): TCN 128x6 at 10 Hz, 12 context epochs",
+    "~30 Hz tool kinematics (JIGSAWS): 3 x TCN 96x6 at 10 Hz, 12 context epochs",
     values={
         "size": "full",
         "model_rate": 10.0,
         "context_epochs": 12,
-        # three classifiers averaged: +1.7 points on Needle_Passing LOSO over one (cached
-        # posteriors, docs/context_prior.md); each tick ~3 x 38 us, within the 200 us budget
+        # three classifiers of 96 channels averaged: +1.5 points on Needle_Passing LOSO over
+        # one of 128 (cached posteriors, docs/context_prior.md); a context tick ~170 us, in
+        # the 200 us budget (three of 128: ~260 us)
         "context_members": 3,
         "detector_epochs": 15,
         "decimate": 1,
@@ -51,7 +53,7 @@ JIGSAWS_30HZ = Preset(
     },  # fmt: skip
     options={
         "context": {
-            "channels": 128,
+            "channels": 96,
             "layers": 6,
             "dropout": 0.5,
             "chunk": 150,

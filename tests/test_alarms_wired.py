@@ -144,7 +144,9 @@ def test_budget_rule_on_validation_recordings(campaign):
     runs = [from_log(p) for p in sorted((root / "runs").glob("*.mcap"))]
     counts = []
     for fa in (2.0, 60.0):
-        cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
+        # (no refit: the levels were fitted with the gestures of the classifier deployed)
+        cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False,
+                          refit_context=False)  # fmt: skip
         cfg.fa_per_min = fa
         bundle = train(demos[:2] + runs[:2], demos[2:], cfg)
         for setup in ("learned", "non-context"):
