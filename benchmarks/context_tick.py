@@ -7,6 +7,9 @@ tick of the given trials, streamed in order as the monitor sees them.
 
     .venv/bin/twin train $D/Needle_Passing --out np_model          # the preset's ensemble
     .venv/bin/python benchmarks/context_tick.py np_model $D/Needle_Passing --trials 3
+    # members of 128 channels, timed with 1, 2 or 3 of them:
+    .venv/bin/twin train $D/Needle_Passing --out np128 --context-option channels=128
+    .venv/bin/python benchmarks/context_tick.py np128 $D/Needle_Passing --members 2
 """
 
 from __future__ import annotations
@@ -47,10 +50,13 @@ def main() -> int:
     p.add_argument("task_dir", type=Path, help="a JIGSAWS task folder")
     p.add_argument("--trials", type=int, default=3, help="trials to stream (default 3)")
     p.add_argument("--backend", default="fast", help="inference backend (default fast)")
+    p.add_argument("--members", type=int, help="time only an ensemble's first N members")
     p.add_argument("--json", type=Path, help="write the figures here")
     a = p.parse_args()
     torch.set_num_threads(1)
     bundle = load_bundle(a.models, a.backend)
+    if a.members:  # (the ensemble's mean over fewer members: a cost, not an accuracy)
+        bundle.classifier.members = bundle.classifier.members[: a.members]
     monitor = bundle.monitor("learned")
     trials = [t for t in read_task(a.task_dir)][: a.trials]
     times: list[float] = []
