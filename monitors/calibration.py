@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from scipy.optimize import minimize_scalar
 
 from robots.errors import InputError
@@ -117,19 +118,20 @@ class LeadCompensator:
     def reset(self) -> None:
         self._ring: np.ndarray | None = None  # [ticks, C] past log-probabilities
         self._i = 0
+        self._first = True  # the ring is filled with the first input's log-probabilities
 
     def step(self, p: np.ndarray) -> np.ndarray:
         """Compensated probabilities [C] for one tick's probabilities [C]; a non-finite input
-        is refused before it can enter the history."""
-        lp = _log(p, self.floor)
-        if not np.isfinite(lp).all():
-            raise CalibrationError("non-finite classifier probabilities")
+        is refused before it can enter the history. One compiled call (`_lead_step`)."""
+        p = np.asarray(p, dtype=np.float64)
         if self._ring is None:
-            self._ring = np.repeat(lp[None], self.ticks, axis=0)
-        z = (1.0 + self.gain) * lp - self.gain * self._ring[self._i]
-        self._ring[self._i] = lp  # becomes p_{t-ticks} `ticks` steps from now
+            self._ring = np.empty((self.ticks, len(p)))
+        out = np.empty(len(p))
+        if not _lead_step(p, self.floor, self.gain, self._ring, self._i, self._first, out):
+            raise CalibrationError("non-finite classifier probabilities")
+        self._first = False
         self._i = (self._i + 1) % self.ticks
-        return np.exp(_log_softmax(z))
+        return out
 
     def transform(self, probs: np.ndarray) -> np.ndarray:
         """The batch form [N, C] from a fresh state (what `step` gives tick by tick)."""
@@ -137,3 +139,26 @@ class LeadCompensator:
         out = np.stack([self.step(p) for p in np.asarray(probs)]) if len(probs) else probs
         self.reset()
         return np.asarray(out)
+
+
+@njit(cache=True)
+def _lead_step(p, floor, gain, ring, i, first, out) -> bool:
+    """`LeadCompensator.step` into `out`: z = (1 + gain) log p - gain * ring[i], ring[i] =
+    log p, out = softmax(z). False (nothing written) when `p` holds a non-finite value."""
+    c = p.shape[0]
+    for g in range(c):
+        if not np.isfinite(p[g]):
+            return False
+    for g in range(c):
+        lp = np.log(max(p[g], floor))
+        if first:
+            ring[:, g] = lp
+        out[g] = (1.0 + gain) * lp - gain * ring[i, g]
+        ring[i, g] = lp  # becomes p_{t-ticks} `ticks` steps from now
+    m = out.max()
+    s = 0.0
+    for g in range(c):
+        out[g] = np.exp(out[g] - m)
+        s += out[g]
+    out /= s
+    return True

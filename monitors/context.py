@@ -43,6 +43,7 @@ from monitors.context_nets import (
     NumpyTCNStream,
     OnnxStream,
     TorchStream,
+    _check_sample,
     _LSTMNet,
     _LSTMStep,
     _TCNNet,
@@ -474,11 +475,18 @@ class _EnsembleStream:
             s.reset()
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        # summed in place: np.mean over a list costs ~20 us here, more than the sum
-        out = np.array(self.streams[0].step(x), dtype=np.float64)
-        for s in self.streams[1:]:
-            out += s.step(x)
-        out /= len(self.streams)
+        # summed in place (np.mean over a list costs ~20 us here); compiled members share
+        # one input check
+        streams = self.streams
+        if all(isinstance(s, NumpyTCNStream) for s in streams):
+            x = _check_sample(x, streams[0].n_features)
+            steps = [s.step_checked for s in streams]
+        else:
+            steps = [s.step for s in streams]
+        out = np.array(steps[0](x), dtype=np.float64)
+        for step in steps[1:]:
+            out += step(x)
+        out /= len(steps)
         return out
 
 

@@ -281,7 +281,11 @@ class NumpyTCNStream:
         return other
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        h = (_check_sample(x, self.n_features) - self._mean) / self._scale
+        return self.step_checked(_check_sample(x, self.n_features))
+
+    def step_checked(self, x: np.ndarray) -> np.ndarray:
+        """`step` on a sample `_check_sample` already passed (an ensemble checks once)."""
+        h = (x - self._mean) / self._scale
         for w, ring, pos in zip(self._stages, self._rings, self._pos, strict=True):
             h = _tcn_stage(h, *w, ring, pos)  # the next stage refines these probabilities
         return h.astype(np.float64)

@@ -41,8 +41,8 @@ JIGSAWS_30HZ = Preset(
         "model_rate": 10.0,
         "context_epochs": 12,
         # three classifiers of 96 channels averaged: +1.5 points on Needle_Passing LOSO over
-        # one of 128 (cached posteriors, docs/context_prior.md); a context tick ~210 us, just
-        # over the 200 us budget (three of 128: 260-310 us)
+        # one of 128 (cached posteriors, docs/context_prior.md); a context tick 174-205 us, at
+        # the 200 us budget (three of 128: 260-310 us)
         "context_members": 3,
         "detector_epochs": 15,
         "decimate": 1,
