@@ -469,24 +469,22 @@ class _EnsembleStream:
 
     def __init__(self, streams: list[TorchStream]) -> None:
         self.streams = streams
+        # compiled members share one input check (chosen once, not per tick)
+        self._shared_check = all(isinstance(s, NumpyTCNStream) for s in streams)
+        self._steps = [s.step_checked if self._shared_check else s.step for s in streams]
 
     def reset(self) -> None:
         for s in self.streams:
             s.reset()
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        # summed in place (np.mean over a list costs ~20 us here); compiled members share
-        # one input check
-        streams = self.streams
-        if all(isinstance(s, NumpyTCNStream) for s in streams):
-            x = _check_sample(x, streams[0].n_features)
-            steps = [s.step_checked for s in streams]
-        else:
-            steps = [s.step for s in streams]
-        out = np.array(steps[0](x), dtype=np.float64)
-        for step in steps[1:]:
+        if self._shared_check:
+            x = _check_sample(x, self.streams[0].n_features)
+        # summed in place: np.mean over a list costs ~20 us here
+        out = np.array(self._steps[0](x), dtype=np.float64)
+        for step in self._steps[1:]:
             out += step(x)
-        out /= len(steps)
+        out /= len(self._steps)
         return out
 
 

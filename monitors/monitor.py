@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -94,10 +95,7 @@ class Monitor:
         parts = []
         if self.uses_context:
             prior = f" + {prior_kind(self.prior)} prior" if self.uses_prior else ""
-            members = getattr(self.classifier, "members", [self.classifier])
-            name = type(members[0]).__name__
-            name = f"{len(members)} x {name}" if len(members) > 1 else name
-            parts.append(f"context {name}{prior}")
+            parts.append(f"context {classifier_name(self.classifier)}{prior}")
         if self.uses_detectors:
             parts.append("non-context detector" if not self.detectors.context else "detectors")
         if self.uses_envelope:
@@ -232,6 +230,13 @@ class MonitorStream:
             return
         x = select_sample(kin, self.config.detector_groups, self.config.arms, s.q)
         self._p = float(self._det.step(x, g))
+
+
+def classifier_name(classifier: Any) -> str:
+    """The classifier's class name, "N x Name" for an ensemble of N members."""
+    members = getattr(classifier, "members", [classifier])
+    name = type(members[0]).__name__
+    return f"{len(members)} x {name}" if len(members) > 1 else name
 
 
 def _has_onnx(det: ErrorDetectors | None) -> bool:

@@ -240,7 +240,8 @@ def train(
     timings: dict[str, float] = {}
     rate, model_rate, window = _rates(recs, cfg)
     robots = recs[0].robots
-    known = [*recs, *val] if cfg.refit_context else recs  # the deployed classifier's data
+    refit = cfg.refit_context and bool(val)
+    known = [*recs, *val] if refit else recs  # the deployed classifier's data
     gestures = sorted({g for r in known for g in _gesture_names(r)}, key=gesture_key)
     fcfg = FeatureConfig(arms=tuple(sorted(recs[0].kin.arms)))
     mcfg = MonitorConfig(
@@ -259,7 +260,6 @@ def train(
     timings["features_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    refit = cfg.refit_context and bool(val)
     # a classifier that only routes the validation recordings for the thresholds: one
     # member is enough (the deployed ensemble is fitted after, on all the data)
     first = replace(cfg, context_members=1) if refit else cfg

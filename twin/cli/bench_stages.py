@@ -45,7 +45,7 @@ from monitors.features import FeatureConfig
 from monitors.fusion import Fusion
 from monitors.markov import MarkovPrior
 from monitors.model_io import load_bundle, save_bundle
-from monitors.monitor import Monitor, MonitorConfig, Sample
+from monitors.monitor import Monitor, MonitorConfig, Sample, classifier_name
 from monitors.priors import prior_kind
 from monitors.train import MonitorBundle, TrainConfig, _ticked, train
 from robots.errors import InputError
@@ -404,9 +404,8 @@ def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle
 
 def stage_labels(m: Monitor) -> dict[str, str]:
     """Table labels that name the monitor's own parts (classifier, prior, detector)."""
-    members = getattr(m.classifier, "members", [m.classifier])
-    clf = {"TCNGestureClassifier": "TCN"}.get(type(members[0]).__name__, "LSTM")
-    clf = f"{len(members)} x {clf}" if len(members) > 1 else clf
+    clf = classifier_name(m.classifier).replace("TCNGestureClassifier", "TCN")
+    clf = clf.replace("LSTMGestureClassifier", "LSTM")
     prior = prior_kind(m.prior) if m.uses_prior else "no"
     det = m.detectors
     if det is None:
