@@ -86,7 +86,11 @@ def score(classes, trials: list[tuple[np.ndarray, np.ndarray]], post) -> dict[st
 def variants(classes, train_labels, val, a) -> dict:
     """name -> function(probs [N, C]) -> posterior [N, C], all fitted without the test fold."""
     cls = list(classes)
-    scaler = TemperatureScaler().fit([p for p, _ in val], [y[::STRIDE] for _, y in val], cls)
+    scaler = TemperatureScaler()  # calibrated on validation; 1 without (val_fraction 0)
+    if val:
+        scaler.fit([p for p, _ in val], [y[::STRIDE] for _, y in val], cls)
+    else:
+        scaler.temperature_ = 1.0
     t = scaler.temperature_
     rate = RATE_HZ / STRIDE
 

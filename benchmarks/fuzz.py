@@ -11,6 +11,10 @@ duplicated range, a huge number written over 8 bytes) and reads the result in-pr
     memory    peak traced allocation over 2x that of reading the unmutated input (+1 MiB)
     slow      over 20x the unmutated input's read time (and over 0.5 s)
 
+A read over either bound is read once more and keeps its better figures (`judged`): the
+traced peak and the clock count every thread, so only a bound the input itself crosses
+repeats.
+
     .venv/bin/python benchmarks/fuzz.py [--cases 10000] [--seed 0] [--json out.json]
     .venv/bin/python benchmarks/fuzz.py --parser scenario|campaign|jigsaws|model|rosbag ...
 
@@ -186,6 +190,28 @@ def measure(fn: Callable[[Path], str], path: Path) -> tuple[str, int, float, str
     return out, peak, seconds, detail, rss
 
 
+def judged(
+    fn: Callable[[Path], str], path: Path, base: Baseline, timed: bool
+) -> tuple[str, int, float, str, int]:
+    """`measure` one read and class it against the unmutated input's `base`: "memory" over
+    2x its traced peak + 1 MiB, "slow" (when `timed`) over max(0.5 s, 20x its time).
+
+    A read over a bound is measured once more and keeps its better figures: tracemalloc and
+    the clock count every thread of the process (in a test run, servers that earlier tests
+    left behind), so a bound crossed by the input itself repeats and a stray one does not."""
+    out, peak, seconds, detail, rss = measure(fn, path)
+    if out != "crash" and (
+        peak > 2 * base.peak + 2**20 or (timed and seconds > max(0.5, 20 * base.seconds))
+    ):
+        _, peak2, seconds2, _, rss2 = measure(fn, path)
+        peak, seconds, rss = min(peak, peak2), min(seconds, seconds2), min(rss, rss2)
+    if out != "crash" and peak > 2 * base.peak + 2**20:
+        out, detail = "memory", f"peak {peak} B vs {base.peak} B unmutated"
+    elif timed and out != "crash" and seconds > max(0.5, 20 * base.seconds):
+        out, detail = "slow", f"{seconds:.2f} s vs {base.seconds:.3f} s unmutated"
+    return out, peak, seconds, detail, rss
+
+
 def fuzz(
     cases: int, seed: int, runners: list[str], only: int | None = None, timed: bool = True
 ) -> dict:
@@ -217,12 +243,7 @@ def fuzz(
                 continue
             case_path.write_bytes(mutate(blobs[src], kind, case_rng))
             for r in runners:
-                out, peak, seconds, detail, _ = measure(RUNNERS[r], case_path)
-                b = base[(r, src)]
-                if out != "crash" and peak > 2 * b.peak + 2**20:
-                    out, detail = "memory", f"peak {peak} B vs {b.peak} B unmutated"
-                elif timed and out != "crash" and seconds > max(0.5, 20 * b.seconds):
-                    out, detail = "slow", f"{seconds:.2f} s vs {b.seconds:.3f} s unmutated"
+                out, _, _, detail, _ = judged(RUNNERS[r], case_path, base[(r, src)], timed)
                 counts[r][out] += 1
                 by_mutation[kind][out] += 1
                 if out in ("crash", "memory", "slow") and len(failures) < 20:

@@ -262,15 +262,10 @@ def fuzz_parser(
             dst = folder / "case" / inputs[src].name  # (a JIGSAWS folder's name is its task)
             name = mutate_input(inputs[src], dst, kind, rng)
             by_file[name] += 1
-            out, peak, seconds, detail, rss = fuzz.measure(run, dst)
+            out, peak, _, detail, rss = fuzz.judged(run, dst, base[src], timed)
             for key, value in (("traced", peak), ("rss_growth", rss)):
                 if value > peaks[key][0]:
                     peaks[key] = [value, case]
-            b = base[src]
-            if out != "crash" and peak > 2 * b.peak + 2**20:
-                out, detail = "memory", f"peak {peak} B vs {b.peak} B unmutated"
-            elif timed and out != "crash" and seconds > max(0.5, 20 * b.seconds):
-                out, detail = "slow", f"{seconds:.2f} s vs {b.seconds:.3f} s unmutated"
             counts[out] += 1
             by_mutation[kind][out] += 1
             if out in ("crash", "memory", "slow") and len(failures) < MAX_FAILURES:
