@@ -62,7 +62,10 @@ JIGSAWS_30HZ = Preset(
             "smooth_weight": 0.15,
             "noise_std": 0.05,
             "time_warp": 0.1,
-            "patience": 4,
+            # every training trial is learned from, for all 12 epochs: holding 15 % out for
+            # early stopping cost 1.1-1.5 points per model (docs/context_prior.md)
+            "val_fraction": 0.0,
+            "patience": 4,  # (only with --context-option val_fraction=...)
             "label_smoothing": 0.0,
         },
     },  # the prior: monitors.priors.DEFAULTS (the same for every kind of data)

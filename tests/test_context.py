@@ -144,6 +144,18 @@ def test_ensemble_streams_saves_and_loads(tmp_path):
     assert np.array_equal(back.predict_proba(x), p)
 
 
+def test_no_validation_fraction_trains_every_epoch_on_every_trial():
+    # the jigsaws-30hz preset's setting: no early stopping, the last epoch's weights
+    rng = np.random.default_rng(3)
+    Xs, ys = synthetic(rng, 6)
+    m = tiny("tcn", epochs=5, val_fraction=0.0, patience=0).fit(Xs, ys)
+    assert m.val_groups_ == [] and len(m.history_) == 5
+    assert all("val_acc" not in h for h in m.history_)
+    held = tiny("tcn", epochs=5, patience=0).fit(Xs, ys)  # 15 % of 6 trials: one held out
+    assert len(held.val_groups_) == 1 and "val_acc" in held.history_[0]
+    assert not np.allclose(m.predict_proba(Xs[0]), held.predict_proba(Xs[0]))
+
+
 def test_receptive_field_of_tcn():
     rng = np.random.default_rng(2)
     Xs, ys = synthetic(rng, 4)

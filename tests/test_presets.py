@@ -61,6 +61,7 @@ def test_jigsaws_preset_from_30_hz_kinematics(kinematics_task):
     assert (cfg.size, cfg.model_rate_hz, cfg.context_epochs) == ("full", 10.0, 12)
     assert (cfg.context_members, cfg.refit_context) == (3, True)  # issue 14
     assert cfg.extra["context"]["channels"] == 96 and cfg.extra["context"]["layers"] == 6
+    assert cfg.extra["context"]["val_fraction"] == 0.0  # no trial held out for early stopping
     assert not cfg.extra.get("prior")  # the prior's own defaults (monitors.priors.DEFAULTS)
     assert args.threads == 1
 
