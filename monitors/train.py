@@ -237,6 +237,7 @@ def train(
         raise TrainError(f"unknown detector {cfg.detector!r} (shared or library)")
     if not any(r.gesture.any() for r in recs):
         raise TrainError("the training recordings have no gesture labels")
+    _check_calibration(cfg)
     timings: dict[str, float] = {}
     rate, model_rate, window = _rates(recs, cfg)
     robots = recs[0].robots
@@ -308,6 +309,21 @@ def train(
         "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
     }
     return bundle
+
+
+def _check_calibration(cfg: TrainConfig) -> None:
+    """`temperature=calibrated` is fitted on the classifier's early-stopping trials: refuse
+    it, before any training, where the classifier holds none out."""
+    if (cfg.extra.get("prior") or {}).get("temperature") != "calibrated":
+        return
+    held = cfg.extra.get("context", {}).get("val_fraction", 0.15)
+    if cfg.context_members > 1 or float(held) <= 0:
+        raise TrainError(
+            "--prior-option temperature=calibrated needs the classifier's validation trials, "
+            f"and this one holds none out (context members {cfg.context_members}, "
+            f"val_fraction {held}): give a number, or --context-members 1 "
+            "--context-option val_fraction=0.15"
+        )
 
 
 def _fit_context(ticked: list[_Ticked], cfg: TrainConfig, model_rate: float):

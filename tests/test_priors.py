@@ -135,6 +135,17 @@ def test_calibrated_temperature_uses_the_classifiers_validation_trials(recording
     assert isinstance(t, float) and 0.05 <= t <= 50.0 and t != DEFAULTS["duration"]["temperature"]
 
 
+def test_calibrated_temperature_without_validation_trials_is_refused_before_training(
+    recordings,
+):
+    base = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    for over in ({"context_members": 2}, {"extra": {"context": {"val_fraction": 0.0}}}):
+        extra = {**over.get("extra", {}), "prior": {"temperature": "calibrated"}}
+        cfg = dataclasses.replace(base, **{**over, "extra": extra})
+        with pytest.raises(TrainError, match="holds none out"):
+            train(recordings[:4], recordings[4:], cfg)
+
+
 def test_deployed_classifier_is_refit_on_training_and_validation(recordings):
     cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
     refit = train(recordings[:4], recordings[4:], cfg)
