@@ -297,7 +297,10 @@ def train(
         # the thresholds were chosen with a classifier that never saw `val`; the deployed
         # one learns from every training recording (the gesture estimate gains most from data)
         t0 = time.perf_counter()
-        more = [_ticked(r, mcfg, fcfg) for r in iter_progress(val, "features", cfg.progress)]
+        more = [
+            _ticked(r, mcfg, fcfg)
+            for r in iter_progress(val, "features (validation)", cfg.progress)
+        ]
         bundle.classifier, bundle.prior = _fit_context(ticked + more, cfg, model_rate)
         timings["context_refit_s"] = time.perf_counter() - t0
     bundle.info = {
