@@ -319,7 +319,7 @@ def _check_calibration(cfg: TrainConfig) -> None:
     it, before any training, where the classifier holds none out."""
     if (cfg.extra.get("prior") or {}).get("temperature") != "calibrated":
         return
-    held = cfg.extra.get("context", {}).get("val_fraction", 0.15)
+    held = _one_classifier(cfg, cfg.seed).val_fraction  # (nothing is trained here)
     if cfg.context_members > 1 or float(held) <= 0:
         raise TrainError(
             "--prior-option temperature=calibrated needs the classifier's validation trials, "

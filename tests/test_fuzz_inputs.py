@@ -67,3 +67,27 @@ def test_retype_replaces_a_value_deterministically():
     data = b"id: a\nfaults:\n  - {target: grasper_angle, value: 1.0}\n"
     a = fuzz_inputs.retype(data, np.random.default_rng([1, 2]))
     assert a == fuzz_inputs.retype(data, np.random.default_rng([1, 2])) and a != data
+
+
+def test_a_bound_crossed_once_is_not_held_against_the_input(tmp_path):
+    # tracemalloc counts every thread: a stray allocation in the first read (in CI, a dask
+    # IO loop earlier tests left running) must not make the case a "memory" failure
+    fuzz = sys.modules["fuzz"]
+    base = fuzz.Baseline(peak=10_000, seconds=0.01)
+    reads = []
+
+    def stray_once(path):
+        reads.append(path)
+        if len(reads) == 1:
+            blob = bytearray(4 * 2**20)
+            del blob
+        return "ok"
+
+    def greedy(path):
+        blob = bytearray(4 * 2**20)
+        return "ok" if blob else "error"
+
+    assert fuzz.judged(stray_once, tmp_path, base, timed=False)[0] == "ok"
+    assert len(reads) == 2  # measured again
+    out, peak, _, detail, _ = fuzz.judged(greedy, tmp_path, base, timed=False)
+    assert out == "memory" and peak > 4 * 2**20 and "unmutated" in detail
