@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -147,10 +148,23 @@ def test_jaw_fingers_open_symmetrically():
     assert pin.log3(rel) == pytest.approx([0, 0, 0.6], abs=1e-12)
 
 
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def _text_and_numbers(urdf: str) -> tuple[list[str], np.ndarray]:
+    return _NUMBER.split(urdf), np.array([float(x) for x in _NUMBER.findall(urdf)])
+
+
 def test_generated_urdfs_are_up_to_date():
+    # the same text, and numbers equal to a few ulps: numpy's trigonometry may differ in the
+    # last bit between CPUs (one arctan2 did between this project's two machines)
     for spec in ARMS.values():
         committed = (robots.model.URDF_DIR / f"{spec.name}.urdf").read_text()
-        assert committed == arm_urdf(spec), f"run `python -m robots.generate` ({spec.name})"
+        text, numbers = _text_and_numbers(committed)
+        new_text, new_numbers = _text_and_numbers(arm_urdf(spec))
+        stale = f"run `python -m robots.generate` ({spec.name})"
+        assert text == new_text and numbers.shape == new_numbers.shape, stale
+        assert np.allclose(numbers, new_numbers, rtol=1e-15, atol=1e-18), stale
 
 
 def test_example_robot_data_arm_with_mimic_joint():
