@@ -63,7 +63,8 @@ JIGSAWS_30HZ = Preset(
             "noise_std": 0.05,
             "time_warp": 0.1,
             # every training trial is learned from, for all 12 epochs: holding 15 % out for
-            # early stopping cost 1.1-1.5 points per model (docs/context_prior.md)
+            # early stopping cost 1.1-1.5 points per model under LOSO (docs/context_prior.md;
+            # across surgeons, NP LOUO, it helped: docs/context.md)
             "val_fraction": 0.0,
             "patience": 4,  # (only with --context-option val_fraction=...)
             "label_smoothing": 0.0,
