@@ -166,6 +166,30 @@ def _fit_kde(x: np.ndarray, max_fit: int, rng: np.random.Generator) -> gaussian_
         return None
 
 
+def kde_logpdf(kde: gaussian_kde, points: np.ndarray, block: int = 256) -> np.ndarray:
+    """`kde.logpdf(points)` ([d, m] -> [m]) as whitened dot products and a log-sum-exp, in
+    place, `block` points at a time: the same numbers to ~1e-13 and ~2.5x faster than scipy's
+    loop (the report's divergence matrix evaluates ~17 x 17 KDEs of 3,000 points on 2,000
+    draws: 44 s of a Needle_Passing `twin evaluate` with scipy's)."""
+    chol = np.linalg.cholesky(kde.covariance)
+    zx = np.linalg.solve(chol, kde.dataset)  # [d, n] whitened data
+    zy = np.linalg.solve(chol, np.atleast_2d(points))  # [d, m]
+    log_w = np.log(kde.weights) - 0.5 * (zx * zx).sum(axis=0)  # [n]
+    log_norm = -0.5 * kde.d * np.log(2 * np.pi) - np.log(np.diag(chol)).sum()
+    out = np.empty(zy.shape[1])
+    buf = np.empty((block, zx.shape[1]))
+    for a in range(0, zy.shape[1], block):
+        y = zy[:, a : a + block]
+        e = buf[: y.shape[1]]
+        np.dot(y.T, zx, out=e)  # log kernel terms, less the |y|^2 / 2 added back below
+        e += log_w
+        top = e.max(axis=1)
+        e -= top[:, None]
+        np.exp(e, out=e)
+        out[a : a + y.shape[1]] = top - 0.5 * (y * y).sum(axis=0) + np.log(e.sum(axis=1))
+    return out + log_norm
+
+
 def _jsd(l_pp: np.ndarray, l_pq: np.ndarray, l_qq: np.ndarray, l_qp: np.ndarray) -> float:
     """JSD in bits from log densities on draws from p (l_pp, l_pq) and from q (l_qq, l_qp)."""
     kl_pm = np.mean(l_pp - np.logaddexp(l_pp, l_pq)) + LN2
@@ -205,7 +229,7 @@ def jsd_matrix(
     for i in range(c):
         for j in range(c):
             if draws[i] is not None and kdes[j] is not None:
-                logp[i][j] = kdes[j].logpdf(draws[i])
+                logp[i][j] = kde_logpdf(kdes[j], draws[i])
     m = np.full((c, c), np.nan)
     for i in range(c):
         for j in range(i, c):

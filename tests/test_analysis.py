@@ -17,6 +17,18 @@ def rng(seed: int = 0) -> np.random.Generator:
 # ---------------------------------------------------------------- JSD
 
 
+def test_kde_logpdf_equals_scipys_near_and_far():
+    from scipy.stats import gaussian_kde
+
+    g = rng(9)
+    x = g.normal(0, 1, (3, 700)) * np.array([[1.0], [0.1], [5.0]])
+    for kde in (gaussian_kde(x), gaussian_kde(x, weights=g.uniform(0.1, 1.0, 700))):
+        near = kde.resample(300, seed=g)
+        far = near + np.array([[40.0], [0.0], [0.0]])  # ~40 bandwidths away: tiny densities
+        for pts in (near, far):
+            assert np.allclose(an.kde_logpdf(kde, pts, block=128), kde.logpdf(pts), atol=1e-9)
+
+
 def test_jsd_same_distribution_near_zero_and_disjoint_near_one():
     g = rng(1)
     samples = {
