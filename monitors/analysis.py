@@ -168,9 +168,9 @@ def _fit_kde(x: np.ndarray, max_fit: int, rng: np.random.Generator) -> gaussian_
 
 def kde_logpdf(kde: gaussian_kde, points: np.ndarray, block: int = 256) -> np.ndarray:
     """`kde.logpdf(points)` ([d, m] -> [m]) as whitened dot products and a log-sum-exp, in
-    place, `block` points at a time: the same numbers to ~1e-13 and ~2.5x faster than scipy's
-    loop (the report's divergence matrix evaluates ~17 x 17 KDEs of 3,000 points on 2,000
-    draws: 44 s of a Needle_Passing `twin evaluate` with scipy's)."""
+    place, `block` points at a time: the same numbers to ~1e-13, faster than scipy's loop
+    (the report's divergence matrix of 17 x 17 KDEs of <= 3,000 points on 2,000 draws, on
+    Needle_Passing: 10.8 s instead of 43.4 s)."""
     chol = np.linalg.cholesky(kde.covariance)
     zx = np.linalg.solve(chol, kde.dataset)  # [d, n] whitened data
     zy = np.linalg.solve(chol, np.atleast_2d(points))  # [d, m]
