@@ -199,16 +199,20 @@ def judged(
     A read over a bound is measured once more and keeps its better figures: tracemalloc and
     the clock count every thread of the process (in a test run, servers that earlier tests
     left behind), so a bound crossed by the input itself repeats and a stray one does not."""
+
+    def bound(peak: int, seconds: float) -> tuple[str, str] | None:
+        if peak > 2 * base.peak + 2**20:
+            return "memory", f"peak {peak} B vs {base.peak} B unmutated"
+        if timed and seconds > max(0.5, 20 * base.seconds):
+            return "slow", f"{seconds:.2f} s vs {base.seconds:.3f} s unmutated"
+        return None
+
     out, peak, seconds, detail, rss = measure(fn, path)
-    if out != "crash" and (
-        peak > 2 * base.peak + 2**20 or (timed and seconds > max(0.5, 20 * base.seconds))
-    ):
-        _, peak2, seconds2, _, rss2 = measure(fn, path)
-        peak, seconds, rss = min(peak, peak2), min(seconds, seconds2), min(rss, rss2)
-    if out != "crash" and peak > 2 * base.peak + 2**20:
-        out, detail = "memory", f"peak {peak} B vs {base.peak} B unmutated"
-    elif timed and out != "crash" and seconds > max(0.5, 20 * base.seconds):
-        out, detail = "slow", f"{seconds:.2f} s vs {base.seconds:.3f} s unmutated"
+    if out == "crash" or bound(peak, seconds) is None:
+        return out, peak, seconds, detail, rss
+    _, peak2, seconds2, _, rss2 = measure(fn, path)
+    peak, seconds, rss = min(peak, peak2), min(seconds, seconds2), min(rss, rss2)
+    out, detail = bound(peak, seconds) or (out, detail)
     return out, peak, seconds, detail, rss
 
 
