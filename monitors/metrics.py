@@ -192,8 +192,10 @@ def gesture_summary(ts: Trials, true: Trials, pred: Trials) -> dict[str, float]:
     )
     found = j[np.isfinite(j)]
     # segments on the labelled frames only, as the accuracy: what an estimator says before
-    # the first or after the last annotated gesture (or in a gap) is not scored
-    y_lab, p_lab = zip(*[(y[y != ""], p[y != ""]) for y, p in pairs], strict=True) or ((), ())
+    # the first or after the last annotated gesture (or in a gap) is not scored, and a trial
+    # with no annotation at all is no trial here (its empty-vs-empty edit would count 100)
+    lab = [(y[y != ""], p[y != ""]) for y, p in pairs if (y != "").any()]
+    y_lab, p_lab = zip(*lab, strict=True) if lab else ((), ())
     out = {"accuracy": frame_accuracy(true, pred), "edit": mean_edit_score(y_lab, p_lab)}
     out |= {f"f1@{round(k * 100)}": segmental_f1(y_lab, p_lab, k) for k in F1_OVERLAPS}
     out["jitter_ms_mean"] = float(np.mean(found) * 1e3) if len(found) else float("nan")

@@ -185,6 +185,15 @@ def test_gesture_summary_scores_segments_on_labelled_frames_only():
     assert worse["edit"] == pytest.approx(50.0)  # [G1 G2] vs [G1 G2 G1 G2]: 2 / 4
 
 
+def test_gesture_summary_leaves_unannotated_trials_out_of_the_edit_mean():
+    true, pred = L("G1 G1 G2 G2"), L("G1 G2 G1 G2")  # edit 2 / 4 = 50
+    unlabelled = L("_ _ _ _")  # a recording without a transcription: nothing to score
+    s = m.gesture_summary([T10[:4]] * 3, [true, unlabelled, unlabelled], [pred, pred, pred])
+    assert s["edit"] == pytest.approx(50.0)  # not (50 + 100 + 100) / 3
+    assert s == m.gesture_summary([T10[:4]], [true], [pred])
+    assert math.isnan(m.gesture_summary([T10[:4]], [unlabelled], [pred])["edit"])
+
+
 # ---------------------------------------------------------------- erroneous gestures
 
 
