@@ -80,6 +80,7 @@ class _CausalGestureClassifier:
         val_fraction: float = 0.15,
         label_smoothing: float = 0.0,  # > 0 flattens p, which the Markov prior then divides by f
         smooth_weight: float = 0.0,
+        phase_weight: float = 0.0,
         noise_std: float = 0.0,
         time_warp: float = 0.0,
         chunk: int = 0,
@@ -98,6 +99,13 @@ class _CausalGestureClassifier:
         self.val_fraction = val_fraction
         self.label_smoothing = label_smoothing
         self.smooth_weight = smooth_weight
+        # > 0: an auxiliary loss, the weight of the squared error of a regression of how far
+        # into its gesture each frame is (0 at the onset, 1 at the end: `_segment_phase`), read
+        # from the classifier's encoding. A causal network cannot see the gesture's end, so it
+        # learns the expected progress, which is how long the gesture has run against its usual
+        # length (after van Amsterdam et al., "Multi-task recurrent neural network for surgical
+        # gesture recognition and progress prediction", ICRA 2020)
+        self.phase_weight = phase_weight
         self.noise_std = noise_std
         self.time_warp = time_warp
         self.chunk = chunk
@@ -121,6 +129,13 @@ class _CausalGestureClassifier:
 
     def _step_module(self) -> nn.Module:
         raise NotImplementedError
+
+    def _with_phase_head(self, net: nn.Module, width: int) -> nn.Module:
+        """`net` with the gesture-phase head when `phase_weight` > 0: a linear map of the
+        encoding [.., width] that training alone reads (streams and `predict_proba` never do)."""
+        if self.phase_weight > 0:
+            net.phase = nn.Linear(width, 1)
+        return net
 
     # -- validation ---------------------------------------------------------------
     def _check_X(self, X: np.ndarray, where: str) -> np.ndarray:
@@ -215,19 +230,22 @@ class _CausalGestureClassifier:
         pieces = []
         for i in rng.permutation(train):
             x, y = self._augment(Xs[i], ys[i], rng)
+            whole = (x, y, _segment_phase(y)) if self.phase_weight > 0 else (x, y)
             if self.chunk <= 0 or len(x) <= self.chunk:
-                pieces.append((x, y))
+                pieces.append(whole)
                 continue
             starts = range(int(rng.integers(0, self.chunk)) - self.chunk, len(x), self.chunk)
             pieces += [
-                (x[max(a, 0) : a + self.chunk], y[max(a, 0) : a + self.chunk])
+                tuple(v[max(a, 0) : a + self.chunk] for v in whole)
                 for a in starts
                 if a + self.chunk > 0
             ]
         order = rng.permutation(len(pieces))
         return [pieces[k] for k in order]
 
-    def _batch_loss(self, xs: list[np.ndarray], ys: list[np.ndarray]) -> torch.Tensor:
+    def _batch_loss(
+        self, xs: list[np.ndarray], ys: list[np.ndarray], phases: list[np.ndarray] | None = None
+    ) -> torch.Tensor:
         n = max(len(x) for x in xs)
         xb = torch.zeros(len(xs), n, self.n_features_in_)
         yb = torch.full((len(xs), n), -1, dtype=torch.long)
@@ -240,7 +258,15 @@ class _CausalGestureClassifier:
         logits = torch.zeros(len(xs), n, len(self.classes_))
         logits[valid] = self.model_.head(h[valid])  # padding never enters BatchNorm
         aux = getattr(self.model_, "aux_logits", [])
-        return sum((self._seq_loss(lg, yb, valid) for lg in aux), self._seq_loss(logits, yb, valid))
+        loss = sum((self._seq_loss(lg, yb, valid) for lg in aux), self._seq_loss(logits, yb, valid))
+        if phases is not None and (yb >= 0).any():  # the gesture-phase regression (labelled)
+            pb = torch.zeros(len(xs), n)
+            for i, ph in enumerate(phases):
+                pb[i, : len(ph)] = torch.from_numpy(ph)
+            lab = yb >= 0
+            pred = torch.sigmoid(self.model_.phase(h[lab]))[:, 0]
+            loss = loss + self.phase_weight * F.mse_loss(pred, pb[lab])
+        return loss
 
     def _seq_loss(
         self, logits: torch.Tensor, yb: torch.Tensor, valid: torch.Tensor
@@ -272,7 +298,7 @@ class _CausalGestureClassifier:
             pairs = self._epoch_pieces(Xs, ys, train, rng)
             for b in range(0, len(pairs), self.batch_size):
                 batch = pairs[b : b + self.batch_size]
-                loss = self._batch_loss([p[0] for p in batch], [p[1] for p in batch])
+                loss = self._batch_loss(*map(list, zip(*batch, strict=True)))
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -420,7 +446,9 @@ class LSTMGestureClassifier(_CausalGestureClassifier):
         self.dense = dense
 
     def _build(self, n_in: int, n_out: int) -> nn.Module:
-        return _LSTMNet(n_in, self.hidden, self.dense, n_out, self.dropout)
+        return self._with_phase_head(
+            _LSTMNet(n_in, self.hidden, self.dense, n_out, self.dropout), self.hidden[-1]
+        )
 
     def _step_module(self) -> nn.Module:
         return _LSTMStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
@@ -452,9 +480,10 @@ class TCNGestureClassifier(_CausalGestureClassifier):
         return 1 + self.stages * (self.kernel - 1) * (2**self.layers - 1)
 
     def _build(self, n_in: int, n_out: int) -> nn.Module:
-        return _TCNNet(
+        net = _TCNNet(
             n_in, self.channels, self.layers, self.kernel, n_out, self.dropout, self.stages
         )
+        return self._with_phase_head(net, self.channels)
 
     def _step_module(self) -> nn.Module:
         return _TCNStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
@@ -544,6 +573,15 @@ KINDS: dict[str, type[_CausalGestureClassifier]] = {
     "lstm": LSTMGestureClassifier,
     "tcn": TCNGestureClassifier,
 }
+
+
+def _segment_phase(y: np.ndarray) -> np.ndarray:
+    """Per frame, how far into its run of equal labels it is: 0 at the run's first frame,
+    1 at its last (float32; a one-frame run is 0)."""
+    start = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
+    length = np.diff(np.r_[start, len(y)])
+    i = np.arange(len(y)) - np.repeat(start, length)
+    return (i / np.maximum(np.repeat(length, length) - 1, 1)).astype(np.float32)
 
 
 def _paths(prefix: str | Path) -> tuple[Path, Path]:

@@ -66,6 +66,9 @@ JIGSAWS_30HZ = Preset(
             # early stopping cost 1.1-1.5 points per model under LOSO (docs/context_prior.md;
             # across surgeons, NP LOUO, it helped: docs/context.md)
             "val_fraction": 0.0,
+            # the auxiliary gesture-progress regression (monitors.context): +0.3-0.7 point per
+            # model on both JIGSAWS tasks, nothing at run time (docs/context_prior.md)
+            "phase_weight": 5.0,
             "patience": 4,  # (only with --context-option val_fraction=...)
             "label_smoothing": 0.0,
         },
