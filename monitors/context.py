@@ -130,13 +130,6 @@ class _CausalGestureClassifier:
     def _step_module(self) -> nn.Module:
         raise NotImplementedError
 
-    def _with_phase_head(self, net: nn.Module, width: int) -> nn.Module:
-        """`net` with the gesture-phase head when `phase_weight` > 0: a linear map of the
-        encoding [.., width] that training alone reads (streams and `predict_proba` never do)."""
-        if self.phase_weight > 0:
-            net.phase = nn.Linear(width, 1)
-        return net
-
     # -- validation ---------------------------------------------------------------
     def _check_X(self, X: np.ndarray, where: str) -> np.ndarray:
         X = np.asarray(X, dtype=np.float32)
@@ -197,6 +190,8 @@ class _CausalGestureClassifier:
         val, train = self._split(len(Xs), groups, rng)
         self.val_groups_ = [int(i) for i in val]  # arrays held out for early stopping
         self.model_ = self._build(self.n_features_in_, len(self.classes_))
+        if self.phase_weight > 0 and not hasattr(self.model_, "phase"):
+            raise ContextError(f"phase_weight: the {self.kind} classifier has no phase head")
         self._train(Xs, ys, train, val, rng)
         return self
 
@@ -446,9 +441,7 @@ class LSTMGestureClassifier(_CausalGestureClassifier):
         self.dense = dense
 
     def _build(self, n_in: int, n_out: int) -> nn.Module:
-        return self._with_phase_head(
-            _LSTMNet(n_in, self.hidden, self.dense, n_out, self.dropout), self.hidden[-1]
-        )
+        return _LSTMNet(n_in, self.hidden, self.dense, n_out, self.dropout)  # no phase head
 
     def _step_module(self) -> nn.Module:
         return _LSTMStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)
@@ -483,7 +476,9 @@ class TCNGestureClassifier(_CausalGestureClassifier):
         net = _TCNNet(
             n_in, self.channels, self.layers, self.kernel, n_out, self.dropout, self.stages
         )
-        return self._with_phase_head(net, self.channels)
+        if self.phase_weight > 0:  # read by the training loss only, never by inference
+            net.phase = nn.Linear(self.channels, 1)
+        return net
 
     def _step_module(self) -> nn.Module:
         return _TCNStep(copy.deepcopy(self.model_).eval(), self.mean_, self.scale_)

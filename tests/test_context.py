@@ -14,6 +14,7 @@ from monitors.context import (
     NumpyTCNStream,
     OnnxStream,
     TCNGestureClassifier,
+    _segment_phase,
     load_classifier,
 )
 from monitors.features import FeatureConfig, FeatureError, FeatureStream, feature_names, features
@@ -154,6 +155,39 @@ def test_no_validation_fraction_trains_every_epoch_on_every_trial():
     held = tiny("tcn", epochs=5, patience=0).fit(Xs, ys)  # 15 % of 6 trials: one held out
     assert len(held.val_groups_) == 1 and "val_acc" in held.history_[0]
     assert not np.allclose(m.predict_proba(Xs[0]), held.predict_proba(Xs[0]))
+
+
+def test_segment_phase_runs_from_0_to_1_within_each_run():
+    y = np.array([-1, -1, 0, 0, 0, 1, 2, 2])
+    assert np.allclose(_segment_phase(y), [0, 1, 0, 0.5, 1, 0, 0, 1])
+
+
+def test_phase_head_learns_progress_and_stays_out_of_inference(tmp_path):
+    rng = np.random.default_rng(4)
+    Xs, ys = synthetic(rng, 8)
+    m = tiny("tcn", val_fraction=0.0, phase_weight=5.0).fit(Xs, ys)
+    plain = tiny("tcn", val_fraction=0.0).fit(Xs, ys)
+    assert hasattr(m.model_, "phase") and not hasattr(plain.model_, "phase")
+    # the head reads the encoding: its output rises through a gesture (early vs late frames)
+    y = np.array([m.classes_.tolist().index(g) if g else -1 for g in ys[0]])
+    target = _segment_phase(y)[y >= 0]
+    with torch.inference_mode():
+        h, _ = m.model_.encode(torch.from_numpy((Xs[0] - m.mean_) / m.scale_)[None])
+        pred = torch.sigmoid(m.model_.phase(h[0]))[:, 0].numpy()[y >= 0]
+    assert pred[target > 0.7].mean() > pred[target < 0.3].mean() + 0.2
+    # the auxiliary loss shapes the classifier, which streams and loads as before
+    assert not np.allclose(m.predict_proba(Xs[0]), plain.predict_proba(Xs[0]))
+    s = m.stream()
+    np.testing.assert_allclose(
+        np.stack([s.step(x) for x in Xs[1]]), m.predict_proba(Xs[1]), atol=1e-5
+    )
+    m.save(tmp_path / "c")
+    loaded = load_classifier(tmp_path / "c")
+    assert loaded.phase_weight == 5.0 and hasattr(loaded.model_, "phase")
+    np.testing.assert_array_equal(loaded.predict_proba(Xs[0]), m.predict_proba(Xs[0]))
+    # the tiny LSTM did not learn the phase (tried): it has no head, and says so
+    with pytest.raises(ContextError, match="phase_weight: the lstm classifier"):
+        tiny("lstm", phase_weight=1.0).fit(Xs, ys)
 
 
 def test_receptive_field_of_tcn():

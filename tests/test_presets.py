@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from conftest import sim_demo
 
+from monitors.context import LSTMGestureClassifier
 from monitors.presets import DataKind, choose, detect
+from monitors.train import _one_classifier
 from twin.cli import build_parser
 from twin.cli.learn_args import train_config
 from twin.cli.presets import apply_preset
@@ -62,8 +64,20 @@ def test_jigsaws_preset_from_30_hz_kinematics(kinematics_task):
     assert (cfg.context_members, cfg.refit_context) == (3, True)  # issue 14
     assert cfg.extra["context"]["channels"] == 96 and cfg.extra["context"]["layers"] == 6
     assert cfg.extra["context"]["val_fraction"] == 0.0  # no trial held out for early stopping
+    assert cfg.extra["context"]["phase_weight"] == 5.0  # the gesture-progress regression
     assert not cfg.extra.get("prior")  # the prior's own defaults (monitors.priors.DEFAULTS)
     assert args.threads == 1
+
+
+def test_jigsaws_preset_leaves_its_tcn_options_out_of_an_lstm(kinematics_task):
+    # the method's LSTM baseline on JIGSAWS: it takes none of the TCN's options (channels...)
+    args, _ = _resolve(
+        str(kinematics_task), "--classifier", "lstm", "--context-option", "dropout=0.3"
+    )
+    cfg = train_config(args)
+    assert cfg.extra["context"] == {"dropout": 0.3} and cfg.context_members == 3
+    model = _one_classifier(cfg, seed=0)
+    assert isinstance(model, LSTMGestureClassifier) and model.dropout == 0.3
 
 
 def test_raven_preset_from_1_khz_joint_logs(joint_logs):

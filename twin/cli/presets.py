@@ -64,7 +64,10 @@ def apply_preset(args: argparse.Namespace, out=None, keep_rate: bool = False) ->
             setattr(args, dest, preset.values.get(dest, base))
     for part, dest in OPTION_FLAGS.items():
         given = list(getattr(args, dest, None) or [])
-        preset_items = [f"{k}={v}" for k, v in preset.options.get(part, {}).items()]
+        options = preset.options.get(part, {})
+        if part == "context" and getattr(args, "classifier", "tcn") != "tcn":
+            options = {}  # the presets' classifier options are the TCN's (channels, layers...)
+        preset_items = [f"{k}={v}" for k, v in options.items()]
         setattr(args, dest, preset_items + given)  # later items win: the user's
     print(f"preset: {preset.name} ({why})", file=out or sys.stdout, flush=True)
     if args.threads is not None:
