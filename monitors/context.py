@@ -50,7 +50,7 @@ from monitors.context_nets import (
     _TCNStep,
 )
 from twin.progress import Meter
-from twin.types import gesture_key
+from twin.types import gesture_key, runs
 
 __all__ = [
     "BACKENDS", "ContextError", "GestureEnsemble", "LSTMGestureClassifier", "NumpyTCNStream",
@@ -245,20 +245,20 @@ class _CausalGestureClassifier:
         xb = torch.zeros(len(xs), n, self.n_features_in_)
         yb = torch.full((len(xs), n), -1, dtype=torch.long)
         valid = torch.zeros(len(xs), n, dtype=torch.bool)
+        pb = None if phases is None else torch.zeros(len(xs), n)
         for i, (x, y) in enumerate(zip(xs, ys, strict=True)):
             xb[i, : len(x)] = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
             yb[i, : len(y)] = torch.from_numpy(y)
             valid[i, : len(x)] = True
+            if pb is not None:
+                pb[i, : len(y)] = torch.from_numpy(phases[i])
         h, _ = self.model_.encode(xb)
         logits = torch.zeros(len(xs), n, len(self.classes_))
         logits[valid] = self.model_.head(h[valid])  # padding never enters BatchNorm
         aux = getattr(self.model_, "aux_logits", [])
         loss = sum((self._seq_loss(lg, yb, valid) for lg in aux), self._seq_loss(logits, yb, valid))
-        if phases is not None and (yb >= 0).any():  # the gesture-phase regression (labelled)
-            pb = torch.zeros(len(xs), n)
-            for i, ph in enumerate(phases):
-                pb[i, : len(ph)] = torch.from_numpy(ph)
-            lab = yb >= 0
+        lab = yb >= 0
+        if pb is not None and lab.any():  # the gesture-phase regression, on labelled frames
             pred = torch.sigmoid(self.model_.phase(h[lab]))[:, 0]
             loss = loss + self.phase_weight * F.mse_loss(pred, pb[lab])
         return loss
@@ -573,10 +573,10 @@ KINDS: dict[str, type[_CausalGestureClassifier]] = {
 def _segment_phase(y: np.ndarray) -> np.ndarray:
     """Per frame, how far into its run of equal labels it is: 0 at the run's first frame,
     1 at its last (float32; a one-frame run is 0)."""
-    start = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
-    length = np.diff(np.r_[start, len(y)])
-    i = np.arange(len(y)) - np.repeat(start, length)
-    return (i / np.maximum(np.repeat(length, length) - 1, 1)).astype(np.float32)
+    out = np.zeros(len(y), np.float32)
+    for a, b in runs(y):
+        out[a:b] = np.arange(b - a) / max(b - a - 1, 1)
+    return out
 
 
 def _paths(prefix: str | Path) -> tuple[Path, Path]:
