@@ -25,6 +25,7 @@ import torch
 
 from monitors.context import TCNGestureClassifier
 from monitors.features import FeatureConfig, features
+from monitors.pseudo_labels import fit_backward, label_unannotated
 from twin.jigsaws import loso_folds, read_task
 from twin.types import OMEGA, POS, ROT, VEL, Kinematics
 
@@ -87,12 +88,28 @@ def led(y: np.ndarray, lead: int) -> np.ndarray:
     return np.concatenate([y[lead:], np.repeat(y[-1:], lead)])
 
 
-def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
+def self_taught(Xtr: list, ytr: list, extra: list, a: argparse.Namespace) -> tuple[list, list]:
+    """The untranscribed recordings `extra` ([N_i, F] at 10 Hz) labelled by the offline
+    teacher of monitors.pseudo_labels: a forward and a backward TCN of the same options,
+    fitted on the transcribed training trials (seeds 100 + 10 seed and 105 + 10 seed)."""
+    opts = dict(json.loads(a.opts))
+    forward = make_tcn(100 + 10 * a.seed, a.layers, a.smooth, **opts).fit(Xtr, ytr)
+    backward = fit_backward(make_tcn(105 + 10 * a.seed, a.layers, a.smooth, **opts), Xtr, ytr)
+    blank = [np.full(len(x), "") for x in extra]
+    return extra, label_unannotated(Xtr + extra, ytr + blank, forward, backward)[len(Xtr) :]
+
+
+def run_fold(
+    train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path, unlabelled=()
+) -> dict:
     kin = with_master if a.master else (lambda t: t.kinematics)
-    xs = {t.name: features(kin(t), cfg) for t in list(train) + list(test)}
+    xs = {t.name: features(kin(t), cfg) for t in [*train, *test, *unlabelled]}
     Xtr = [xs[t.name][::STRIDE] for t in train]
     ytr = [led(t.gesture[::STRIDE], a.lead) for t in train]
     groups = [t.name for t in train]
+    if unlabelled:  # --self-train: the training part's untranscribed recordings, labelled
+        xu, yu = self_taught(Xtr, ytr, [xs[t.name][::STRIDE] for t in unlabelled], a)
+        Xtr, ytr, groups = Xtr + xu, ytr + yu, groups + [t.name for t in unlabelled]
     for ph in range(1, STRIDE) if a.phases else []:  # the other subsampling phases
         Xtr += [xs[t.name][ph::STRIDE] for t in train]
         ytr += [led(t.gesture[ph::STRIDE], a.lead) for t in train]
@@ -133,6 +150,7 @@ def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) 
         "lead": a.lead,
         "phases": a.phases,
         "master": a.master,
+        "self_taught": [t.name for t in unlabelled],
         "opts": json.loads(a.opts),
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
@@ -152,18 +170,24 @@ def main() -> int:
     p.add_argument("--lead", type=int, default=0, help="targets this many ticks ahead")
     p.add_argument("--phases", action="store_true", help="train on all 3 subsampling phases")
     p.add_argument("--master", action="store_true", help="add the master (MTM) kinematics")
+    p.add_argument("--self-train", action="store_true",
+                   help="also learn from the untranscribed recordings of the training part, "
+                   "labelled by an offline teacher (monitors/pseudo_labels.py)")  # fmt: skip
     p.add_argument("--opts", default="{}", help='classifier options as JSON, e.g. {"epochs": 30}')
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
     torch.set_num_threads(1)
     a.out_dir.mkdir(parents=True, exist_ok=True)
-    trials = [t for t in read_task(a.task_dir) if t.transcribed]
+    every = read_task(a.task_dir)
+    trials = [t for t in every if t.transcribed]
     cfg = FeatureConfig(arms=("left", "right", "mleft", "mright")) if a.master else FeatureConfig()
     for name, train, test in loso_folds(trials):
         k = int(name.split("-")[1])
         if k not in a.folds:
             continue
-        meta = run_fold(train, test, cfg, a, a.out_dir / f"{a.tag}{a.seed}_fold{k}")
+        # LOSO: the untranscribed recordings of the other super-trials are training data
+        extra = [t for t in every if not t.transcribed and t.trial != k] if a.self_train else []
+        meta = run_fold(train, test, cfg, a, a.out_dir / f"{a.tag}{a.seed}_fold{k}", extra)
         print(f"{name}: fit {meta['fit_s']:.0f} s, {meta['epochs_run']} epochs", flush=True)
     return 0
 

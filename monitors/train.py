@@ -2,6 +2,8 @@
 
 1. the twin's kinematics of each recording, sampled at the model rate (ticks);
 2. the gesture classifier (context) on the context features and the true gestures;
+   (training recordings without any transcription are labelled by an offline teacher
+   first: `self_train`, monitors/pseudo_labels.py);
 3. the Markov prior on the training transcriptions;
 4. the gesture-specific detectors and the non-context detector on the detector features,
    the erroneous flags and the true gestures;
@@ -44,6 +46,7 @@ from monitors.fusion import (
 )
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
 from monitors.priors import DEFAULT_PRIOR, PriorModel, fit_prior
+from monitors.pseudo_labels import fit_backward, label_unannotated, unannotated
 from monitors.shared_training import fit_gesture_detector, has_gesture_arms
 from monitors.targets import MODES, training_weights
 from monitors.trace import Trace, detector_key, gesture_source, trace
@@ -89,6 +92,9 @@ class TrainConfig:
     # classifier and prior again on training + validation recordings (the deployed ones)
     refit_context: bool = True
     context_members: int = 1  # > 1: an ensemble of classifiers (mean probability), seeds apart
+    # training recordings without any gesture label are labelled by an offline teacher (a
+    # forward and a backward classifier) and taught from too (monitors/pseudo_labels.py)
+    self_train: bool = True
     prior: str = DEFAULT_PRIOR  # "duration", "markov" or "none" (monitors/priors.py)
     detector: str = "shared"  # "shared" (one gesture-conditioned model) or "library" (method)
     # "policy" (an AlarmPolicy per setup on fault-free validation recordings), or the older
@@ -262,8 +268,9 @@ def train(
 
     t0 = time.perf_counter()
     # a classifier that only routes the validation recordings for the thresholds: one
-    # member is enough (the deployed ensemble is fitted after, on all the data)
-    first = replace(cfg, context_members=1) if refit else cfg
+    # member, taught from the annotated recordings only, is enough (the deployed ensemble is
+    # fitted after, on all the data; this one is then its teacher's forward expert)
+    first = replace(cfg, context_members=1, self_train=False) if refit else cfg
     classifier, prior = _fit_context(ticked, first, model_rate)
     timings["context_s"] = time.perf_counter() - t0
 
@@ -301,7 +308,9 @@ def train(
             _ticked(r, mcfg, fcfg)
             for r in iter_progress(val, "features (validation)", cfg.progress)
         ]
-        bundle.classifier, bundle.prior = _fit_context(ticked + more, cfg, model_rate)
+        bundle.classifier, bundle.prior = _fit_context(
+            ticked + more, cfg, model_rate, forward=classifier
+        )
         timings["context_refit_s"] = time.perf_counter() - t0
     bundle.info = {
         "n_train": len(recs),
@@ -329,15 +338,34 @@ def _check_calibration(cfg: TrainConfig) -> None:
         )
 
 
-def _fit_context(ticked: list[_Ticked], cfg: TrainConfig, model_rate: float):
-    """The gesture classifier and its prior, both fitted on `ticked`."""
+def _fit_context(ticked: list[_Ticked], cfg: TrainConfig, model_rate: float, forward=None):
+    """The gesture classifier and its prior, both fitted on `ticked`; with `cfg.self_train`
+    the classifier also learns from the teacher's labels of the unannotated recordings
+    (`forward`: the teacher's fitted forward expert, else one is trained here)."""
     x, g = [k.x_context for k in ticked], [k.gesture for k in ticked]
+    taught = _teacher_labels(x, g, cfg, forward) if cfg.self_train else g
+    keep = [i for i in range(len(x)) if i not in set(unannotated(taught))] or range(len(x))
+    x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))  # unlabelled teach nothing
     classifier = _classifier(cfg, model_rate)
-    classifier.fit(x, g)
-    prior = fit_prior(
+    classifier.fit(x, taught)
+    prior = fit_prior(  # the prior learns from the transcriptions only
         cfg.prior, g, model_rate, classifier.classes_, cfg.extra.get("prior"), classifier, x
     )
     return classifier, prior
+
+
+def _teacher_labels(x: list[np.ndarray], g: list[np.ndarray], cfg: TrainConfig, forward=None):
+    """`g` with the unannotated recordings labelled by the offline teacher (as given when
+    every recording, or none, is annotated)."""
+    blank = unannotated(g)
+    if not blank or len(blank) == len(g):
+        return g
+    one = replace(cfg, context_members=1)
+    if forward is None:
+        keep = [i for i in range(len(x)) if i not in set(blank)]
+        forward = _one_classifier(one, cfg.seed).fit([x[i] for i in keep], [g[i] for i in keep])
+    backward = fit_backward(_one_classifier(one, cfg.seed + 1), x, g)
+    return label_unannotated(x, g, forward, backward)
 
 
 def _gesture_names(rec: Recording) -> list[str]:

@@ -80,9 +80,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
     refit = " (then the gesture classifier on all)" if cfg.refit_context and val else ""
+    blank = sum(not r.gesture.any() for r in recs) if cfg.self_train else 0
+    taught = f"; {blank} without gesture labels: a teacher labels them" if blank else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
-        f"({args.split}){refit}"
+        f"({args.split}){refit}{taught}"
     )
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)

@@ -65,6 +65,13 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
         help="after the alarm thresholds are chosen, train the gesture classifier and prior "
         f"again on the training and validation recordings {preset_help('on')}",
     )
+    p.add_argument(
+        "--self-train",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="label the training recordings that have no gesture annotation with an offline "
+        "teacher and learn from them too (default on; docs/context_prior.md)",
+    )
     p.add_argument("--detector", choices=("shared", "library"), default="shared",
                    help="error detector: shared (one gesture-conditioned model, default) or "
                    "library (the method's per-gesture CNNs)")  # fmt: skip
@@ -127,6 +134,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior and args.prior != "none",
         refit_context=args.refit_context is not False,  # None: not resolved by a preset
+        self_train=args.self_train,
         prior="none" if args.no_prior else args.prior,
         detector=args.detector,
         threshold_mode=args.threshold_mode,
