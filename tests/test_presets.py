@@ -116,3 +116,10 @@ def test_named_preset_and_none(joint_logs):
     assert (cfg.context_members, cfg.refit_context) == (1, True)
     args, _ = _resolve(str(joint_logs), "--context-members", "2", "--refit-context")
     assert (train_config(args).context_members, train_config(args).refit_context) == (2, True)
+
+
+def test_self_training_is_on_unless_switched_off(kinematics_task):
+    args, _ = _resolve(str(kinematics_task))
+    assert train_config(args).self_train is True
+    args, _ = _resolve(str(kinematics_task), "--no-self-train")
+    assert train_config(args).self_train is False

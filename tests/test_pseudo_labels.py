@@ -18,7 +18,7 @@ from monitors.pseudo_labels import (
     teacher_proba,
     unannotated,
 )
-from monitors.train import TrainConfig, _teacher_labels
+from monitors.train import TrainConfig, _fit_context, _teacher_labels, _Ticked
 
 torch.set_num_threads(1)
 SEG, CUE = 20, 6  # segment length, and how many of its last frames carry the cue
@@ -112,3 +112,18 @@ def test_experts_that_know_different_gestures_are_combined_over_both(experts):
     out = label_unannotated([Xt[0]], [np.full(len(Xt[0]), "")], forward, backward)[0]
     truth = yt[0]
     assert np.mean(out[truth != "G3"] == truth[truth != "G3"]) > 0.9  # both agree there
+
+
+def test_fit_context_leaves_unlabelled_recordings_out_unless_it_teaches_them():
+    rng = np.random.default_rng(6)
+    Xs, ys = cue_at_end(rng, 4)
+    ys[3] = np.full(len(ys[3]), "")
+    ticked = [
+        _Ticked(x, x, y, np.zeros(len(y), bool), np.zeros(len(y), bool))
+        for x, y in zip(Xs, ys, strict=True)
+    ]
+    cfg = replace(TrainConfig(), size="tiny", context_epochs=1, prior="none")
+    plain, _ = _fit_context(ticked, replace(cfg, self_train=False), 10.0)
+    assert np.allclose(plain.mean_, np.concatenate(Xs[:3]).mean(axis=0), atol=1e-5)
+    taught, _ = _fit_context(ticked, cfg, 10.0)
+    assert np.allclose(taught.mean_, np.concatenate(Xs).mean(axis=0), atol=1e-5)
