@@ -504,3 +504,16 @@ def test_cli_on_real_trials_matches_transcriptions(tmp_path: Path) -> None:
         msgs = _messages(out / e["file"])
         assert len(msgs["/robot/left/kinematics"]) == e["n_frames"]
     assert sum(e["erroneous_segments"] for e in index["trials"]) > 0
+
+
+def test_cli_train_labels_the_untranscribed_trial_with_the_teacher(task_dir, tmp_path, capsys):
+    from twin.cli import main
+
+    out = tmp_path / "model"
+    argv = ["train", str(task_dir), "--out", str(out), "--size", "tiny", "--context-epochs", "1",
+            "--detector-epochs", "1", "--context-members", "1", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    assert "1 without gesture labels: a teacher labels them" in said  # C001
+    assert main([*argv[:3], str(tmp_path / "plain"), *argv[4:], "--no-self-train"]) == 0
+    assert "without gesture labels" not in capsys.readouterr().out
