@@ -2,8 +2,8 @@
 
 1. the twin's kinematics of each recording, sampled at the model rate (ticks);
 2. the gesture classifier (context) on the context features and the true gestures;
-   (training recordings without any transcription are labelled by an offline teacher
-   first: `self_train`, monitors/pseudo_labels.py);
+   (with `self_train`, training recordings without any transcription are labelled by an
+   offline teacher first: monitors/pseudo_labels.py);
 3. the Markov prior on the training transcriptions;
 4. the gesture-specific detectors and the non-context detector on the detector features,
    the erroneous flags and the true gestures;
@@ -93,8 +93,9 @@ class TrainConfig:
     refit_context: bool = True
     context_members: int = 1  # > 1: an ensemble of classifiers (mean probability), seeds apart
     # training recordings without any gesture label are labelled by an offline teacher (a
-    # forward and a backward classifier) and taught from too (monitors/pseudo_labels.py)
-    self_train: bool = True
+    # forward and a backward classifier) and taught from too (monitors/pseudo_labels.py;
+    # off by default: with the prior it gained nothing measurable, docs/context_prior.md)
+    self_train: bool = False
     prior: str = DEFAULT_PRIOR  # "duration", "markov" or "none" (monitors/priors.py)
     detector: str = "shared"  # "shared" (one gesture-conditioned model) or "library" (method)
     # "policy" (an AlarmPolicy per setup on fault-free validation recordings), or the older
@@ -268,10 +269,11 @@ def train(
 
     t0 = time.perf_counter()
     # a classifier that only routes the validation recordings for the thresholds: one
-    # member, taught from the annotated recordings only, is enough (the deployed ensemble is
-    # fitted after, on all the data; this one is then its teacher's forward expert)
-    first = replace(cfg, context_members=1, self_train=False) if refit else cfg
-    classifier, prior = _fit_context(ticked, first, model_rate)
+    # member is enough (the deployed ensemble is fitted after, on all the data; with
+    # self-training this one learns from the annotated recordings only and is then the
+    # teacher's forward expert)
+    first = replace(cfg, context_members=1) if refit else cfg
+    classifier, prior = _fit_context(ticked, first, model_rate, teach=not refit)
     timings["context_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -338,14 +340,20 @@ def _check_calibration(cfg: TrainConfig) -> None:
         )
 
 
-def _fit_context(ticked: list[_Ticked], cfg: TrainConfig, model_rate: float, forward=None):
-    """The gesture classifier and its prior, both fitted on `ticked`; with `cfg.self_train`
-    the classifier also learns from the teacher's labels of the unannotated recordings
-    (`forward`: the teacher's fitted forward expert, else one is trained here)."""
+def _fit_context(
+    ticked: list[_Ticked], cfg: TrainConfig, model_rate: float, forward=None, teach: bool = True
+):
+    """The gesture classifier and its prior, both fitted on `ticked`. With `cfg.self_train`
+    the classifier learns from the annotated recordings only and, where `teach`, from the
+    teacher's labels of the unannotated ones too (`forward`: the teacher's fitted forward
+    expert, else one is trained here); without it the unannotated recordings still enter
+    its input normalisation (the training before self-training, bit for bit)."""
     x, g = [k.x_context for k in ticked], [k.gesture for k in ticked]
-    taught = _teacher_labels(x, g, cfg, forward) if cfg.self_train else g
-    keep = [i for i in range(len(x)) if i not in set(unannotated(taught))] or range(len(x))
-    x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))  # unlabelled teach nothing
+    taught = g
+    if cfg.self_train:
+        taught = _teacher_labels(x, g, cfg, forward) if teach else g
+        keep = [i for i in range(len(x)) if i not in set(unannotated(taught))] or range(len(x))
+        x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))  # unlabelled: nothing
     classifier = _classifier(cfg, model_rate)
     classifier.fit(x, taught)
     prior = fit_prior(  # the prior learns from the transcriptions only

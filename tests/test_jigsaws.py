@@ -513,7 +513,7 @@ def test_cli_train_labels_the_untranscribed_trial_with_the_teacher(task_dir, tmp
     argv = ["train", str(task_dir), "--out", str(out), "--size", "tiny", "--context-epochs", "1",
             "--detector-epochs", "1", "--context-members", "1", "--quiet"]  # fmt: skip
     assert main(argv) == 0
+    assert "without gesture labels" not in capsys.readouterr().out  # off by default
+    assert main([*argv[:3], str(tmp_path / "taught"), *argv[4:], "--self-train"]) == 0
     said = capsys.readouterr().out
     assert "1 without gesture labels: a teacher labels them" in said  # C001
-    assert main([*argv[:3], str(tmp_path / "plain"), *argv[4:], "--no-self-train"]) == 0
-    assert "without gesture labels" not in capsys.readouterr().out

@@ -118,8 +118,8 @@ def test_named_preset_and_none(joint_logs):
     assert (train_config(args).context_members, train_config(args).refit_context) == (2, True)
 
 
-def test_self_training_is_on_unless_switched_off(kinematics_task):
+def test_self_training_is_off_unless_switched_on(kinematics_task):
     args, _ = _resolve(str(kinematics_task))
-    assert train_config(args).self_train is True
-    args, _ = _resolve(str(kinematics_task), "--no-self-train")
     assert train_config(args).self_train is False
+    args, _ = _resolve(str(kinematics_task), "--self-train")
+    assert train_config(args).self_train is True

@@ -114,7 +114,7 @@ def test_experts_that_know_different_gestures_are_combined_over_both(experts):
     assert np.mean(out[truth != "G3"] == truth[truth != "G3"]) > 0.9  # both agree there
 
 
-def test_fit_context_leaves_unlabelled_recordings_out_unless_it_teaches_them():
+def test_fit_context_leaves_unlabelled_recordings_out_only_when_self_training():
     rng = np.random.default_rng(6)
     Xs, ys = cue_at_end(rng, 4)
     ys[3] = np.full(len(ys[3]), "")
@@ -122,8 +122,11 @@ def test_fit_context_leaves_unlabelled_recordings_out_unless_it_teaches_them():
         _Ticked(x, x, y, np.zeros(len(y), bool), np.zeros(len(y), bool))
         for x, y in zip(Xs, ys, strict=True)
     ]
-    cfg = replace(TrainConfig(), size="tiny", context_epochs=1, prior="none")
+    cfg = replace(TrainConfig(), size="tiny", context_epochs=1, prior="none", self_train=True)
+    every, annotated = np.concatenate(Xs).mean(axis=0), np.concatenate(Xs[:3]).mean(axis=0)
     plain, _ = _fit_context(ticked, replace(cfg, self_train=False), 10.0)
-    assert np.allclose(plain.mean_, np.concatenate(Xs[:3]).mean(axis=0), atol=1e-5)
+    assert np.allclose(plain.mean_, every, atol=1e-5)  # as before self-training existed
+    routing, _ = _fit_context(ticked, cfg, 10.0, teach=False)
+    assert np.allclose(routing.mean_, annotated, atol=1e-5)
     taught, _ = _fit_context(ticked, cfg, 10.0)
-    assert np.allclose(taught.mean_, np.concatenate(Xs).mean(axis=0), atol=1e-5)
+    assert np.allclose(taught.mean_, every, atol=1e-5)

@@ -68,9 +68,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--self-train",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=False,
         help="label the training recordings that have no gesture annotation with an offline "
-        "teacher and learn from them too (default on; docs/context_prior.md)",
+        "teacher and learn from them too (default off; docs/context_prior.md)",
     )
     p.add_argument("--detector", choices=("shared", "library"), default="shared",
                    help="error detector: shared (one gesture-conditioned model, default) or "
