@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +101,7 @@ def self_taught(Xtr: list, ytr: list, extra: list, a: argparse.Namespace) -> tup
 
 
 def run_fold(
-    train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path, unlabelled=()
+    train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path, unlabelled: Sequence = ()
 ) -> dict:
     kin = with_master if a.master else (lambda t: t.kinematics)
     xs = {t.name: features(kin(t), cfg) for t in [*train, *test, *unlabelled]}
@@ -176,6 +177,8 @@ def main() -> int:
     p.add_argument("--opts", default="{}", help='classifier options as JSON, e.g. {"epochs": 30}')
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
+    if a.self_train and a.phases:  # the teacher labels phase 0 only
+        p.error("--self-train and --phases do not combine")
     torch.set_num_threads(1)
     a.out_dir.mkdir(parents=True, exist_ok=True)
     every = read_task(a.task_dir)

@@ -12,9 +12,11 @@ of experts, p(g | x_1..N) ~ p_fwd(g | x_1..t) p_bwd(g | x_t..N) / f(g), with f t
 frame frequencies in the training labels (each expert's posterior already carries the class
 prior once). Its label at each tick is the most likely gesture.
 
-Measured on cached JIGSAWS LOSO folds (docs/context_prior.md "Labels for the untranscribed
-recordings"): the teacher is 1-2 points more accurate than the forward classifier alone on
-held-out trials, and the causal students gain on Needle_Passing.
+Measured on JIGSAWS (docs/context_prior.md "Labels for the untranscribed recordings"): the
+teacher is 1.8-2.0 points more accurate than the forward classifier alone on held-out
+trials, and the causal students gain raw accuracy on cached folds, but the product's
+accuracy with the gesture prior does not move (-0.03 points over four task x split
+settings), so `TrainConfig.self_train` is off by default (`--self-train`).
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ def unannotated(y_list: Sequence[np.ndarray]) -> list[int]:
 def fit_backward(model: Any, X_list: Sequence[np.ndarray], y_list: Sequence[np.ndarray]) -> Any:
     """`model` fitted on the annotated recordings played backwards (the teacher's second
     expert: at tick t it has seen t..N)."""
-    keep = [i for i in range(len(X_list)) if i not in set(unannotated(y_list))]
+    blank = set(unannotated(y_list))
+    keep = [i for i in range(len(X_list)) if i not in blank]
     model.fit([np.asarray(X_list[i])[::-1].copy() for i in keep],
               [np.asarray(y_list[i])[::-1].copy() for i in keep])  # fmt: skip
     return model
@@ -62,7 +65,8 @@ def teacher_classes(forward: Any, backward: Any) -> np.ndarray:
 
 def _on(classes: np.ndarray, model: Any, p: np.ndarray) -> np.ndarray:
     """`p` [N, C_model] spread over `classes`; a gesture the model does not know gets the
-    floor, so that the other expert alone decides on it."""
+    floor: the teacher then gives it only where the other expert is all but sure of it (a
+    gesture one expert never saw is rare, and a wrong label teaches the student wrongly)."""
     col = {g: i for i, g in enumerate(classes)}
     out = np.full((len(p), len(classes)), FREQ_FLOOR)
     out[:, [col[str(g)] for g in model.classes_]] = p

@@ -341,8 +341,12 @@ def _check_calibration(cfg: TrainConfig) -> None:
 
 
 def _fit_context(
-    ticked: list[_Ticked], cfg: TrainConfig, model_rate: float, forward=None, teach: bool = True
-):
+    ticked: list[_Ticked],
+    cfg: TrainConfig,
+    model_rate: float,
+    forward: Any | None = None,
+    teach: bool = True,
+) -> tuple[Any, Any]:
     """The gesture classifier and its prior, both fitted on `ticked`. With `cfg.self_train`
     the classifier learns from the annotated recordings only and, where `teach`, from the
     teacher's labels of the unannotated ones too (`forward`: the teacher's fitted forward
@@ -352,8 +356,12 @@ def _fit_context(
     taught = g
     if cfg.self_train:
         taught = _teacher_labels(x, g, cfg, forward) if teach else g
-        keep = [i for i in range(len(x)) if i not in set(unannotated(taught))] or range(len(x))
-        x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))  # unlabelled: nothing
+        # recordings still unlabelled (the routing fit) are left out, normalisation included:
+        # the teacher's forward expert then knows the annotated recordings only (all of them
+        # unlabelled cannot reach here from `train`, which refuses that first)
+        blank = set(unannotated(taught))
+        keep = [i for i in range(len(x)) if i not in blank] or range(len(x))
+        x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))
     classifier = _classifier(cfg, model_rate)
     classifier.fit(x, taught)
     prior = fit_prior(  # the prior learns from the transcriptions only
@@ -362,7 +370,9 @@ def _fit_context(
     return classifier, prior
 
 
-def _teacher_labels(x: list[np.ndarray], g: list[np.ndarray], cfg: TrainConfig, forward=None):
+def _teacher_labels(
+    x: list[np.ndarray], g: list[np.ndarray], cfg: TrainConfig, forward: Any | None = None
+) -> list[np.ndarray]:
     """`g` with the unannotated recordings labelled by the offline teacher (as given when
     every recording, or none, is annotated)."""
     blank = unannotated(g)

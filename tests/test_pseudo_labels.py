@@ -12,6 +12,8 @@ import torch
 
 from monitors.context import TCNGestureClassifier
 from monitors.pseudo_labels import (
+    FREQ_FLOOR,
+    _class_freq,
     fit_backward,
     label_unannotated,
     teacher_classes,
@@ -130,3 +132,37 @@ def test_fit_context_leaves_unlabelled_recordings_out_only_when_self_training():
     assert np.allclose(routing.mean_, annotated, atol=1e-5)
     taught, _ = _fit_context(ticked, cfg, 10.0)
     assert np.allclose(taught.mean_, every, atol=1e-5)
+
+
+class Fixed:
+    """An expert whose posterior is the same at every tick: the teacher's arithmetic alone."""
+
+    def __init__(self, classes: list[str], p: list[float]) -> None:
+        self.classes_, self.p = np.array(classes), np.asarray(p, float)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        return np.tile(self.p, (len(X), 1))
+
+
+def test_teacher_divides_the_gesture_frequency_out_once():
+    both = Fixed(["G1", "G2"], [0.6, 0.4])
+    q = teacher_proba(both, both, np.zeros((3, 2)), np.array([0.75, 0.25]))
+    # 0.36 / 0.75 = 0.48 against 0.16 / 0.25 = 0.64: each expert's posterior already carries
+    # the frequency, so the product would count it twice
+    assert np.allclose(q, [[0.48 / 1.12, 0.64 / 1.12]] * 3)
+
+
+def test_a_gesture_one_expert_never_saw_is_taught_only_where_the_other_is_sure():
+    forward = Fixed(["G1", "G2"], [0.5, 0.5])
+    freq = np.full(3, 1 / 3)
+    unsure = Fixed(["G1", "G2", "G3"], [0.2, 0.2, 0.6])
+    assert teacher_proba(forward, unsure, np.zeros((1, 2)), freq).argmax() != 2
+    sure = Fixed(["G1", "G2", "G3"], [0.0005, 0.0005, 0.999])
+    assert teacher_proba(forward, sure, np.zeros((1, 2)), freq).argmax() == 2
+
+
+def test_gesture_frequencies_are_floored_and_uniform_without_labels():
+    classes = np.array(["G1", "G2", "G3"])
+    y = [np.array(["G1"] * 1999 + ["G2"]), np.array(["", ""])]
+    assert np.allclose(_class_freq(classes, y), [0.9995, FREQ_FLOOR, FREQ_FLOOR])
+    assert np.allclose(_class_freq(classes, [np.array(["", ""])]), [1 / 3] * 3)

@@ -80,7 +80,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
     refit = " (then the gesture classifier on all)" if cfg.refit_context and val else ""
-    blank = sum(not r.gesture.any() for r in recs) if cfg.self_train else 0
+    taught_from = recs if cfg.refit_context and val else fit  # the refit also teaches `val`
+    blank = sum(not r.gesture.any() for r in taught_from) if cfg.self_train else 0
     taught = f"; {blank} without gesture labels: a teacher labels them" if blank else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
