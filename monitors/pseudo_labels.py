@@ -28,7 +28,14 @@ import numpy as np
 
 from twin.types import gesture_key
 
-__all__ = ["fit_backward", "label_unannotated", "teacher_classes", "teacher_proba", "unannotated"]
+__all__ = [
+    "fit_backward",
+    "fit_forward",
+    "label_unannotated",
+    "teacher_classes",
+    "teacher_proba",
+    "unannotated",
+]
 
 FREQ_FLOOR = 1e-3  # a gesture rarer than this in the training labels is not boosted further
 
@@ -38,13 +45,22 @@ def unannotated(y_list: Sequence[np.ndarray]) -> list[int]:
     return [i for i, y in enumerate(y_list) if not (np.asarray(y).astype(str) != "").any()]
 
 
+def fit_forward(model: Any, X_list: Sequence[np.ndarray], y_list: Sequence[np.ndarray]) -> Any:
+    """`model` fitted on the annotated recordings (the teacher's first expert)."""
+    return _fit_annotated(model, X_list, y_list, step=1)
+
+
 def fit_backward(model: Any, X_list: Sequence[np.ndarray], y_list: Sequence[np.ndarray]) -> Any:
     """`model` fitted on the annotated recordings played backwards (the teacher's second
     expert: at tick t it has seen t..N)."""
+    return _fit_annotated(model, X_list, y_list, step=-1)
+
+
+def _fit_annotated(model: Any, X_list: Sequence, y_list: Sequence, step: int) -> Any:
     blank = set(unannotated(y_list))
     keep = [i for i in range(len(X_list)) if i not in blank]
-    model.fit([np.asarray(X_list[i])[::-1].copy() for i in keep],
-              [np.asarray(y_list[i])[::-1].copy() for i in keep])  # fmt: skip
+    model.fit([np.asarray(X_list[i])[::step].copy() for i in keep],
+              [np.asarray(y_list[i])[::step].copy() for i in keep])  # fmt: skip
     return model
 
 

@@ -46,7 +46,7 @@ from monitors.fusion import (
 )
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
 from monitors.priors import DEFAULT_PRIOR, PriorModel, fit_prior
-from monitors.pseudo_labels import fit_backward, label_unannotated, unannotated
+from monitors.pseudo_labels import fit_backward, fit_forward, label_unannotated, unannotated
 from monitors.shared_training import fit_gesture_detector, has_gesture_arms
 from monitors.targets import MODES, training_weights
 from monitors.trace import Trace, detector_key, gesture_source, trace
@@ -357,10 +357,9 @@ def _fit_context(
     if cfg.self_train:
         taught = _teacher_labels(x, g, cfg, forward) if teach else g
         # recordings still unlabelled (the routing fit) are left out, normalisation included:
-        # the teacher's forward expert then knows the annotated recordings only (all of them
-        # unlabelled cannot reach here from `train`, which refuses that first)
+        # the teacher's forward expert then knows the annotated recordings only
         blank = set(unannotated(taught))
-        keep = [i for i in range(len(x)) if i not in blank] or range(len(x))
+        keep = [i for i in range(len(x)) if i not in blank]
         x, g, taught = ([v[i] for i in keep] for v in (x, g, taught))
     classifier = _classifier(cfg, model_rate)
     classifier.fit(x, taught)
@@ -380,8 +379,7 @@ def _teacher_labels(
         return g
     one = replace(cfg, context_members=1)
     if forward is None:
-        keep = [i for i in range(len(x)) if i not in set(blank)]
-        forward = _one_classifier(one, cfg.seed).fit([x[i] for i in keep], [g[i] for i in keep])
+        forward = fit_forward(_one_classifier(one, cfg.seed), x, g)
     backward = fit_backward(_one_classifier(one, cfg.seed + 1), x, g)
     return label_unannotated(x, g, forward, backward)
 
