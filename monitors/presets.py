@@ -79,7 +79,7 @@ JIGSAWS_30HZ = Preset(
 # runs at their model ticks in memory (monitors.data.at_ticks), so 1 kHz needs no decimation.
 RAVEN_1KHZ = Preset(
     "raven-1khz",
-    "~1 kHz joint logs (Raven II / dVRK): native input rate, size small, 10 + 5 epochs",
+    "~1 kHz joint logs (Raven II / dVRK): native rate, TCN 64x8, small detectors, 10 + 5 epochs",
     values={
         "size": "small",
         "context_epochs": 10,
@@ -90,6 +90,20 @@ RAVEN_1KHZ = Preset(
         # ~50 s per fold of the paper grid (issue 16's evaluate budget) for little more data
         "refit_context": False,
     },  # fmt: skip
+    options={
+        # issue 14, simulated paper grid (docs/results.md): with JIGSAWS' training aids (the
+        # MS-TCN smoothing loss, the gesture-progress regression, noise and time warping) and
+        # 64 channels instead of size small's 32, 92.9 -> 97.3 % at the ticks (kfold 5, seed
+        # 0). Whole recordings, not pieces: a demonstration's gestures sit at fractions of
+        # its length, which 8 layers at 20 Hz (25.6 s) see from the start.
+        "context": {
+            "channels": 64,
+            "smooth_weight": 0.15,
+            "phase_weight": 5.0,
+            "noise_std": 0.05,
+            "time_warp": 0.1,
+        },
+    },
 )
 NONE = Preset("none", "no preset: the built-in defaults of every flag")
 PRESETS: dict[str, Preset] = {p.name: p for p in (JIGSAWS_30HZ, RAVEN_1KHZ, NONE)}

@@ -87,8 +87,11 @@ def test_raven_preset_from_1_khz_joint_logs(joint_logs):
     assert (args.decimate, cfg.size, cfg.context_epochs, cfg.detector_epochs) == (
         1, "small", 10, 5,
     )  # fmt: skip
-    assert cfg.extra["context"] == {}
     assert (cfg.context_members, cfg.refit_context) == (1, False)  # the paper grid's budget
+    model = _one_classifier(cfg, seed=0)  # size small's 8 layers, 64 channels, JIGSAWS' aids
+    assert (model.channels, model.layers, model.chunk) == (64, 8, 0)  # whole recordings
+    assert (model.smooth_weight, model.phase_weight) == (0.15, 5.0)
+    assert (model.noise_std, model.time_warp) == (0.05, 0.1)
     args, _ = _resolve(str(joint_logs), keep_rate=True)  # twin train: models fit 1 kHz logs
     assert (args.decimate, args.size) == (1, "small")
     args, _ = _resolve(str(joint_logs), "--decimate", "5", keep_rate=True)
