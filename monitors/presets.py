@@ -93,9 +93,10 @@ RAVEN_1KHZ = Preset(
     options={
         # issue 14, simulated paper grid (docs/results.md): with JIGSAWS' training aids (the
         # MS-TCN smoothing loss, the gesture-progress regression, noise and time warping) and
-        # 64 channels instead of size small's 32, 92.9 -> 97.3 % at the ticks (kfold 5, seed
-        # 0). Whole recordings, not pieces: a demonstration's gestures sit at fractions of
-        # its length, which 8 layers at 20 Hz (25.6 s) see from the start.
+        # 64 channels instead of size small's 32: gestures 93.1 -> 97.3 % (3 seeds), at the
+        # cost of the paper-grid evaluation's 15-min budget (13.0 -> 18.0 min, issue 16).
+        # Whole recordings, not pieces: a demonstration's gestures sit at fractions of its
+        # length, which 8 layers at 20 Hz (25.6 s) see from the start.
         "context": {
             "channels": 64,
             "smooth_weight": 0.15,
