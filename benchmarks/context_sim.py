@@ -10,7 +10,8 @@ thresholds, no 1 kHz replay), so settings can be screened before the product is 
     .venv/bin/python benchmarks/context_sim.py CAMPAIGN --opts '{"channels": 32}' --seed 1
 
 `--opts` (JSON) overrides the preset's classifier options; `--bare` starts from none of them
-(the preset before issue 14's eighth session: size small's TCN 32 x 8, nothing else). The
+(the preset before issue 14's eighth session: size small's TCN 32 x 8, nothing else);
+`--epochs`, `--members` and `--refit` (fit on the validation group too) change the rest. The
 campaign (e.g. `twin campaign scenarios/library/paper_grid.yaml --out CAMPAIGN`) is read
 once per run, faulty runs at their model ticks only.
 """
@@ -36,13 +37,14 @@ MODEL_HZ = 20.0  # monitors.train.model_rate for ~1 kHz input
 NEAR_TICKS = 10  # "near a boundary": within 0.5 s of a true gesture change
 
 
-def config(opts: dict, bare: bool, seed: int) -> TrainConfig:
+def config(opts: dict, bare: bool, seed: int, epochs: int | None, members: int) -> TrainConfig:
     """The preset's TrainConfig for the gesture classifier, `opts` over its options."""
     v = RAVEN_1KHZ.values
     base = {} if bare else dict(RAVEN_1KHZ.options.get("context", {}))
     return TrainConfig(
         size=v["size"],
-        context_epochs=v["context_epochs"],
+        context_epochs=epochs or v["context_epochs"],
+        context_members=members,
         seed=seed,
         progress=False,
         extra={"context": base | opts},
@@ -82,11 +84,14 @@ def main() -> int:
     ap.add_argument("--opts", default="{}", help="classifier options (JSON) over the preset's")
     ap.add_argument("--bare", action="store_true", help="none of the preset's options")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=None, help="default: the preset's")
+    ap.add_argument("--members", type=int, default=1, help="classifiers averaged")
+    ap.add_argument("--refit", action="store_true", help="fit on fit + validation recordings")
     ap.add_argument("--folds", type=int, default=5, help="kfold folds (all are scored)")
     ap.add_argument("--max-folds", type=int, default=None, help="score only the first N")
     ap.add_argument("--json", default=None, help="write the result here too")
     a = ap.parse_args()
-    cfg = config(json.loads(a.opts), a.bare, a.seed)
+    cfg = config(json.loads(a.opts), a.bare, a.seed, a.epochs, a.members)
     recs = load_recordings(a.campaign, ticks_hz=MODEL_HZ, progress=True)
     fcfg = FeatureConfig(arms=tuple(sorted(recs[0].kin.arms)))
     mcfg = MonitorConfig(
@@ -97,7 +102,7 @@ def main() -> int:
     for i, (name, part, test) in enumerate(folds(recs, "kfold", a.folds)):
         if a.max_folds is not None and i >= a.max_folds:
             break
-        fit, _ = validation_split(part, "kfold")
+        fit = part if a.refit else validation_split(part, "kfold")[0]
         classifier, filt = _fit_context([ticked[r.name] for r in fit], cfg, MODEL_HZ)
         classes = np.asarray(classifier.classes_)
         for r in test:
@@ -111,7 +116,8 @@ def main() -> int:
             f"{s['accuracy_raw']:.2f} % raw ({time.perf_counter() - t0:.0f} s)",
             flush=True,
         )
-    result = {"options": cfg.extra["context"], "seed": a.seed, **scores(true, raw, prior)}
+    run = {"epochs": cfg.context_epochs, "members": cfg.context_members, "refit": a.refit}
+    result = {"options": cfg.extra["context"], "seed": a.seed, **run, **scores(true, raw, prior)}
     print(json.dumps(result, indent=1))
     if a.json:
         with open(a.json, "w") as f:
