@@ -3,8 +3,9 @@
 Trains only what the gesture estimate needs, as `twin evaluate` does for each kfold fold with
 the raven-1khz preset: the classifier and its prior on the fold's fit part (the validation
 group held out, no refit), scored on the held-out recordings at the model ticks (20 Hz), with
-and without the prior. A variant costs ~1/3 of a `twin evaluate` seed (no detectors, no
-thresholds, no 1 kHz replay), so settings can be screened before the product is measured.
+and without the prior. A variant takes under half the time of a `twin evaluate` seed (no
+detectors, no thresholds, no 1 kHz replay), so settings can be screened before the product
+is measured.
 
     .venv/bin/python benchmarks/context_sim.py CAMPAIGN                  # the preset as it is
     .venv/bin/python benchmarks/context_sim.py CAMPAIGN --opts '{"channels": 32}' --seed 1
