@@ -79,10 +79,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not recs:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
-    refit = " (then the gesture classifier on all)" if cfg.refit_context and val else ""
-    taught_from = recs if cfg.refit_context and val else fit  # the refit also teaches `val`
+    refits = cfg.refit_context and bool(val)  # as train() decides
+    taught_from = recs if refits else fit  # the refit also teaches `val`
     blank = sum(not r.gesture.any() for r in taught_from) if cfg.self_train else 0
     taught = f"; {blank} without gesture labels: a teacher labels them" if blank else ""
+    refit = " (then the gesture classifier on all)" if refits else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
         f"({args.split}){refit}{taught}"
