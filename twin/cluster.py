@@ -9,6 +9,8 @@ by reference (module and name), so every worker needs this project installed (do
 `map_tasks` runs one function over items, with or without a cluster, and shows tasks done and
 failed: a failed task is retried once, then reported by key while the rest completes. Large
 inputs shared by every task (`shared=`) are scattered to the workers once, not per task.
+`map_chained` runs a second function on each result's children (e.g. a fold's held-out
+recordings after its training) as soon as that result exists.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import threading
 import uuid
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -292,27 +295,19 @@ def map_tasks(
 
 def _map_here(fn, items, keys, shared, retries, finish, failures, bar) -> None:
     for key, item in zip(keys, items, strict=True):
-        for attempt in range(retries + 1):
-            try:
-                value = fn(item, **shared)
-            except Exception as e:  # reported by key; the other items still run
-                if attempt == retries:
-                    failures[key] = _describe(e)
-                    bar.step(key, False, failures[key])
-                continue
+        ok, value = _attempt(partial(fn, item, **shared), retries)
+        if ok:
             finish(key, value)
-            break
+        else:
+            failures[key] = value
+            bar.step(key, False, value)
 
 
 def _map_cluster(cluster, fn, items, keys, shared, retries, finish, failures, bar) -> None:
     from distributed import as_completed
 
     client = cluster.client
-    # one scatter per shared value (wrapped so a list or dict goes as one object)
-    scattered = {
-        name: client.scatter([value], broadcast=True, hash=False)[0]
-        for name, value in shared.items()
-    }
+    scattered = _scatter(client, shared)
     tag = uuid.uuid4().hex[:8]
     futures = {
         client.submit(
@@ -328,6 +323,152 @@ def _map_cluster(cluster, fn, items, keys, shared, retries, finish, failures, ba
                 bar.step(key, False, failures[key])
             else:
                 finish(key, fut.result())
+            fut.release()
+    finally:
+        if futures:  # interrupted: nothing left running for this map
+            client.cancel(list(futures))
+        client.cancel(list(scattered.values()))
+
+
+def _scatter(client: Any, shared: dict[str, Any]) -> dict[str, Any]:
+    """One scatter per distinct shared value (wrapped so a list or dict goes as one object);
+    a value named twice (the same object) is sent once."""
+    sent: dict[int, Any] = {}
+    for value in shared.values():
+        if id(value) not in sent:
+            sent[id(value)] = client.scatter([value], broadcast=True, hash=False)[0]
+    return {name: sent[id(value)] for name, value in shared.items()}
+
+
+# ---------------------------------------------------------------- chained maps
+
+
+def _call_then(fn: Callable[..., Any], item: Any, parent: Any, shared: dict[str, Any]) -> Any:
+    return fn(item, parent, **shared)
+
+
+def map_chained(
+    fn: Callable[..., Any],
+    items: Sequence[Any],
+    then: Callable[..., Any],
+    children: Sequence[Sequence[Any]],
+    *,
+    keys: Sequence[Hashable],
+    child_keys: Sequence[Sequence[Hashable]],
+    cluster: Cluster | None = None,
+    shared: dict[str, Any] | None = None,
+    then_shared: dict[str, Any] | None = None,
+    retries: int = 1,
+    progress: bool = False,
+    desc: str = "tasks",
+    unit: str = "task",
+) -> tuple[Mapped, Mapped]:
+    """`fn(item, **shared)` for every item, then `then(child, value, **then_shared)` for each
+    of `children[i]`, `value` being item i's result: (the items' Mapped, the children's).
+
+    A child starts as soon as its own item has finished, not when every item has: on a
+    cluster a worker that is done with its items takes up children while the last items still
+    run (five fold trainings on two workers would leave one idle for a whole fold otherwise).
+    Items go first whenever both are ready. A child of an item that failed fails with it.
+    Here (no cluster) each item runs, then its children, in order. One progress bar counts
+    both kinds of task. Retries and `shared` as in `map_tasks`.
+    """
+    keys, child_keys = list(keys), [list(k) for k in child_keys]
+    flat = [k for ks in child_keys for k in ks]
+    if len(keys) != len(items) or len(children) != len(items) or len(child_keys) != len(items):
+        raise ValueError("map_chained: one key and one list of children per item")
+    if any(len(k) != len(c) for k, c in zip(child_keys, children, strict=True)):
+        raise ValueError("map_chained: one key per child")
+    if len(set(keys) | set(flat)) != len(keys) + len(flat):
+        raise ValueError("map_chained: keys must be unique across items and children")
+    shared, then_shared = dict(shared or {}), dict(then_shared or {})
+    bar = _Progress(len(keys) + len(flat), desc, progress, unit)
+    done: dict[Hashable, Any] = {}
+    failures: dict[Hashable, str] = {}
+    run = (keys, items, child_keys, children)
+    try:
+        if cluster is None:
+            _chain_here(fn, then, run, shared, then_shared, retries, done, failures, bar)
+        else:
+            args = (cluster, fn, then, run, shared, then_shared, retries, done, failures, bar)
+            _chain_cluster(*args)
+    finally:
+        bar.close()
+
+    def mapped(ks: list[Hashable]) -> Mapped:
+        return Mapped(
+            {k: done[k] for k in ks if k in done}, {k: failures[k] for k in ks if k in failures}
+        )
+
+    return mapped(keys), mapped(flat)
+
+
+def _attempt(call: Callable[[], Any], retries: int) -> tuple[bool, Any]:
+    """(True, value), or (False, the last error's description) after `retries` more tries."""
+    for attempt in range(retries + 1):
+        try:
+            return True, call()
+        except Exception as e:  # reported by key; the other tasks still run
+            if attempt == retries:
+                return False, _describe(e)
+    raise AssertionError("unreachable")
+
+
+def _chain_here(fn, then, run, shared, then_shared, retries, done, failures, bar) -> None:
+    for key, item, ckeys, kids in zip(*run, strict=True):
+        ok, value = _attempt(partial(fn, item, **shared), retries)
+        _record(key, ok, value, done, failures, bar)
+        for ckey, child in zip(ckeys, kids, strict=True):
+            if ok:
+                cok, cvalue = _attempt(partial(then, child, value, **then_shared), retries)
+            else:
+                cok, cvalue = False, f"not run: {key} failed"
+            _record(ckey, cok, cvalue, done, failures, bar)
+
+
+def _record(key: Hashable, ok: bool, value: Any, done, failures, bar) -> None:
+    if ok:
+        done[key] = value
+        bar.step(key, True)
+    else:
+        failures[key] = value
+        bar.step(key, False, value)
+
+
+def _chain_cluster(cluster, fn, then, run, shared, then_shared, retries, done, failures, bar):
+    from distributed import as_completed
+
+    client = cluster.client
+    scattered = _scatter(client, shared | then_shared)
+    mine = {n: scattered[n] for n in shared}
+    theirs = {n: scattered[n] for n in then_shared}
+    tag = uuid.uuid4().hex[:8]
+    keys, items, child_keys, children = run
+    futures: dict[Any, tuple[Hashable, Hashable | None]] = {}  # future -> (key, parent key)
+    parents = []
+    for i, (key, item) in enumerate(zip(keys, items, strict=True)):
+        fut = client.submit(
+            _call, fn, item, mine, key=f"{fn.__name__}-{tag}-{i}", retries=retries,
+            pure=False, priority=1,
+        )  # fmt: skip
+        futures[fut] = (key, None)
+        parents.append(fut)
+    for i, (parent, ckeys, kids) in enumerate(zip(parents, child_keys, children, strict=True)):
+        for j, (ckey, child) in enumerate(zip(ckeys, kids, strict=True)):
+            fut = client.submit(
+                _call_then, then, child, parent, theirs, key=f"{then.__name__}-{tag}-{i}-{j}",
+                retries=retries, pure=False,
+            )  # fmt: skip
+            futures[fut] = (ckey, keys[i])
+    try:
+        for fut in as_completed(list(futures)):
+            key, parent = futures.pop(fut)
+            if fut.status != "error":
+                _record(key, True, fut.result(), done, failures, bar)
+            elif parent is not None and parent not in done:
+                _record(key, False, f"not run: {parent} failed", done, failures, bar)
+            else:
+                _record(key, False, _describe(fut.exception()), done, failures, bar)
             fut.release()
     finally:
         if futures:  # interrupted: nothing left running for this map
