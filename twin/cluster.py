@@ -436,6 +436,12 @@ def _record(key: Hashable, ok: bool, value: Any, done, failures, bar) -> None:
 
 
 def _chain_cluster(cluster, fn, then, run, shared, then_shared, retries, done, failures, bar):
+    """The chained map on a cluster, scheduled here: as many tasks in flight as the cluster
+    has threads, the next one always the first item left, else the first ready child. (Dask's
+    own queue would hold the items back: a child, which depends on a result, goes to a worker
+    at once, so queued items waited until every ready child had run.)"""
+    from collections import deque
+
     from distributed import as_completed
 
     client = cluster.client
@@ -444,33 +450,55 @@ def _chain_cluster(cluster, fn, then, run, shared, then_shared, retries, done, f
     theirs = {n: scattered[n] for n in then_shared}
     tag = uuid.uuid4().hex[:8]
     keys, items, child_keys, children = run
-    futures: dict[Any, tuple[Hashable, Hashable | None]] = {}  # future -> (key, parent key)
-    parents = []
-    for i, (key, item) in enumerate(zip(keys, items, strict=True)):
-        fut = client.submit(
-            _call, fn, item, mine, key=f"{fn.__name__}-{tag}-{i}", retries=retries,
-            pure=False, priority=1,
-        )  # fmt: skip
-        futures[fut] = (key, None)
-        parents.append(fut)
-    for i, (parent, ckeys, kids) in enumerate(zip(parents, child_keys, children, strict=True)):
-        for j, (ckey, child) in enumerate(zip(ckeys, kids, strict=True)):
+    todo, ready = deque(range(len(items))), deque()  # items left; (item, child) ready
+    left = {i: len(kids) for i, kids in enumerate(children)}  # children not finished
+    parents: dict[int, Any] = {}  # item -> its result's future, kept while children need it
+    meta: dict[Any, tuple[int, int | None]] = {}  # future -> (item, child or None)
+    flight = as_completed()
+
+    def submit_next() -> None:
+        if todo:
+            i = todo.popleft()
             fut = client.submit(
-                _call_then, then, child, parent, theirs, key=f"{then.__name__}-{tag}-{i}-{j}",
-                retries=retries, pure=False,
+                _call, fn, items[i], mine, key=f"{fn.__name__}-{tag}-{i}", retries=retries,
+                pure=False,
             )  # fmt: skip
-            futures[fut] = (ckey, keys[i])
+            meta[fut] = (i, None)
+        elif ready:
+            i, j = ready.popleft()
+            fut = client.submit(
+                _call_then, then, children[i][j], parents[i], theirs,
+                key=f"{then.__name__}-{tag}-{i}-{j}", retries=retries, pure=False,
+            )  # fmt: skip
+            meta[fut] = (i, j)
+        else:
+            return
+        flight.add(fut)
+
     try:
-        for fut in as_completed(list(futures)):
-            key, parent = futures.pop(fut)
-            if fut.status != "error":
-                _record(key, True, fut.result(), done, failures, bar)
-            elif parent is not None and parent not in done:
-                _record(key, False, f"not run: {parent} failed", done, failures, bar)
+        for _ in range(max(1, sum(client.nthreads().values()))):
+            submit_next()
+        for fut in flight:
+            i, j = meta.pop(fut)
+            ok = fut.status != "error"
+            value = fut.result() if ok else _describe(fut.exception())
+            if j is None:
+                _record(keys[i], ok, value, done, failures, bar)
+                if ok and children[i]:
+                    parents[i] = fut
+                    ready.extend((i, c) for c in range(len(children[i])))
+                else:
+                    fut.release()
+                    for ckey in child_keys[i] if not ok else ():
+                        _record(ckey, False, f"not run: {keys[i]} failed", done, failures, bar)
             else:
-                _record(key, False, _describe(fut.exception()), done, failures, bar)
-            fut.release()
+                _record(child_keys[i][j], ok, value, done, failures, bar)
+                fut.release()
+                left[i] -= 1
+                if not left[i]:
+                    parents.pop(i).release()
+            submit_next()
     finally:
-        if futures:  # interrupted: nothing left running for this map
-            client.cancel(list(futures))
+        if meta or parents:  # interrupted: nothing left running for this map
+            client.cancel([*meta, *parents.values()])
         client.cancel(list(scattered.values()))
