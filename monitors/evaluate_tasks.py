@@ -1,16 +1,14 @@
-"""The evaluation protocol as cluster tasks: the (seed, fold) trainings, and the held-out
-recordings of each fold in chunks.
+"""The evaluation protocol as cluster tasks: the (seed, fold) trainings, then the held-out
+recordings in chunks.
 
 `run_protocols(recs, split, cfg, seeds, ..., cluster)` makes every fold of every seed one
-training task and every chunk of its held-out recordings one evaluation task with that fold's
-bundle, chained (`twin.cluster.map_chained`): a fold's chunks start as soon as its training
-has finished, so a worker that is done training takes up held-out recordings while the last
-folds still train (five folds on two workers would leave one idle for a whole fold
-otherwise), and the trainings of every seed keep the workers busy. The recordings are sent
-once (`shared=`: each task names its recordings by index), and the results are merged in fold
-and chunk order into one `Evaluation` per seed, the same as `monitors.evaluate.run_protocol`
-gives without a cluster (timings aside). The task bodies are module-level so the workers
-import them by name.
+training task of a `twin.cluster.map_tasks` (so the workers stay busy across seeds), then
+every chunk of each fold's held-out recordings one evaluation task with that fold's bundle
+(five folds on two workers would leave one idle for a whole fold otherwise). The recordings
+are sent once per map (`shared=`: each task names its recordings by index), and the results
+are merged in fold and chunk order into one `Evaluation` per seed, the same as
+`monitors.evaluate.run_protocol` gives without a cluster (timings aside). The task bodies are
+module-level so the workers import them by name.
 """
 
 from __future__ import annotations
@@ -23,7 +21,7 @@ from monitors import evaluate as E
 from monitors.data import Recording
 from monitors.splits import folds
 from monitors.train import TrainConfig
-from twin.cluster import Cluster, TaskFailures, map_chained
+from twin.cluster import Cluster, TaskFailures, map_tasks
 
 FoldItem = tuple[int, str, tuple[int, ...], tuple[int, ...]]  # seed, fold, train idx, test idx
 CHUNK = 16  # held-out recordings per evaluation task
@@ -56,21 +54,15 @@ def train_task(
                         split, part)  # fmt: skip
 
 
-TestItem = tuple[int, str, int, tuple[int, ...]]  # seed, fold, chunk, recording indices
+TestItem = tuple[int, str, int, tuple[int, ...], Any, dict]  # seed, fold, chunk, idx, bundle, rates
 
 
-def heldout_task(
-    item: TestItem,
-    trained: tuple[Any, E.FoldInfo],
-    recs: Sequence[Recording],
-    setups: Sequence[str],
-) -> E.Evaluation:
-    """Part of a fold's held-out recordings evaluated with the fold's bundle (`trained`, its
-    training task's result): an Evaluation holding those recordings only."""
-    seed, name, _, idx = item
-    bundle, info = trained
+def heldout_task(item: TestItem, recs: Sequence[Recording], setups: Sequence[str]) -> E.Evaluation:
+    """Part of a fold's held-out recordings evaluated with the fold's bundle (an Evaluation
+    holding those recordings only)."""
+    seed, name, _, idx, bundle, rates = item
     ev = E.Evaluation(seed, tuple(setups))
-    E.evaluate_fold(bundle, [recs[i] for i in idx], setups, info.anomaly_rate, name, ev)
+    E.evaluate_fold(bundle, [recs[i] for i in idx], setups, rates, name, ev)
     return ev
 
 
@@ -101,33 +93,36 @@ def run_protocols(
     cluster: Cluster | None = None,
     chunk: int = CHUNK,
 ) -> dict[int, E.Evaluation]:
-    """run_protocol for every seed as chained tasks (on `cluster`, or here with None): the
-    folds x seeds trainings, each followed by its held-out recordings in chunks of `chunk`, so
-    that the workers stay busy when the folds do not divide evenly among them. TaskFailures
-    names the trainings, else the chunks, that failed twice."""
+    """run_protocol for every seed as two maps of tasks (on `cluster`, or here with None):
+    the folds x seeds trainings, then their held-out recordings in chunks of `chunk`, so that
+    the workers stay busy when the folds do not divide evenly among them. TaskFailures names
+    the trainings or chunks that failed twice."""
     items = fold_items(recs, split, seeds, k, max_folds)
     keys = [f"seed {seed} {name}" for seed, name, _, _ in items]
-    tests = [
-        [(seed, name, c, idx) for c, idx in enumerate(_chunks(test_idx, chunk))]
-        for seed, name, _, test_idx in items
-    ]
-    test_keys = [
-        [f"{key} part {c + 1}" for *_, c, _ in parts]
-        for key, parts in zip(keys, tests, strict=True)
-    ]
     shared = {"recs": list(recs)}
-    trained, tested = map_chained(
-        train_task, items, heldout_task, tests, keys=keys, child_keys=test_keys,
-        cluster=cluster, shared=shared | {"split": split, "cfg": cfg},
-        then_shared=shared | {"setups": setups}, progress=progress,
-        desc="fold trainings and held-out parts", unit="task",
+    trained = map_tasks(
+        train_task, items, keys=keys, cluster=cluster, progress=progress,
+        desc="fold trainings", unit="fold", shared=shared | {"split": split, "cfg": cfg},
     )  # fmt: skip
     if trained.failures:
         raise TaskFailures(trained.failures, "fold trainings")
+    tests: list[TestItem] = []
+    for key, (seed, name, _, test_idx) in zip(keys, items, strict=True):
+        bundle, info = trained.results[key]
+        for c, idx in enumerate(_chunks(test_idx, chunk)):
+            tests.append((seed, name, c, idx, bundle, info.anomaly_rate))
+    test_keys = [f"seed {seed} {name} part {c + 1}" for seed, name, c, *_ in tests]
+    tested = map_tasks(
+        heldout_task, tests, keys=test_keys, cluster=cluster, progress=progress,
+        desc="held-out recordings", unit="part", shared=shared | {"setups": setups},
+    )  # fmt: skip
     if tested.failures:
         raise TaskFailures(tested.failures, "held-out evaluations")
     per_seed: dict[int, list[E.Evaluation]] = {seed: [] for seed in seeds}
-    for key, (seed, *_), parts in zip(keys, items, test_keys, strict=True):  # in fold order
-        per_seed[seed].append(E.Evaluation(seed, tuple(setups), folds=[trained.results[key][1]]))
-        per_seed[seed].extend(tested.results[k] for k in parts)
+    for key, (seed, *_) in zip(keys, items, strict=True):  # the fold records, in fold order
+        info = trained.results[key][1]
+        per_seed[seed].append(E.Evaluation(seed, tuple(setups), folds=[info]))
+        for tkey, (tseed, tname, *_) in zip(test_keys, tests, strict=True):
+            if (tseed, tname) == (seed, info.name):
+                per_seed[seed].append(tested.results[tkey])
     return {seed: merge(evs, seed, setups) for seed, evs in per_seed.items()}

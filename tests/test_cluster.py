@@ -36,14 +36,7 @@ from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.cli.cluster import add_cluster_arg
-from twin.cluster import (
-    ClusterError,
-    TaskFailures,
-    map_chained,
-    map_tasks,
-    open_cluster,
-    parse_cluster,
-)
+from twin.cluster import ClusterError, TaskFailures, map_tasks, open_cluster, parse_cluster
 from twin.jsonio import to_jsonable as clean_json
 from twin.logs import write_trajectory
 
@@ -161,57 +154,6 @@ def test_failed_task_is_retried_once_then_reported_by_key(cluster, tmp_path, cap
     assert "flaky: 4/4 (3 done, 1 failed)" in err and "run-c FAILED (RuntimeError" in err
     with pytest.raises(TaskFailures, match="run-c: RuntimeError: boom in never"):
         m.values()
-
-
-def _wait_for(item: tuple[str, float], folder: str) -> str:
-    """A parent task: writes its name, or first waits (up to `timeout` s) until the marker
-    file its item names exists."""
-    name, timeout = item
-    t0 = time.monotonic()
-    while name == "slow" and not (Path(folder) / "fast.child").exists():
-        if time.monotonic() - t0 > timeout:
-            raise RuntimeError("the fast item's child never ran")
-        time.sleep(0.05)
-    if name == "broken":
-        raise RuntimeError("boom in broken")
-    return name
-
-
-def _child(item: int, parent: str, folder: str) -> str:
-    """A child task: leaves a marker file named after its parent's result."""
-    (Path(folder) / f"{parent}.child").write_text(str(item))
-    return f"{parent}/{item}"
-
-
-@pytest.mark.parametrize("here", [True, False], ids=["here", "cluster"])
-def test_chained_children_start_when_their_own_item_is_done(here, cluster, tmp_path):
-    # "slow" only finishes once a child of "fast" has run: the chained map must start a
-    # child before every item is done (on 2 workers), or in item order here
-    items = [("fast", 0.0), ("slow", 30.0)]
-    trained, kids = map_chained(
-        _wait_for, items, _child, [[1, 2], [3]], keys=["fast", "slow"],
-        child_keys=[["fast-1", "fast-2"], ["slow-1"]], cluster=None if here else cluster,
-        shared={"folder": str(tmp_path)}, then_shared={"folder": str(tmp_path)},
-    )  # fmt: skip
-    assert not trained.failures and not kids.failures
-    assert trained.results == {"fast": "fast", "slow": "slow"}
-    assert kids.results == {"fast-1": "fast/1", "fast-2": "fast/2", "slow-1": "slow/3"}
-
-
-def test_children_of_a_failed_item_fail_with_it(cluster, tmp_path, capsys):
-    items = [("broken", 0.0), ("fast", 0.0)]
-    trained, kids = map_chained(
-        _wait_for, items, _child, [[1], [2]], keys=["a", "b"], child_keys=[["a-1"], ["b-1"]],
-        cluster=cluster, shared={"folder": str(tmp_path)}, then_shared={"folder": str(tmp_path)},
-        progress=True, desc="chain",
-    )  # fmt: skip
-    assert trained.results == {"b": "fast"} and "boom in broken" in trained.failures["a"]
-    assert kids.results == {"b-1": "fast/2"} and kids.failures == {"a-1": "not run: a failed"}
-    err = capsys.readouterr().err
-    assert "chain: 4/4 (2 done, 2 failed)" in err
-    with pytest.raises(ValueError, match="unique"):
-        map_chained(_wait_for, items, _child, [[1], [2]], keys=["a", "b"],
-                    child_keys=[["a"], ["b-1"]])  # fmt: skip
 
 
 def _fold_score(fold: tuple[list[int], list[int]], x: np.ndarray, y: np.ndarray) -> dict:

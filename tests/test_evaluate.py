@@ -290,7 +290,7 @@ def test_faulty_runs_kept_at_ticks_give_the_same_evaluation(campaign):
 
 
 def test_protocol_as_tasks_in_chunks_equals_the_local_loop(campaign):
-    """run_protocols' chained tasks (trainings, each with held-out chunks of one recording) merge
+    """run_protocols' two maps (trainings, then held-out chunks of one recording each) merge
     into the Evaluation of the local per-fold loop."""
     from monitors.evaluate_tasks import run_protocols
 

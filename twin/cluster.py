@@ -9,8 +9,6 @@ by reference (module and name), so every worker needs this project installed (do
 `map_tasks` runs one function over items, with or without a cluster, and shows tasks done and
 failed: a failed task is retried once, then reported by key while the rest completes. Large
 inputs shared by every task (`shared=`) are scattered to the workers once, not per task.
-`map_chained` runs a second function on each result's children (e.g. a fold's held-out
-recordings after its training) as soon as that result exists.
 """
 
 from __future__ import annotations
@@ -25,7 +23,6 @@ import threading
 import uuid
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -295,19 +292,27 @@ def map_tasks(
 
 def _map_here(fn, items, keys, shared, retries, finish, failures, bar) -> None:
     for key, item in zip(keys, items, strict=True):
-        ok, value = _attempt(partial(fn, item, **shared), retries)
-        if ok:
+        for attempt in range(retries + 1):
+            try:
+                value = fn(item, **shared)
+            except Exception as e:  # reported by key; the other items still run
+                if attempt == retries:
+                    failures[key] = _describe(e)
+                    bar.step(key, False, failures[key])
+                continue
             finish(key, value)
-        else:
-            failures[key] = value
-            bar.step(key, False, value)
+            break
 
 
 def _map_cluster(cluster, fn, items, keys, shared, retries, finish, failures, bar) -> None:
     from distributed import as_completed
 
     client = cluster.client
-    scattered = _scatter(client, shared)
+    # one scatter per shared value (wrapped so a list or dict goes as one object)
+    scattered = {
+        name: client.scatter([value], broadcast=True, hash=False)[0]
+        for name, value in shared.items()
+    }
     tag = uuid.uuid4().hex[:8]
     futures = {
         client.submit(
@@ -327,178 +332,4 @@ def _map_cluster(cluster, fn, items, keys, shared, retries, finish, failures, ba
     finally:
         if futures:  # interrupted: nothing left running for this map
             client.cancel(list(futures))
-        client.cancel(list(scattered.values()))
-
-
-def _scatter(client: Any, shared: dict[str, Any]) -> dict[str, Any]:
-    """One scatter per distinct shared value (wrapped so a list or dict goes as one object);
-    a value named twice (the same object) is sent once."""
-    sent: dict[int, Any] = {}
-    for value in shared.values():
-        if id(value) not in sent:
-            sent[id(value)] = client.scatter([value], broadcast=True, hash=False)[0]
-    return {name: sent[id(value)] for name, value in shared.items()}
-
-
-# ---------------------------------------------------------------- chained maps
-
-
-def _call_then(fn: Callable[..., Any], item: Any, parent: Any, shared: dict[str, Any]) -> Any:
-    return fn(item, parent, **shared)
-
-
-def map_chained(
-    fn: Callable[..., Any],
-    items: Sequence[Any],
-    then: Callable[..., Any],
-    children: Sequence[Sequence[Any]],
-    *,
-    keys: Sequence[Hashable],
-    child_keys: Sequence[Sequence[Hashable]],
-    cluster: Cluster | None = None,
-    shared: dict[str, Any] | None = None,
-    then_shared: dict[str, Any] | None = None,
-    retries: int = 1,
-    progress: bool = False,
-    desc: str = "tasks",
-    unit: str = "task",
-) -> tuple[Mapped, Mapped]:
-    """`fn(item, **shared)` for every item, then `then(child, value, **then_shared)` for each
-    of `children[i]`, `value` being item i's result: (the items' Mapped, the children's).
-
-    A child starts as soon as its own item has finished, not when every item has: on a
-    cluster a worker that is done with its items takes up children while the last items still
-    run (five fold trainings on two workers would leave one idle for a whole fold otherwise).
-    Items go first whenever both are ready. A child of an item that failed fails with it.
-    Here (no cluster) each item runs, then its children, in order. One progress bar counts
-    both kinds of task. Retries and `shared` as in `map_tasks`.
-    """
-    keys, child_keys = list(keys), [list(k) for k in child_keys]
-    flat = [k for ks in child_keys for k in ks]
-    if len(keys) != len(items) or len(children) != len(items) or len(child_keys) != len(items):
-        raise ValueError("map_chained: one key and one list of children per item")
-    if any(len(k) != len(c) for k, c in zip(child_keys, children, strict=True)):
-        raise ValueError("map_chained: one key per child")
-    if len(set(keys) | set(flat)) != len(keys) + len(flat):
-        raise ValueError("map_chained: keys must be unique across items and children")
-    shared, then_shared = dict(shared or {}), dict(then_shared or {})
-    bar = _Progress(len(keys) + len(flat), desc, progress, unit)
-    done: dict[Hashable, Any] = {}
-    failures: dict[Hashable, str] = {}
-    run = (keys, items, child_keys, children)
-    try:
-        if cluster is None:
-            _chain_here(fn, then, run, shared, then_shared, retries, done, failures, bar)
-        else:
-            args = (cluster, fn, then, run, shared, then_shared, retries, done, failures, bar)
-            _chain_cluster(*args)
-    finally:
-        bar.close()
-
-    def mapped(ks: list[Hashable]) -> Mapped:
-        return Mapped(
-            {k: done[k] for k in ks if k in done}, {k: failures[k] for k in ks if k in failures}
-        )
-
-    return mapped(keys), mapped(flat)
-
-
-def _attempt(call: Callable[[], Any], retries: int) -> tuple[bool, Any]:
-    """(True, value), or (False, the last error's description) after `retries` more tries."""
-    for attempt in range(retries + 1):
-        try:
-            return True, call()
-        except Exception as e:  # reported by key; the other tasks still run
-            if attempt == retries:
-                return False, _describe(e)
-    raise AssertionError("unreachable")
-
-
-def _chain_here(fn, then, run, shared, then_shared, retries, done, failures, bar) -> None:
-    for key, item, ckeys, kids in zip(*run, strict=True):
-        ok, value = _attempt(partial(fn, item, **shared), retries)
-        _record(key, ok, value, done, failures, bar)
-        for ckey, child in zip(ckeys, kids, strict=True):
-            if ok:
-                cok, cvalue = _attempt(partial(then, child, value, **then_shared), retries)
-            else:
-                cok, cvalue = False, f"not run: {key} failed"
-            _record(ckey, cok, cvalue, done, failures, bar)
-
-
-def _record(key: Hashable, ok: bool, value: Any, done, failures, bar) -> None:
-    if ok:
-        done[key] = value
-        bar.step(key, True)
-    else:
-        failures[key] = value
-        bar.step(key, False, value)
-
-
-def _chain_cluster(cluster, fn, then, run, shared, then_shared, retries, done, failures, bar):
-    """The chained map on a cluster, scheduled here: as many tasks in flight as the cluster
-    has threads, the next one always the first item left, else the first ready child. (Dask's
-    own queue would hold the items back: a child, which depends on a result, goes to a worker
-    at once, so queued items waited until every ready child had run.)"""
-    from collections import deque
-
-    from distributed import as_completed
-
-    client = cluster.client
-    scattered = _scatter(client, shared | then_shared)
-    mine = {n: scattered[n] for n in shared}
-    theirs = {n: scattered[n] for n in then_shared}
-    tag = uuid.uuid4().hex[:8]
-    keys, items, child_keys, children = run
-    todo, ready = deque(range(len(items))), deque()  # items left; (item, child) ready
-    left = {i: len(kids) for i, kids in enumerate(children)}  # children not finished
-    parents: dict[int, Any] = {}  # item -> its result's future, kept while children need it
-    meta: dict[Any, tuple[int, int | None]] = {}  # future -> (item, child or None)
-    flight = as_completed()
-
-    def submit_next() -> None:
-        if todo:
-            i = todo.popleft()
-            fut = client.submit(
-                _call, fn, items[i], mine, key=f"{fn.__name__}-{tag}-{i}", retries=retries,
-                pure=False,
-            )  # fmt: skip
-            meta[fut] = (i, None)
-        elif ready:
-            i, j = ready.popleft()
-            fut = client.submit(
-                _call_then, then, children[i][j], parents[i], theirs,
-                key=f"{then.__name__}-{tag}-{i}-{j}", retries=retries, pure=False,
-            )  # fmt: skip
-            meta[fut] = (i, j)
-        else:
-            return
-        flight.add(fut)
-
-    try:
-        for _ in range(max(1, sum(client.nthreads().values()))):
-            submit_next()
-        for fut in flight:
-            i, j = meta.pop(fut)
-            ok = fut.status != "error"
-            value = fut.result() if ok else _describe(fut.exception())
-            if j is None:
-                _record(keys[i], ok, value, done, failures, bar)
-                if ok and children[i]:
-                    parents[i] = fut
-                    ready.extend((i, c) for c in range(len(children[i])))
-                else:
-                    fut.release()
-                    for ckey in child_keys[i] if not ok else ():
-                        _record(ckey, False, f"not run: {keys[i]} failed", done, failures, bar)
-            else:
-                _record(child_keys[i][j], ok, value, done, failures, bar)
-                fut.release()
-                left[i] -= 1
-                if not left[i]:
-                    parents.pop(i).release()
-            submit_next()
-    finally:
-        if meta or parents:  # interrupted: nothing left running for this map
-            client.cancel([*meta, *parents.values()])
         client.cancel(list(scattered.values()))
