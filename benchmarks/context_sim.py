@@ -54,11 +54,10 @@ def config(opts: dict, bare: bool, seed: int, epochs: int | None, members: int) 
 
 def near_boundary(y: np.ndarray) -> np.ndarray:
     """True at ticks within NEAR_TICKS of a change of the true gesture."""
-    change = np.flatnonzero(y[1:] != y[:-1]) + 1
-    dist = np.full(len(y), np.inf)
-    for c in change:
-        dist = np.minimum(dist, np.abs(np.arange(len(y)) - c))
-    return dist < NEAR_TICKS
+    close = np.zeros(len(y), dtype=bool)
+    for c in np.flatnonzero(y[1:] != y[:-1]) + 1:
+        close[max(c - NEAR_TICKS + 1, 0) : c + NEAR_TICKS] = True
+    return close
 
 
 def scores(true: Sequence[np.ndarray], raw: Sequence, prior: Sequence) -> dict[str, float]:

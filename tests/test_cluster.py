@@ -204,18 +204,19 @@ def _no_timings(x):
     return x
 
 
-def test_two_fold_protocol_on_the_cluster_equals_the_local_run(cluster, recordings):
-    # the workers run torch on one thread (OMP_NUM_THREADS=1); so does the local run here,
-    # whichever test ran before (float sums on more threads differ in the last bit)
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread here, like the workers (OMP_NUM_THREADS=1), whichever test ran
+    before: float sums on more threads differ in the last bit."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    try:
-        _two_fold_protocol_on_the_cluster_equals_the_local_run(cluster, recordings)
-    finally:
-        torch.set_num_threads(threads)
+    yield
+    torch.set_num_threads(threads)
 
 
-def _two_fold_protocol_on_the_cluster_equals_the_local_run(cluster, recordings):
+def test_two_fold_protocol_on_the_cluster_equals_the_local_run(
+    cluster, recordings, one_torch_thread
+):
     cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
     local = {s: run_protocol(recordings, "kfold", replace(cfg, seed=s), k=2) for s in (0, 1)}
     there = run_protocols(recordings, "kfold", cfg, [0, 1], k=2, cluster=cluster)
