@@ -10,7 +10,10 @@ calibration can be iterated on cheaply by `benchmarks/context_prior.py`.
         /work/shared/data/jigsaws/Needle_Passing /tmp/context_cache/Needle_Passing
 
 The settings are the TCN preset of `benchmarks/context_jigsaws.py` (docs/context.md's best
-single model). The data and the cached arrays never enter the repository.
+single model). `--offline` trains the same TCN with centred convolutions instead: it sees as
+far ahead as behind, so its accuracy bounds what the causal ones can reach with these
+features and this training (docs/context_prior.md "How far a classifier that sees the future
+gets"). The data and the cached arrays never enter the repository.
 """
 
 from __future__ import annotations
@@ -23,20 +26,110 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from monitors.context import TCNGestureClassifier
+from monitors.context import ContextError, TCNGestureClassifier, _segment_phase
+from monitors.context_nets import _TCNStage
 from monitors.features import FeatureConfig, features
 from monitors.pseudo_labels import fit_backward, label_unannotated
 from twin.jigsaws import loso_folds, read_task
-from twin.types import OMEGA, POS, ROT, VEL, Kinematics
+from twin.types import OMEGA, POS, ROT, VEL, Kinematics, gesture_key
 
 STRIDE = 3  # 10 Hz model rate
 
 
-def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15, **over) -> TCNGestureClassifier:
+class _CentredStage(_TCNStage):
+    """A TCN stage whose dilated convolutions are centred (output t sees t - (k-1)d/2 ..
+    t + (k-1)d/2 at every layer): an offline classifier, for the bound on causal ones."""
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.inp(x.transpose(1, 2))
+        for d, conv, pw in zip(self.dilations, self.dil, self.pw, strict=True):
+            span = (self.kernel - 1) * d
+            y = F.relu(conv(F.pad(z, (span // 2, span - span // 2))))
+            z = z + self.drop(pw(y))
+        return z.transpose(1, 2)
+
+
+class OfflineTCN(TCNGestureClassifier):
+    """The TCN with centred convolutions (sees as far ahead as behind; `--offline`): what a
+    classifier that may look at the future reaches with the same features, data and training.
+    It has no stream: one tick cannot see the ticks to come."""
+
+    def _build(self, n_in: int, n_out: int) -> torch.nn.Module:
+        net = super()._build(n_in, n_out)
+        for stage in net.stages:
+            stage.__class__ = _CentredStage
+        return net
+
+    def stream(self, backend: str = "torch"):
+        raise ContextError("an offline classifier has no stream (it reads the future)")
+
+
+class DistilledTCN(TCNGestureClassifier):
+    """The causal TCN taught by a teacher too (`--distill W`): per training frame the
+    teacher's posterior, whose KL divergence from the student's is added to the loss with
+    weight `distill` (the labels' cross-entropy stays). Fit with `fit(..., soft=[N_i, C])`,
+    columns in the order of the student's `classes_` (the sorted training gestures)."""
+
+    def __init__(self, distill: float = 1.0, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.distill = distill
+
+    def fit(self, X_list, y_list, feature_names=None, groups=None, soft=None):
+        self._soft = [np.asarray(q, np.float32) for q in soft]
+        return super().fit(X_list, y_list, feature_names, groups)
+
+    def _epoch_pieces(self, Xs, ys, train, rng: np.random.Generator) -> list:
+        """As the product's, each piece carrying its frames' teacher posteriors."""
+        pieces = []
+        for i in rng.permutation(train):
+            x, y, q = Xs[i], ys[i], self._soft[i]
+            if self.time_warp > 0 and len(x) > 2:
+                r = rng.uniform(1 - self.time_warp, 1 + self.time_warp)
+                src = np.linspace(0, len(x) - 1, max(2, int(round(len(x) * r))))
+                lo = np.floor(src).astype(int)
+                hi, w = np.minimum(lo + 1, len(x) - 1), (src - lo)[:, None].astype(np.float32)
+                near = np.rint(src).astype(int)
+                x, y, q = x[lo] * (1 - w) + x[hi] * w, y[near], q[near]
+            if self.noise_std > 0:
+                x = x + rng.normal(0, self.noise_std, x.shape).astype(np.float32)
+            whole = (x, y, _segment_phase(y), q)
+            if self.chunk <= 0 or len(x) <= self.chunk:
+                pieces.append(whole)
+                continue
+            c = self.chunk
+            starts = range(int(rng.integers(0, c)) - c, len(x), c)
+            pieces += [tuple(v[max(a, 0) : a + c] for v in whole) for a in starts if a + c > 0]
+        return [pieces[k] for k in rng.permutation(len(pieces))]
+
+    def _batch_loss(self, xs, ys, phases=None, softs=None) -> torch.Tensor:
+        n = max(len(x) for x in xs)
+        self._qb = torch.zeros(len(xs), n, len(self.classes_))
+        for i, q in enumerate(softs):
+            self._qb[i, : len(q)] = torch.from_numpy(np.ascontiguousarray(q))
+        return super()._batch_loss(xs, ys, phases)
+
+    def _seq_loss(self, logits, yb, valid) -> torch.Tensor:
+        loss = super()._seq_loss(logits, yb, valid)
+        q = self._qb[valid]
+        lp = F.log_softmax(logits[valid], dim=-1)
+        kl = (q * (torch.log(q.clamp(min=1e-8)) - lp)).sum(-1).mean()
+        return loss + self.distill * kl
+
+
+def make_tcn(
+    seed: int,
+    layers: int = 6,
+    smooth: float = 0.15,
+    offline: bool = False,
+    distill: float = 0.0,
+    **over,
+) -> TCNGestureClassifier:
     """The TCN preset of benchmarks/context_jigsaws.py (`layers` sets the receptive field:
     1 + 2 (2**layers - 1) ticks; `smooth` the MS-TCN smoothing-loss weight; `over` overrides
-    other options, e.g. epochs)."""
+    other options, e.g. epochs; `offline` the centred-convolution `OfflineTCN`; `distill`
+    > 0 the `DistilledTCN` with that weight)."""
     opts = dict(
         channels=128,
         layers=layers,
@@ -54,7 +147,31 @@ def make_tcn(seed: int, layers: int = 6, smooth: float = 0.15, **over) -> TCNGes
         chunk=150,
         seed=seed,
     )
+    if offline:
+        return OfflineTCN(**{**opts, **over})
+    if distill > 0:
+        return DistilledTCN(distill, **{**opts, **over})
     return TCNGestureClassifier(**{**opts, **over})
+
+
+def cross_fitted(train: Sequence, Xtr: list, ytr: list, a: argparse.Namespace) -> list:
+    """Per training trial the posterior [N_i, C] of an offline teacher that never saw it:
+    one 8-layer `OfflineTCN` per training super-trial, fitted on the other training
+    super-trials (a teacher's outputs on its own training data would be its labels again).
+    Columns: the training gestures, sorted (the student's `classes_`)."""
+    classes = sorted({g for y in ytr for g in y} - {""}, key=gesture_key)
+    col = {g: j for j, g in enumerate(classes)}
+    out: list = [None] * len(train)
+    for k in sorted({t.trial for t in train}):
+        rest = [i for i, t in enumerate(train) if t.trial != k]
+        teacher = make_tcn(200 + 10 * a.seed + k, 8, a.smooth, True, **json.loads(a.opts))
+        teacher.fit([Xtr[i] for i in rest], [ytr[i] for i in rest])
+        for i in (i for i, t in enumerate(train) if t.trial == k):
+            p = teacher.predict_proba(Xtr[i])
+            q = np.zeros((len(p), len(classes)), np.float32)
+            q[:, [col[g] for g in teacher.classes_]] = p
+            out[i] = q
+    return out
 
 
 def with_master(trial) -> Kinematics:
@@ -123,9 +240,12 @@ def run_fold(
             ytr.append(led(t.gesture[::STRIDE], a.lead))
             groups.append(t.name)
     seed = a.seed
-    model = make_tcn(seed, a.layers, a.smooth, **dict(json.loads(a.opts)))
+    model = make_tcn(seed, a.layers, a.smooth, a.offline, a.distill, **json.loads(a.opts))
     t0 = time.perf_counter()
-    model.fit(Xtr, ytr, groups=groups)
+    if a.distill > 0:
+        model.fit(Xtr, ytr, groups=groups, soft=cross_fitted(train, Xtr, ytr, a))
+    else:
+        model.fit(Xtr, ytr, groups=groups)
     fit_s = time.perf_counter() - t0
     # fit draws its validation split first from default_rng(seed): redo it to know which.
     val_idx, _ = model._split(len(Xtr), groups, np.random.default_rng(seed))
@@ -151,6 +271,8 @@ def run_fold(
         "lead": a.lead,
         "phases": a.phases,
         "master": a.master,
+        "offline": a.offline,
+        "distill": a.distill,
         "self_taught": [t.name for t in unlabelled],
         "opts": json.loads(a.opts),
     }
@@ -174,11 +296,19 @@ def main() -> int:
     p.add_argument("--self-train", action="store_true",
                    help="also learn from the untranscribed recordings of the training part, "
                    "labelled by an offline teacher (monitors/pseudo_labels.py)")  # fmt: skip
+    p.add_argument("--offline", action="store_true",
+                   help="centred convolutions: a classifier that sees the future too (the "
+                   "bound on causal ones; its probabilities are not causal)")  # fmt: skip
+    p.add_argument("--distill", type=float, default=0.0,
+                   help="teach the causal TCN an offline teacher's posteriors too, with this "
+                   "weight (cross-fitted over the training super-trials)")  # fmt: skip
     p.add_argument("--opts", default="{}", help='classifier options as JSON, e.g. {"epochs": 30}')
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
     if a.self_train and a.phases:  # the teacher labels phase 0 only
         p.error("--self-train and --phases do not combine")
+    if a.distill > 0 and (a.self_train or a.phases or a.rotate > 0 or a.offline):
+        p.error("--distill teaches the transcribed trials as they are: no other augmentation")
     torch.set_num_threads(1)
     a.out_dir.mkdir(parents=True, exist_ok=True)
     every = read_task(a.task_dir)
