@@ -13,7 +13,8 @@ The settings are the TCN preset of `benchmarks/context_jigsaws.py` (docs/context
 single model). `--offline` trains the same TCN with centred convolutions instead: it sees as
 far ahead as behind, so its accuracy bounds what the causal ones can reach with these
 features and this training (docs/context_prior.md "How far a classifier that sees the future
-gets"). The data and the cached arrays never enter the repository.
+gets"); `--distill W` teaches the causal TCN that offline teacher's posteriors too. The data
+and the cached arrays never enter the repository.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
@@ -54,16 +56,25 @@ class _CentredStage(_TCNStage):
 class OfflineTCN(TCNGestureClassifier):
     """The TCN with centred convolutions (sees as far ahead as behind; `--offline`): what a
     classifier that may look at the future reaches with the same features, data and training.
-    It has no stream: one tick cannot see the ticks to come."""
+    Only `predict_proba` is offered: a stream, an ONNX step or a saved model folder would run
+    it tick by tick as if it were causal."""
 
     def _build(self, n_in: int, n_out: int) -> torch.nn.Module:
+        if self.kernel % 2 == 0:
+            raise ContextError(f"an offline TCN needs an odd kernel to centre, not {self.kernel}")
         net = super()._build(n_in, n_out)
         for stage in net.stages:
             stage.__class__ = _CentredStage
         return net
 
-    def stream(self, backend: str = "torch"):
-        raise ContextError("an offline classifier has no stream (it reads the future)")
+    def _step_module(self) -> NoReturn:
+        raise ContextError("an offline classifier has no step (it reads the future)")
+
+    def stream(self, backend: str = "torch") -> NoReturn:
+        self._step_module()
+
+    def save(self, prefix: str | Path) -> NoReturn:
+        raise ContextError("an offline classifier is not saved (it would load as a causal one)")
 
 
 class DistilledTCN(TCNGestureClassifier):
@@ -72,16 +83,30 @@ class DistilledTCN(TCNGestureClassifier):
     weight `distill` (the labels' cross-entropy stays). Fit with `fit(..., soft=[N_i, C])`,
     columns in the order of the student's `classes_` (the sorted training gestures)."""
 
-    def __init__(self, distill: float = 1.0, **kwargs) -> None:
+    def __init__(self, distill: float = 1.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.distill = distill
 
-    def fit(self, X_list, y_list, feature_names=None, groups=None, soft=None):
+    def fit(
+        self,
+        X_list: Sequence[np.ndarray],
+        y_list: Sequence[np.ndarray],
+        feature_names: Sequence[str] | None = None,
+        groups: Sequence[Any] | None = None,
+        soft: Sequence[np.ndarray] | None = None,
+    ) -> DistilledTCN:
+        if soft is None or len(soft) != len(X_list):
+            raise ContextError(f"{0 if soft is None else len(soft)} teacher posteriors for "
+                               f"{len(X_list)} trials")  # fmt: skip
         self._soft = [np.asarray(q, np.float32) for q in soft]
+        for i, (q, x) in enumerate(zip(self._soft, X_list, strict=True)):
+            if q.ndim != 2 or len(q) != len(x):
+                raise ContextError(f"trial {i}: teacher posteriors {q.shape} for {len(x)} frames")
         return super().fit(X_list, y_list, feature_names, groups)
 
     def _epoch_pieces(self, Xs, ys, train, rng: np.random.Generator) -> list:
-        """As the product's, each piece carrying its frames' teacher posteriors."""
+        """As the product's (the same random draws in the same order), each piece carrying its
+        frames' teacher posteriors last."""
         pieces = []
         for i in rng.permutation(train):
             x, y, q = Xs[i], ys[i], self._soft[i]
@@ -94,7 +119,7 @@ class DistilledTCN(TCNGestureClassifier):
                 x, y, q = x[lo] * (1 - w) + x[hi] * w, y[near], q[near]
             if self.noise_std > 0:
                 x = x + rng.normal(0, self.noise_std, x.shape).astype(np.float32)
-            whole = (x, y, _segment_phase(y), q)
+            whole = (x, y, _segment_phase(y), q) if self.phase_weight > 0 else (x, y, q)
             if self.chunk <= 0 or len(x) <= self.chunk:
                 pieces.append(whole)
                 continue
@@ -103,14 +128,18 @@ class DistilledTCN(TCNGestureClassifier):
             pieces += [tuple(v[max(a, 0) : a + c] for v in whole) for a in starts if a + c > 0]
         return [pieces[k] for k in rng.permutation(len(pieces))]
 
-    def _batch_loss(self, xs, ys, phases=None, softs=None) -> torch.Tensor:
-        n = max(len(x) for x in xs)
-        self._qb = torch.zeros(len(xs), n, len(self.classes_))
+    def _batch_loss(self, xs: list, ys: list, *rest: list) -> torch.Tensor:
+        """The product's loss (its phases when `phase_weight` > 0), the teacher's posteriors
+        (the last list) kept for `_seq_loss`."""
+        *phases, softs = rest
+        self._qb = torch.zeros(len(xs), max(len(x) for x in xs), len(self.classes_))
         for i, q in enumerate(softs):
             self._qb[i, : len(q)] = torch.from_numpy(np.ascontiguousarray(q))
-        return super()._batch_loss(xs, ys, phases)
+        return super()._batch_loss(xs, ys, *phases)
 
-    def _seq_loss(self, logits, yb, valid) -> torch.Tensor:
+    def _seq_loss(
+        self, logits: torch.Tensor, yb: torch.Tensor, valid: torch.Tensor
+    ) -> torch.Tensor:
         loss = super()._seq_loss(logits, yb, valid)
         q = self._qb[valid]
         lp = F.log_softmax(logits[valid], dim=-1)
@@ -159,6 +188,8 @@ def cross_fitted(train: Sequence, Xtr: list, ytr: list, a: argparse.Namespace) -
     one 8-layer `OfflineTCN` per training super-trial, fitted on the other training
     super-trials (a teacher's outputs on its own training data would be its labels again).
     Columns: the training gestures, sorted (the student's `classes_`)."""
+    if len(Xtr) != len(train):  # one array per trial: the other subsampling phases are not
+        raise ValueError(f"{len(Xtr)} arrays for {len(train)} training trials")  # taught
     classes = sorted({g for y in ytr for g in y} - {""}, key=gesture_key)
     col = {g: j for j, g in enumerate(classes)}
     out: list = [None] * len(train)

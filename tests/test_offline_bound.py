@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from argparse import Namespace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -54,8 +56,11 @@ def test_offline_tcn_sees_as_far_ahead_as_behind():
     assert half == 7 and 50 - half <= changed.min() < 50 < changed.max() <= 50 + half
     changed = _changed_by_one_input(causal, Xs[0], 50)  # the product's stays causal
     assert changed.min() == 50 and changed.max() <= 50 + 2 * half
-    with pytest.raises(ContextError, match="no stream"):
-        offline.stream()
+    for run_tick_by_tick in (offline.stream, lambda: offline.save("unused")):
+        with pytest.raises(ContextError, match="offline classifier"):
+            run_tick_by_tick()
+    with pytest.raises(ContextError, match="odd kernel"):
+        _bench().OfflineTCN(**opts, kernel=2).fit(Xs, ys)
 
 
 def test_make_tcn_builds_the_preset_either_way():
@@ -70,11 +75,13 @@ def _one_hot(ys, classes, shift: int = 0) -> list[np.ndarray]:
     return [np.eye(len(classes), dtype=np.float32)[[(idx[g] + shift) % 3 for g in y]] for y in ys]
 
 
-def test_distilled_tcn_is_the_product_tcn_plus_the_teacher_term():
+@pytest.mark.parametrize("phase_weight", [0.0, 1.0])
+def test_distilled_tcn_is_the_product_tcn_plus_the_teacher_term(phase_weight):
     torch.set_num_threads(1)
     Xs, ys = _trials()
     opts = dict(channels=4, layers=3, epochs=2, val_fraction=0.0, seed=0, chunk=50,
-                time_warp=0.1, noise_std=0.05, phase_weight=1.0, smooth_weight=0.15)  # fmt: skip
+                time_warp=0.1, noise_std=0.05, smooth_weight=0.15)  # fmt: skip
+    opts["phase_weight"] = phase_weight
     plain = TCNGestureClassifier(**opts).fit(Xs, ys)
     classes = list(plain.classes_)
     # weight 0: the same pieces, augmentation and random draws as the product's TCN
@@ -89,3 +96,21 @@ def test_distilled_tcn_is_the_product_tcn_plus_the_teacher_term():
         np.mean(m.predict(Xs[0]) == np.array(classes)[wrong[0].argmax(1)]) for m in (plain, taught)
     ]
     assert agree[1] > agree[0] + 0.1
+    with pytest.raises(ContextError, match="teacher posteriors"):
+        _bench().DistilledTCN(1.0, **opts).fit(Xs, ys, soft=wrong[:-1])
+
+
+def test_cross_fitted_teachers_never_see_their_trial_and_keep_the_students_columns():
+    torch.set_num_threads(1)
+    Xs, ys = _trials(n=6)
+    ys = [y.astype("<U3") for y in ys]
+    ys[0][:10] = "G10"  # a gesture only super-trial 1 has: its own teacher never learns it
+    train = [SimpleNamespace(trial=1 + i // 2) for i in range(6)]  # super-trials 1, 1, 2, ...
+    a = Namespace(seed=0, smooth=0.15, opts='{"channels": 4, "epochs": 1, "chunk": 0}')
+    soft = _bench().cross_fitted(train, Xs, ys, a)
+    assert [q.shape for q in soft] == [(len(x), 4) for x in Xs]  # G1 G2 G3 G10 (gesture order)
+    np.testing.assert_allclose([q.sum(1) for q in soft], 1.0, atol=1e-5)
+    assert not soft[0][:, 3].any() and not soft[1][:, 3].any()  # trials of super-trial 1
+    assert soft[2][:, 3].any()  # the teachers of super-trials 2 and 3 learnt G10
+    with pytest.raises(ValueError, match="arrays for"):
+        _bench().cross_fitted(train[:-1], Xs, ys, a)
