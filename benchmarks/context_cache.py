@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from monitors.context import ContextError, TCNGestureClassifier, _segment_phase
+from monitors.context import ContextError, TCNGestureClassifier
 from monitors.context_nets import _TCNStage
 from monitors.features import FeatureConfig, features
 from monitors.pseudo_labels import fit_backward, label_unannotated
@@ -104,29 +104,8 @@ class DistilledTCN(TCNGestureClassifier):
                 raise ContextError(f"trial {i}: teacher posteriors {q.shape} for {len(x)} frames")
         return super().fit(X_list, y_list, feature_names, groups)
 
-    def _epoch_pieces(self, Xs, ys, train, rng: np.random.Generator) -> list:
-        """As the product's (the same random draws in the same order), each piece carrying its
-        frames' teacher posteriors last."""
-        pieces = []
-        for i in rng.permutation(train):
-            x, y, q = Xs[i], ys[i], self._soft[i]
-            if self.time_warp > 0 and len(x) > 2:
-                r = rng.uniform(1 - self.time_warp, 1 + self.time_warp)
-                src = np.linspace(0, len(x) - 1, max(2, int(round(len(x) * r))))
-                lo = np.floor(src).astype(int)
-                hi, w = np.minimum(lo + 1, len(x) - 1), (src - lo)[:, None].astype(np.float32)
-                near = np.rint(src).astype(int)
-                x, y, q = x[lo] * (1 - w) + x[hi] * w, y[near], q[near]
-            if self.noise_std > 0:
-                x = x + rng.normal(0, self.noise_std, x.shape).astype(np.float32)
-            whole = (x, y, _segment_phase(y), q) if self.phase_weight > 0 else (x, y, q)
-            if self.chunk <= 0 or len(x) <= self.chunk:
-                pieces.append(whole)
-                continue
-            c = self.chunk
-            starts = range(int(rng.integers(0, c)) - c, len(x), c)
-            pieces += [tuple(v[max(a, 0) : a + c] for v in whole) for a in starts if a + c > 0]
-        return [pieces[k] for k in rng.permutation(len(pieces))]
+    def _trial_extras(self, i: int) -> tuple[np.ndarray, ...]:
+        return (self._soft[i],)  # warped and cut with the labels, last in every piece
 
     def _batch_loss(self, xs: list, ys: list, *rest: list) -> torch.Tensor:
         """The product's loss (its phases when `phase_weight` > 0), the teacher's posteriors

@@ -206,7 +206,8 @@ class _CausalGestureClassifier:
         is_val = np.isin(g, uniq[:n_val])
         return np.flatnonzero(is_val), np.flatnonzero(~is_val)
 
-    def _augment(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator):
+    def _augment(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *extra):
+        """(x, y, *extra) time-warped and x noised; `extra` per-frame arrays follow y."""
         if self.time_warp > 0 and len(x) > 2:
             r = rng.uniform(1 - self.time_warp, 1 + self.time_warp)
             m = max(2, int(round(len(x) * r)))
@@ -214,18 +215,25 @@ class _CausalGestureClassifier:
             lo = np.floor(src).astype(int)
             hi = np.minimum(lo + 1, len(x) - 1)
             w = (src - lo)[:, None].astype(np.float32)
-            x, y = x[lo] * (1 - w) + x[hi] * w, y[np.rint(src).astype(int)]
+            near = np.rint(src).astype(int)
+            x, y, extra = x[lo] * (1 - w) + x[hi] * w, y[near], tuple(e[near] for e in extra)
         if self.noise_std > 0:
             x = x + rng.normal(0, self.noise_std, x.shape).astype(np.float32)
-        return x, y
+        return (x, y, *extra)
+
+    def _trial_extras(self, i: int) -> tuple[np.ndarray, ...]:
+        """Further per-frame arrays of training trial i that its pieces carry (after the labels
+        and phases) into `_batch_loss`; none here (a subclass's extra targets)."""
+        return ()
 
     def _epoch_pieces(self, Xs, ys, train, rng: np.random.Generator) -> list:
         """Augmented training trials in random order, cut into `chunk`-long pieces at a
         random offset when `chunk` > 0 (more, smaller gradient steps for recurrent nets)."""
         pieces = []
         for i in rng.permutation(train):
-            x, y = self._augment(Xs[i], ys[i], rng)
+            x, y, *extra = self._augment(Xs[i], ys[i], rng, *self._trial_extras(i))
             whole = (x, y, _segment_phase(y)) if self.phase_weight > 0 else (x, y)
+            whole += tuple(extra)
             if self.chunk <= 0 or len(x) <= self.chunk:
                 pieces.append(whole)
                 continue
