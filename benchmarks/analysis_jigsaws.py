@@ -2,7 +2,8 @@
 
 Reads a task folder with its error labels, builds the erroneous-gesture classes from the PSM
 kinematics (38 variables: 19 per arm), estimates the pairwise Jensen-Shannon divergences of
-their KDEs (`monitors.analysis.distribution_analysis`) and the gesture Markov chain of the
+their KDEs (`monitors.evaluation.analysis.distribution_analysis`) and the gesture Markov chain of
+the
 transcriptions, writes the two PNGs and a JSON summary to OUT, and prints the matrix, a few
 pairs and the time taken.
 
@@ -23,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors.analysis import distribution_analysis, gesture_chain
-from twin.jigsaws import RATE_HZ, read_task
+from monitors.evaluation.analysis import distribution_analysis, gesture_chain
+from twin.jigsaws.task import RATE_HZ, read_task
 from viz.plots import plot_jsd_heatmap, plot_markov_graph
 
 

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.live import Msg, Pairer, arm_robots
 from twin.logs import read_log
-from twin.ros2_dds import JointState, joint_state
-from twin.rosbag import parse_arms
-from twin.rosbag_io import joint_columns
-from viz.live import LiveSource
-from viz.replay import envelope_monitor
+from twin.ros.bag import parse_arms
+from twin.ros.bag_io import joint_columns
+from twin.ros.dds import JointState, joint_state
+from twin.ros.ros2_client import Msg, Pairer, arm_robots
+from viz.loops.live_loop import LiveSource
+from viz.loops.replay_loop import envelope_monitor
 
 
 def main() -> None:

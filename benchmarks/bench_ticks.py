@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from monitors.model_io import load_bundle, save_bundle
+from monitors.learn.model_folder import load_bundle, save_bundle
 from twin.cli.bench import bench_log
 from twin.cli.bench_stages import BenchOptions, samples_of, set_threads, train_models
 

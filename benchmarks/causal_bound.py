@@ -1,7 +1,8 @@
 """The causal bound of a campaign: what any causal monitor can reach on the method's labels.
 
 Runs a campaign in memory (no files; optionally at a lower simulation rate), labels every run
-with the consequence model and prints `monitors.safety_metrics.causal_bound` (per-sample TPR
+with the consequence model and prints `monitors.evaluation.safety_metrics.causal_bound` (per-sample
+TPR
 and F1 bounds, the trial-averaged weighted F1 of the best causal monitor) and the mix of run
 kinds (erroneous, benign, fault-free). docs/alarms.md quotes its output.
 
@@ -17,8 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from monitors.safety_metrics import RunView, causal_bound
-from scenarios.campaign import _demo_specs, _make_demo, load_campaign, plan_runs
+from monitors.evaluation.safety_metrics import RunView, causal_bound
+from scenarios.campaign import demo_specs, load_campaign, make_demo, plan_runs
 from scenarios.consequence import label
 from scenarios.faults import inject
 
@@ -39,7 +40,7 @@ def main() -> None:
     camp = load_campaign(a.campaign)
     if a.rate_hz:
         camp = replace(camp, demos=replace(camp.demos, rate_hz=a.rate_hz))
-    demos = [_make_demo(s) for s in _demo_specs(camp.demos)]
+    demos = [make_demo(s) for s in demo_specs(camp.demos)]
     runs = plan_runs(camp, len(demos))[: a.limit]
     views = [_view(label(d)) for d in demos]  # the fault-free sources count as trials too
     for run in runs:

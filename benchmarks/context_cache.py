@@ -13,8 +13,7 @@ The settings are the TCN preset of `benchmarks/context_jigsaws.py` (docs/context
 single model). `--offline` trains the same TCN with centred convolutions instead: it sees as
 far ahead as behind, so its accuracy bounds what the causal ones can reach with these
 features and this training (docs/context_prior.md "How far a classifier that sees the future
-gets"); `--distill W` teaches the causal TCN that offline teacher's posteriors too. The data
-and the cached arrays never enter the repository.
+gets"). The data and the cached arrays never enter the repository.
 """
 
 from __future__ import annotations
@@ -22,25 +21,23 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import NoReturn
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from monitors.context import ContextError, TCNGestureClassifier
-from monitors.context_nets import _TCNStage
-from monitors.features import FeatureConfig, features
-from monitors.pseudo_labels import fit_backward, label_unannotated
-from twin.jigsaws import loso_folds, read_task
-from twin.types import OMEGA, POS, ROT, VEL, Kinematics, gesture_key
+from monitors.context.classifier import ContextError, TCNGestureClassifier
+from monitors.context.classifier_inputs import FeatureConfig, features
+from monitors.context.nets import TCNStage
+from twin.jigsaws.task import loso_folds, read_task
+from twin.types import OMEGA, POS, ROT, VEL, Kinematics
 
 STRIDE = 3  # 10 Hz model rate
 
 
-class _CentredStage(_TCNStage):
+class _CentredStage(TCNStage):
     """A TCN stage whose dilated convolutions are centred (output t sees t - (k-1)d/2 ..
     t + (k-1)d/2 at every layer): an offline classifier, for the bound on causal ones."""
 
@@ -77,67 +74,16 @@ class OfflineTCN(TCNGestureClassifier):
         raise ContextError("an offline classifier is not saved (it would load as a causal one)")
 
 
-class DistilledTCN(TCNGestureClassifier):
-    """The causal TCN taught by a teacher too (`--distill W`): per training frame the
-    teacher's posterior, whose KL divergence from the student's is added to the loss with
-    weight `distill` (the labels' cross-entropy stays). Fit with `fit(..., soft=[N_i, C])`,
-    columns in the order of the student's `classes_` (the sorted training gestures)."""
-
-    def __init__(self, distill: float = 1.0, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.distill = distill
-
-    def fit(
-        self,
-        X_list: Sequence[np.ndarray],
-        y_list: Sequence[np.ndarray],
-        feature_names: Sequence[str] | None = None,
-        groups: Sequence[Any] | None = None,
-        soft: Sequence[np.ndarray] | None = None,
-    ) -> DistilledTCN:
-        if soft is None or len(soft) != len(X_list):
-            raise ContextError(f"{0 if soft is None else len(soft)} teacher posteriors for "
-                               f"{len(X_list)} trials")  # fmt: skip
-        self._soft = [np.asarray(q, np.float32) for q in soft]
-        for i, (q, x) in enumerate(zip(self._soft, X_list, strict=True)):
-            if q.ndim != 2 or len(q) != len(x):
-                raise ContextError(f"trial {i}: teacher posteriors {q.shape} for {len(x)} frames")
-        return super().fit(X_list, y_list, feature_names, groups)
-
-    def _trial_extras(self, i: int) -> tuple[np.ndarray, ...]:
-        return (self._soft[i],)  # warped and cut with the labels, last in every piece
-
-    def _batch_loss(self, xs: list, ys: list, *rest: list) -> torch.Tensor:
-        """The product's loss (its phases when `phase_weight` > 0), the teacher's posteriors
-        (the last list) kept for `_seq_loss`."""
-        *phases, softs = rest
-        self._qb = torch.zeros(len(xs), max(len(x) for x in xs), len(self.classes_))
-        for i, q in enumerate(softs):
-            self._qb[i, : len(q)] = torch.from_numpy(np.ascontiguousarray(q))
-        return super()._batch_loss(xs, ys, *phases)
-
-    def _seq_loss(
-        self, logits: torch.Tensor, yb: torch.Tensor, valid: torch.Tensor
-    ) -> torch.Tensor:
-        loss = super()._seq_loss(logits, yb, valid)
-        q = self._qb[valid]
-        lp = F.log_softmax(logits[valid], dim=-1)
-        kl = (q * (torch.log(q.clamp(min=1e-8)) - lp)).sum(-1).mean()
-        return loss + self.distill * kl
-
-
 def make_tcn(
     seed: int,
     layers: int = 6,
     smooth: float = 0.15,
     offline: bool = False,
-    distill: float = 0.0,
     **over,
 ) -> TCNGestureClassifier:
     """The TCN preset of benchmarks/context_jigsaws.py (`layers` sets the receptive field:
     1 + 2 (2**layers - 1) ticks; `smooth` the MS-TCN smoothing-loss weight; `over` overrides
-    other options, e.g. epochs; `offline` the centred-convolution `OfflineTCN`; `distill`
-    > 0 the `DistilledTCN` with that weight)."""
+    other options, e.g. epochs; `offline` the centred-convolution `OfflineTCN`)."""
     opts = dict(
         channels=128,
         layers=layers,
@@ -157,31 +103,7 @@ def make_tcn(
     )
     if offline:
         return OfflineTCN(**{**opts, **over})
-    if distill > 0:
-        return DistilledTCN(distill, **{**opts, **over})
     return TCNGestureClassifier(**{**opts, **over})
-
-
-def cross_fitted(train: Sequence, Xtr: list, ytr: list, a: argparse.Namespace) -> list:
-    """Per training trial the posterior [N_i, C] of an offline teacher that never saw it:
-    one 8-layer `OfflineTCN` per training super-trial, fitted on the other training
-    super-trials (a teacher's outputs on its own training data would be its labels again).
-    Columns: the training gestures, sorted (the student's `classes_`)."""
-    if len(Xtr) != len(train):  # one array per trial: the other subsampling phases are not
-        raise ValueError(f"{len(Xtr)} arrays for {len(train)} training trials")  # taught
-    classes = sorted({g for y in ytr for g in y} - {""}, key=gesture_key)
-    col = {g: j for j, g in enumerate(classes)}
-    out: list = [None] * len(train)
-    for k in sorted({t.trial for t in train}):
-        rest = [i for i, t in enumerate(train) if t.trial != k]
-        teacher = make_tcn(200 + 10 * a.seed + k, 8, a.smooth, True, **json.loads(a.opts))
-        teacher.fit([Xtr[i] for i in rest], [ytr[i] for i in rest])
-        for i in (i for i, t in enumerate(train) if t.trial == k):
-            p = teacher.predict_proba(Xtr[i])
-            q = np.zeros((len(p), len(classes)), np.float32)
-            q[:, [col[g] for g in teacher.classes_]] = p
-            out[i] = q
-    return out
 
 
 def with_master(trial) -> Kinematics:
@@ -216,28 +138,12 @@ def led(y: np.ndarray, lead: int) -> np.ndarray:
     return np.concatenate([y[lead:], np.repeat(y[-1:], lead)])
 
 
-def self_taught(Xtr: list, ytr: list, extra: list, a: argparse.Namespace) -> tuple[list, list]:
-    """The untranscribed recordings `extra` ([N_i, F] at 10 Hz) labelled by the offline
-    teacher of monitors.pseudo_labels: a forward and a backward TCN of the same options,
-    fitted on the transcribed training trials (seeds 100 + 10 seed and 105 + 10 seed)."""
-    opts = dict(json.loads(a.opts))
-    forward = make_tcn(100 + 10 * a.seed, a.layers, a.smooth, **opts).fit(Xtr, ytr)
-    backward = fit_backward(make_tcn(105 + 10 * a.seed, a.layers, a.smooth, **opts), Xtr, ytr)
-    blank = [np.full(len(x), "") for x in extra]
-    return extra, label_unannotated(Xtr + extra, ytr + blank, forward, backward)[len(Xtr) :]
-
-
-def run_fold(
-    train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path, unlabelled: Sequence = ()
-) -> dict:
+def run_fold(train, test, cfg: FeatureConfig, a: argparse.Namespace, out: Path) -> dict:
     kin = with_master if a.master else (lambda t: t.kinematics)
-    xs = {t.name: features(kin(t), cfg) for t in [*train, *test, *unlabelled]}
+    xs = {t.name: features(kin(t), cfg) for t in [*train, *test]}
     Xtr = [xs[t.name][::STRIDE] for t in train]
     ytr = [led(t.gesture[::STRIDE], a.lead) for t in train]
     groups = [t.name for t in train]
-    if unlabelled:  # --self-train: the training part's untranscribed recordings, labelled
-        xu, yu = self_taught(Xtr, ytr, [xs[t.name][::STRIDE] for t in unlabelled], a)
-        Xtr, ytr, groups = Xtr + xu, ytr + yu, groups + [t.name for t in unlabelled]
     for ph in range(1, STRIDE) if a.phases else []:  # the other subsampling phases
         Xtr += [xs[t.name][ph::STRIDE] for t in train]
         ytr += [led(t.gesture[ph::STRIDE], a.lead) for t in train]
@@ -250,12 +156,9 @@ def run_fold(
             ytr.append(led(t.gesture[::STRIDE], a.lead))
             groups.append(t.name)
     seed = a.seed
-    model = make_tcn(seed, a.layers, a.smooth, a.offline, a.distill, **json.loads(a.opts))
+    model = make_tcn(seed, a.layers, a.smooth, a.offline, **json.loads(a.opts))
     t0 = time.perf_counter()
-    if a.distill > 0:
-        model.fit(Xtr, ytr, groups=groups, soft=cross_fitted(train, Xtr, ytr, a))
-    else:
-        model.fit(Xtr, ytr, groups=groups)
+    model.fit(Xtr, ytr, groups=groups)
     fit_s = time.perf_counter() - t0
     # fit draws its validation split first from default_rng(seed): redo it to know which.
     val_idx, _ = model._split(len(Xtr), groups, np.random.default_rng(seed))
@@ -282,8 +185,6 @@ def run_fold(
         "phases": a.phases,
         "master": a.master,
         "offline": a.offline,
-        "distill": a.distill,
-        "self_taught": [t.name for t in unlabelled],
         "opts": json.loads(a.opts),
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))
@@ -303,34 +204,21 @@ def main() -> int:
     p.add_argument("--lead", type=int, default=0, help="targets this many ticks ahead")
     p.add_argument("--phases", action="store_true", help="train on all 3 subsampling phases")
     p.add_argument("--master", action="store_true", help="add the master (MTM) kinematics")
-    p.add_argument("--self-train", action="store_true",
-                   help="also learn from the untranscribed recordings of the training part, "
-                   "labelled by an offline teacher (monitors/pseudo_labels.py)")  # fmt: skip
     p.add_argument("--offline", action="store_true",
                    help="centred convolutions: a classifier that sees the future too (the "
                    "bound on causal ones; its probabilities are not causal)")  # fmt: skip
-    p.add_argument("--distill", type=float, default=0.0,
-                   help="teach the causal TCN an offline teacher's posteriors too, with this "
-                   "weight (cross-fitted over the training super-trials)")  # fmt: skip
     p.add_argument("--opts", default="{}", help='classifier options as JSON, e.g. {"epochs": 30}')
     p.add_argument("--tag", default="s", help="cache file prefix (before the seed)")
     a = p.parse_args()
-    if a.self_train and a.phases:  # the teacher labels phase 0 only
-        p.error("--self-train and --phases do not combine")
-    if a.distill > 0 and (a.self_train or a.phases or a.rotate > 0 or a.offline):
-        p.error("--distill teaches the transcribed trials as they are: no other augmentation")
     torch.set_num_threads(1)
     a.out_dir.mkdir(parents=True, exist_ok=True)
-    every = read_task(a.task_dir)
-    trials = [t for t in every if t.transcribed]
+    trials = [t for t in read_task(a.task_dir) if t.transcribed]
     cfg = FeatureConfig(arms=("left", "right", "mleft", "mright")) if a.master else FeatureConfig()
     for name, train, test in loso_folds(trials):
         k = int(name.split("-")[1])
         if k not in a.folds:
             continue
-        # LOSO: the untranscribed recordings of the other super-trials are training data
-        extra = [t for t in every if not t.transcribed and t.trial != k] if a.self_train else []
-        meta = run_fold(train, test, cfg, a, a.out_dir / f"{a.tag}{a.seed}_fold{k}", extra)
+        meta = run_fold(train, test, cfg, a, a.out_dir / f"{a.tag}{a.seed}_fold{k}")
         print(f"{name}: fit {meta['fit_s']:.0f} s, {meta['epochs_run']} epochs", flush=True)
     return 0
 

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monitors.context import GestureEnsemble, LSTMGestureClassifier, TCNGestureClassifier
-from monitors.features import FeatureConfig, features
-from monitors.markov import MarkovPrior
-from monitors.metrics import F1_OVERLAPS, frame_accuracy, mean_edit_score, segmental_f1
-from twin.jigsaws import RATE_HZ, loso_folds, read_task
+from monitors.context.classifier import GestureEnsemble, LSTMGestureClassifier, TCNGestureClassifier
+from monitors.context.classifier_inputs import FeatureConfig, features
+from monitors.context.markov import MarkovPrior
+from monitors.evaluation.metrics import F1_OVERLAPS, frame_accuracy, mean_edit_score, segmental_f1
+from twin.jigsaws.task import RATE_HZ, loso_folds, read_task
 
 # The settings behind docs/context.md (10 Hz model rate, one phase per trial, random pieces).
 PRESETS = {

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monitors.context import LSTMGestureClassifier, OnnxStream, TCNGestureClassifier
+from monitors.context.classifier import LSTMGestureClassifier, OnnxStream, TCNGestureClassifier
 
 
 def untrained(model, n_features: int, rng: np.random.Generator):

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors.calibration import TemperatureScaler
-from monitors.duration import DurationPrior
-from monitors.markov import MarkovPrior
-from monitors.metrics import gesture_summary
-from twin.jigsaws import RATE_HZ, read_task
+from monitors.context.calibration import TemperatureScaler
+from monitors.context.duration import DurationPrior
+from monitors.context.markov import MarkovPrior
+from monitors.evaluation.metrics import gesture_summary
+from twin.jigsaws.task import RATE_HZ, read_task
 
 STRIDE = 3
 FREQ_POWERS = (0.25, 0.5)

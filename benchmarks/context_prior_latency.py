@@ -6,7 +6,7 @@ The duration prior is fitted on synthetic transcriptions sized like JIGSAWS (10 
 log-normal durations with medians 1-12 s, 10 Hz model rate), so its duration table has a
 few hundred bins per gesture; `--max-s` sets the longest median. Reports median and p99 of
 `step(p)` in microseconds for the Markov filter, the plain duration filter and the default
-prior (`monitors.priors.fit_prior("duration")`: the duration filter fed lag-compensated
+prior (`monitors.context.priors.fit_prior("duration")`: the duration filter fed lag-compensated
 probabilities) (the budget is one context tick <= 200 us median on one core).
 """
 
@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from monitors.duration import DurationPrior
-from monitors.markov import MarkovPrior
-from monitors.priors import fit_prior
+from monitors.context.duration import DurationPrior
+from monitors.context.markov import MarkovPrior
+from monitors.context.priors import fit_prior
 
 
 def names(n: int) -> list[str]:

@@ -26,15 +26,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from monitors import metrics as M
-from monitors.data import load_recordings
-from monitors.features import FeatureConfig
-from monitors.presets import RAVEN_1KHZ
-from monitors.splits import folds, validation_split
-from monitors.train import TrainConfig, _fit_context, _ticked
+from monitors.context.classifier_inputs import FeatureConfig
+from monitors.evaluation import metrics as M
+from monitors.learn.presets import RAVEN_1KHZ
+from monitors.learn.recording import load_recordings
+from monitors.learn.splits import folds, validation_split
+from monitors.learn.train import TrainConfig, at_model_ticks, fit_context
 from monitors.types import MonitorConfig
 
-MODEL_HZ = 20.0  # monitors.train.model_rate for ~1 kHz input
+MODEL_HZ = 20.0  # monitors.learn.train.model_rate for ~1 kHz input
 NEAR_TICKS = 10  # "near a boundary": within 0.5 s of a true gesture change
 
 
@@ -97,13 +97,13 @@ def main() -> int:
     mcfg = MonitorConfig(
         robots=recs[0].robots, arms=fcfg.arms, model_rate_hz=MODEL_HZ, features=fcfg.to_dict()
     )
-    ticked = {r.name: _ticked(r, mcfg, fcfg) for r in recs}
+    ticked = {r.name: at_model_ticks(r, mcfg, fcfg) for r in recs}
     true, raw, prior, t0 = [], [], [], time.perf_counter()
     for i, (name, part, test) in enumerate(folds(recs, "kfold", a.folds)):
         if a.max_folds is not None and i >= a.max_folds:
             break
         fit = part if a.refit else validation_split(part, "kfold")[0]
-        classifier, filt = _fit_context([ticked[r.name] for r in fit], cfg, MODEL_HZ)
+        classifier, filt = fit_context([ticked[r.name] for r in fit], cfg, MODEL_HZ)
         classes = np.asarray(classifier.classes_)
         for r in test:
             p = classifier.predict_proba(ticked[r.name].x_context)

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monitors.model_io import load_bundle
+from monitors.learn.model_folder import load_bundle
 from monitors.types import Sample
-from twin.jigsaws import read_task
+from twin.jigsaws.task import read_task
 
 
 def tick_times(stream, trial, rate_hz: float) -> list[float]:

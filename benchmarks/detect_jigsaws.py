@@ -20,22 +20,23 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from nearest_reference import NearestReference  # (benchmarks/, beside this script)
 
-from monitors.gesture_features import feature_names, gesture_features
-from monitors.metrics import roc_auc
-from monitors.nearest_reference import NearestReference
-from monitors.shared_detector import SharedDetector, identity_scores
-from monitors.shared_training import GRID as SHARED_GRID
-from monitors.shared_training import selection_score, within_auc
-from monitors.trial_metrics import auc_trial_mean, best_threshold, f1_weighted_trial
-from twin.jigsaws import read_task
+from monitors.detect.detector_inputs import feature_names, gesture_features
+from monitors.detect.shared_detector import SharedDetector, identity_scores
+from monitors.detect.shared_training import GRID as SHARED_GRID
+from monitors.detect.shared_training import selection_score, within_auc
+from monitors.evaluation.metrics import roc_auc
+from monitors.evaluation.safety_metrics import weighted_f1
+from twin.jigsaws.task import read_task
 
-# Candidates with the nearest-reference columns (monitors/nearest_reference.py) added.
+# Candidates with the nearest-reference columns (benchmarks/nearest_reference.py) added.
 GRID = {
     **SHARED_GRID,
     "logistic-compact-ref": dict(SHARED_GRID["logistic-compact"], ref=True),
@@ -80,6 +81,31 @@ class Trial:
     g: np.ndarray
     y: np.ndarray
     seg: np.ndarray  # segment index of each tick (for segment-level scores)
+
+
+def f1_weighted_trial(y_true: Sequence[np.ndarray], y_pred: Sequence[np.ndarray]) -> float:
+    """Mean over trials of the support-weighted F1 (the DSN 2020 authors' per-trial score)."""
+    vals = [weighted_f1(y, p) for y, p in zip(y_true, y_pred, strict=True) if len(y)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def auc_trial_mean(y_true: Sequence[np.ndarray], score: Sequence[np.ndarray]) -> float:
+    """Mean over trials with both classes of the per-trial ROC AUC."""
+    pairs = zip(y_true, score, strict=True)
+    vals = [roc_auc(np.asarray(y, bool), np.asarray(s, float)) for y, s in pairs]
+    vals = [v for v in vals if np.isfinite(v)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def best_threshold(y_true: Sequence[np.ndarray], score: Sequence[np.ndarray]) -> float:
+    """The score threshold (alarm when score >= it) maximising `f1_weighted_trial`, over
+    200 candidates at evenly spaced ranks."""
+    s = np.concatenate([np.asarray(v, float) for v in score])
+    cands = np.unique(s)
+    if len(cands) > 200:
+        cands = np.unique(np.quantile(s, np.linspace(0.0, 1.0, 200), method="lower"))
+    f1 = [f1_weighted_trial(y_true, [np.asarray(v) >= th for v in score]) for th in cands]
+    return float(cands[int(np.argmax(f1))])
 
 
 def load(

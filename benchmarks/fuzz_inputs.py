@@ -100,9 +100,9 @@ def jigsaws_inputs(folder: Path) -> list[Path]:
 
 def model_inputs(folder: Path) -> list[Path]:
     """A tiny model folder (classifier, prior, detectors, envelope) on short 100 Hz demos."""
-    from monitors.data import from_trajectory
-    from monitors.model_io import save_bundle
-    from monitors.train import TrainConfig, train
+    from monitors.learn.model_folder import save_bundle
+    from monitors.learn.recording import from_trajectory
+    from monitors.learn.train import TrainConfig, train
     from scenarios.block_transfer import demo_rng, simulate_demo
     from scenarios.consequence import label
     from scenarios.faults import inject
@@ -143,19 +143,19 @@ def _parse_campaign(path: Path) -> None:
 
 
 def _parse_jigsaws(path: Path) -> None:
-    from twin.jigsaws import read_task
+    from twin.jigsaws.task import read_task
 
     read_task(path, "consensus")
 
 
 def _parse_model(path: Path) -> None:
-    from monitors.model_io import load_bundle
+    from monitors.learn.model_folder import load_bundle
 
     load_bundle(path)
 
 
 def _parse_rosbag(path: Path) -> None:
-    from twin.rosbag import read_bag
+    from twin.ros.bag import read_bag
 
     read_bag(path)
 

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.jigsaws import read_trial
-from twin.reconstruct import COORDS, Reconstruction, reconstruct_arm, recorded_poses
+from twin.jigsaws.reconstruct import COORDS, Reconstruction, reconstruct_arm, recorded_poses
+from twin.jigsaws.task import read_trial
 from twin.types import OMEGA, POS, ROT
 
 JOINTS = ("yaw", "pitch", "ins", "roll", "w.pitch", "w.yaw")

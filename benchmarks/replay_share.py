@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, envelope_monitor
+from viz.loops.replay_loop import LogSource, Replay, ReplayWriter, StatusLine, envelope_monitor
 
 
 class _Canned:

@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from monitors.model_io import load_bundle
+from monitors.learn.model_folder import load_bundle
 from monitors.types import MonitorOutput
 from twin.cli import bench_stages
 from twin.cli.bench import bench_log

@@ -3,7 +3,7 @@
 A simulated Raven II Block Transfer demonstration of `--minutes` (default 10) at 1 kHz, with a
 grasper fault, is written as a log; a tiny monitor (gesture classifier, Markov prior, error
 detectors, envelope: setup hybrid) is trained on three short 1 kHz demonstrations; then
-`twin replay LOG --models M --fast --out OUT.mcap` runs in this process (viz.replay, the
+`twin replay LOG --models M --fast --out OUT.mcap` runs in this process (viz.loops.replay_loop, the
 CLI's own path) while a thread samples this process's RSS every second. Checked:
 
 - no sample lost: the output's /robot/joint_states count and timestamps equal the input's;
@@ -28,15 +28,15 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from monitors.data import from_trajectory
-from monitors.model_io import save_bundle
-from monitors.train import TrainConfig, train
+from monitors.learn.model_folder import save_bundle
+from monitors.learn.recording import from_trajectory
+from monitors.learn.train import TrainConfig, train
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from twin.logs import read_log, write_trajectory
-from viz.replay import LogSource, Replay, ReplayWriter, model_monitor
+from viz.loops.replay_loop import LogSource, Replay, ReplayWriter, model_monitor
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE = 1000.0

@@ -13,7 +13,7 @@ parts (gesture classifier, Markov filter, detectors) tick at `model_rate_hz` on 
 sample and hold their output between ticks. Sample i is a tick when the model clock
 floor((t_i - t_0) * model_rate) has advanced since sample i-1 (sample 0 always ticks).
 
-Setups (`MonitorConfig.setup`, names in `monitors.fusion.SETUPS`): `envelope` (rules only;
+Setups (`MonitorConfig.setup`, names in `monitors.alarms.fusion.SETUPS`): `envelope` (rules only;
 learned envelope bounds follow the estimated gesture when a classifier is present), `learned`
 (context-specific detectors on the estimated gesture), `hybrid` (both), `non-context` (one
 detector for all gestures, no envelope), `perfect-boundaries` (hybrid with the true gestures
@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from monitors.detectors import ErrorDetectors, select_sample
-from monitors.envelope import Envelope
-from monitors.features import FeatureConfig, FeatureStream
-from monitors.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusion
-from monitors.priors import PriorModel, prior_kind
+from monitors.alarms.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusion
+from monitors.context.classifier_inputs import FeatureConfig, FeatureStream
+from monitors.context.priors import PriorModel, prior_kind
+from monitors.detect.baseline_cnn import ErrorDetectors, select_sample
+from monitors.envelope.envelope import Envelope
 from monitors.trace import Trace, fuse, trace
 from monitors.types import TICK_EPS, MonitorConfig, MonitorOutput, MonitorRun, Sample, tick_mask
 from twin.kinematics import ArmRows, Twin
@@ -44,7 +44,7 @@ __all__ = [
 
 
 class Monitor:
-    """A context-aware safety monitor; build it with `monitors.train` or `Monitor.load`.
+    """A context-aware safety monitor; build it with `monitors.learn.train` or `Monitor.load`.
 
     `backend` is the default inference backend of its streams ("torch", "onnx", "fast");
     the fitted parts are never changed by it."""
@@ -245,6 +245,6 @@ def _has_onnx(det: ErrorDetectors | None) -> bool:
 
 def load(path, setup: str | None = None, backend: str = "torch") -> Monitor:
     """The Monitor stored in a model folder (`twin train` writes them), of one setup."""
-    from monitors.model_io import load_bundle
+    from monitors.learn.model_folder import load_bundle
 
     return load_bundle(path, backend).monitor(setup)

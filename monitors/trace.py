@@ -11,7 +11,8 @@ threshold choice, the evaluation and the bench's offline figure all go through i
 streaming `MonitorStream.step` gives the same numbers (tested over every stage and setup).
 
 Kinematics: a recording's own `kin` is used when it is the twin's output for its joints (as
-`monitors.data.from_trajectory` makes it) or when it has no joints (JIGSAWS); otherwise the
+`monitors.learn.recording.from_trajectory` makes it) or when it has no joints (JIGSAWS); otherwise
+the
 twin computes them from the joints, which are the truth of a joint-level log.
 """
 
@@ -23,12 +24,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from monitors.data import Recording, take_samples
-from monitors.detectors import ErrorDetectors, select_features
-from monitors.envelope import Envelope, EnvelopeResult
-from monitors.features import FeatureConfig, features
-from monitors.fusion import SETUPS, USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Fusion
-from monitors.priors import PriorModel
+from monitors.alarms.fusion import SETUPS, USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Fusion
+from monitors.context.classifier_inputs import FeatureConfig, features
+from monitors.context.priors import PriorModel
+from monitors.detect.baseline_cnn import ErrorDetectors, select_features
+from monitors.envelope.envelope import Envelope, EnvelopeResult
+from monitors.learn.recording import Recording, take_samples
 from monitors.types import MonitorConfig, MonitorRun, tick_mask
 from twin.kinematics import Twin
 from twin.types import Kinematics, gesture_array

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from monitors.features import FeatureConfig
-from monitors.fusion import Alarm, check_setup
+from monitors.alarms.fusion import Alarm, check_setup
+from monitors.context.classifier_inputs import FeatureConfig
 
 TICK_EPS = 1e-9  # keeps t = k / rate exactly on tick k despite float rounding
 

@@ -200,7 +200,7 @@ def plan_runs(campaign: Campaign, n_demos: int) -> list[Run]:
 # ---------------------------------------------------------------- demonstrations
 
 
-def _demo_specs(src: DemoSource) -> list[tuple]:
+def demo_specs(src: DemoSource) -> list[tuple]:
     if src.kind == "folder":
         files = sorted(Path(src.folder).glob("*.mcap"))
         if not files:
@@ -211,7 +211,7 @@ def _demo_specs(src: DemoSource) -> list[tuple]:
     return [("simulate", src, s, t) for s, t in demo_plan(src.subjects, src.demos)]
 
 
-def _make_demo(spec: tuple) -> Trajectory:
+def make_demo(spec: tuple) -> Trajectory:
     if spec[0] == "folder":
         from twin.logs import read_log
 
@@ -433,7 +433,7 @@ def _demo_task(item: tuple[int, tuple, str | None]) -> Trajectory:
     """A pool worker's demonstration: made, and its labelled log written when `folder` is set
     (the writing is most of a demonstration's cost: in the workers, not after them)."""
     index, spec, folder = item
-    demo = _make_demo(spec)
+    demo = make_demo(spec)
     if folder is not None:
         _write_atomic(Path(folder) / f"{demo_name(demo, index)}.mcap", label(demo))
     return demo
@@ -451,7 +451,7 @@ def _make_demos(
         items = [(i, spec, None if folder is None else str(folder)) for i, spec in enumerate(specs)]
         return list(_pool_map(_demo_task, items, workers, "demonstrations", progress))
     mapped = map_tasks(
-        _make_demo, specs, cluster=cluster, progress=progress, desc="demonstrations", unit="demo"
+        make_demo, specs, cluster=cluster, progress=progress, desc="demonstrations", unit="demo"
     )
     return mapped.values("demonstrations")
 
@@ -503,7 +503,7 @@ def run_campaign(
     complete_runs) are kept, not run again. Runs that fail twice raise TaskFailures after the
     others are written and recorded: running again with the same `out` does only those.
     """
-    specs = _demo_specs(campaign.demos)
+    specs = demo_specs(campaign.demos)
     demo_folder = None if out is None or cluster is not None else Path(out) / "demos"
     demos = _make_demos(specs, workers, cluster, progress, demo_folder)
     runs = plan_runs(campaign, len(demos))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitors.envelope import Envelope
+from monitors.envelope.envelope import Envelope
 from monitors.monitor import Monitor, MonitorConfig
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label

@@ -4,7 +4,7 @@ replay reads its input log once (the kept frame payloads feed the output)."""
 from __future__ import annotations
 
 from twin.logs import read_log
-from viz.replay import LogSource, Replay, ReplayWriter
+from viz.loops.replay_loop import LogSource, Replay, ReplayWriter
 
 
 def test_envelope_alarms_carry_the_arm_in_stream_and_batch(clean_envelope_monitor, sim_logs):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from monitors.alarm_policy import AlarmPolicy, sustained_level, upper_quantile
+from monitors.alarms.policy import AlarmPolicy, sustained_level, upper_quantile
 
 RATE = 10.0  # Hz
 

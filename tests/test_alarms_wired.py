@@ -11,12 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from monitors.alarm_policy import AlarmPolicy, episodes
-from monitors.data import from_log
-from monitors.fusion import Fusion
-from monitors.model_io import load_bundle
+from monitors.alarms.fusion import Fusion
+from monitors.alarms.policy import AlarmPolicy, episodes
+from monitors.learn.model_folder import load_bundle
+from monitors.learn.recording import from_log
+from monitors.learn.train import TrainConfig, _fit_detectors, at_model_ticks, train
 from monitors.monitor import Monitor, Sample
-from monitors.train import TrainConfig, _fit_detectors, _ticked, train
+from robots.errors import InputError
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
@@ -80,21 +81,21 @@ def test_a_fault_free_prefix_is_never_a_training_positive(campaign):
     assert prefix > 0, "the fault must start inside the erroneous gesture"
     cfg = TrainConfig(size="tiny", detector_epochs=1, progress=False)
     bundle = train(recs[:3], recs[3:], cfg)
-    ticked = [_ticked(r, bundle.config, _feature_config(bundle)) for r in recs]
+    ticked = [at_model_ticks(r, bundle.config, _feature_config(bundle)) for r in recs]
     n_prefix = sum(int(np.sum(k.erroneous & ~k.unsafe)) for k in ticked)
     n_causal = sum(int(np.sum(k.erroneous & k.unsafe)) for k in ticked)
     assert n_prefix > 0
     counts = {}
     for mode in ("masked", "unsafe", "method"):
         cfg_m = TrainConfig(size="tiny", detector_epochs=1, progress=False, target_mode=mode)
-        det, _ = _fit_detectors(ticked, cfg_m, 2)
+        det, _ = _fit_detectors(ticked, cfg_m, 2, library=True, baseline=False)
         counts[mode] = sum(h["n_pos"] for h in det.history_.values())
     assert counts["masked"] == counts["unsafe"] == n_causal
     assert counts["method"] == n_causal + n_prefix
 
 
 def _feature_config(bundle):
-    from monitors.features import FeatureConfig
+    from monitors.context.classifier_inputs import FeatureConfig
 
     return FeatureConfig.from_dict(bundle.config.features)
 
@@ -148,7 +149,7 @@ def test_budget_rule_on_validation_recordings(campaign):
         cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False,
                           refit_context=False)  # fmt: skip
         cfg.fa_per_min = fa
-        bundle = train(demos[:2] + runs[:2], demos[2:], cfg)
+        bundle = train(demos[:2] + runs[:2], demos[2:], cfg, setups=("learned", "non-context"))
         for setup in ("learned", "non-context"):
             rep = bundle.policies[setup].report_
             fitted = sum(v["validation_events"] for g, v in rep.items() if g != "*")
@@ -201,3 +202,25 @@ def test_monitor_stream_hysteresis_and_one_event_per_episode(campaign):
     assert alarm.tolist() == batch.alarm.tolist()
     assert [a.start for a in st.events] == [a.start for a in batch.alarms]
     assert all(math.isfinite(a.start) for a in batch.alarms)
+
+
+def test_the_non_context_baseline_is_trained_only_when_its_setup_is_asked(campaign, tmp_path):
+    """`twin train` leaves the method's non-context CNN out unless `--setup non-context` asks
+    for it; the other parts and every other setup's alarm levels are the same either way,
+    and the folder without it refuses that setup in one clear message."""
+    root, _ = campaign
+    docs = {}
+    for name, extra in (("plain", []), ("baseline", ["--setup", "non-context"])):
+        out = tmp_path / name
+        args = [str(root), "--out", str(out), "--size", "tiny", "--context-epochs", "1"]
+        assert main(["train", *args, "--detector-epochs", "1", "--quiet", *extra]) == 0
+        docs[name] = json.loads((out / "monitor.json").read_text())
+    assert "non_context" not in docs["plain"]["parts"]
+    assert "non-context" not in docs["plain"]["setups"]
+    assert docs["baseline"]["parts"]["non_context"] == "non_context"
+    same = {k: v for k, v in docs["baseline"]["policies"].items() if k != "non-context"}
+    assert same == docs["plain"]["policies"]
+    with pytest.raises(InputError, match="trained without it"):
+        load_bundle(tmp_path / "plain").monitor("non-context")
+    assert main(["replay", str(root / "runs" / "S1_T1_fault.mcap"), "--fast", "--quiet",
+                 "--models", str(tmp_path / "plain"), "--setup", "non-context"]) == 2  # fmt: skip

@@ -1,4 +1,5 @@
-"""monitors.analysis (JSD of class KDEs, gesture chain, ROC trial picks) and viz.plots PNGs."""
+"""monitors.evaluation.analysis (JSD of class KDEs, gesture chain, ROC trial picks) and viz.plots
+PNGs."""
 
 import matplotlib.image as mpimg
 import numpy as np
@@ -6,7 +7,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.stats import norm
 
-from monitors import analysis as an
+from monitors.evaluation import analysis as an
 from viz import plots
 
 

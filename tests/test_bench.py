@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from monitors.model_io import load_bundle, save_bundle
+from monitors.learn.model_folder import load_bundle, save_bundle
 from twin.cli import main
 from twin.cli.bench import bench_log
 from twin.cli.bench_report import summary_keys

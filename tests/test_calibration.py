@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monitors.calibration import (
+from monitors.context.calibration import (
     CalibrationError,
     LeadCompensator,
     TemperatureScaler,

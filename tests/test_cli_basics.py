@@ -89,7 +89,9 @@ def test_every_user_error_class_derives_from_input_error():
                 found[f"{name}.{obj.__name__}"] = obj
     # ViewError: the meshcat server did not start (an OSError the view turns into InputError)
     exempt = {"viz.meshcat_server.ViewError"}
-    assert {"monitors.markov.MarkovError", "scenarios.block_setup.SimulationError"} <= set(found)
+    assert {"monitors.context.markov.MarkovError", "scenarios.block_setup.SimulationError"} <= set(
+        found
+    )
     bad = [n for n, cls in found.items() if n not in exempt and not issubclass(cls, InputError)]
     assert not bad, f"user errors not deriving from InputError: {bad}"
 

@@ -25,10 +25,10 @@ import pytest
 import torch
 from conftest import TINY_CAMPAIGN
 
-from monitors.data import load_folder
-from monitors.evaluate import run_protocol, summarize
-from monitors.evaluate_tasks import run_protocols
-from monitors.train import TrainConfig
+from monitors.evaluation.evaluate import run_protocol, summarize
+from monitors.evaluation.evaluate_tasks import run_protocols
+from monitors.learn.recording import load_folder
+from monitors.learn.train import TrainConfig
 from robots.errors import InputError
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.campaign import MANIFEST, load_campaign, run_campaign

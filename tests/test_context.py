@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from monitors.context import (
+from monitors.context.classifier import (
     ContextError,
     GestureEnsemble,
     LSTMGestureClassifier,
@@ -17,8 +17,14 @@ from monitors.context import (
     _segment_phase,
     load_classifier,
 )
-from monitors.features import FeatureConfig, FeatureError, FeatureStream, feature_names, features
-from monitors.markov import MarkovError, MarkovPrior
+from monitors.context.classifier_inputs import (
+    FeatureConfig,
+    FeatureError,
+    FeatureStream,
+    feature_names,
+    features,
+)
+from monitors.context.markov import MarkovError, MarkovPrior
 from twin.types import Kinematics
 
 torch.set_num_threads(1)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from monitors.detectors import (
+from monitors.detect.baseline_cnn import (
     DetectorError,
     ErrorDetectors,
     causal_windows,
@@ -14,7 +14,7 @@ from monitors.detectors import (
     select_features,
     select_sample,
 )
-from monitors.metrics import roc_auc
+from monitors.evaluation.metrics import roc_auc
 from twin.kinematics import Twin
 from twin.types import ArmJoints, Trajectory
 

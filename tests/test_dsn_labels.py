@@ -1,4 +1,4 @@
-"""DSN 2020 label folders as the method's authors ship them (twin.jigsaws.read_dsn_labels).
+"""DSN 2020 label folders as the method's authors ship them (twin.jigsaws.task.read_dsn_labels).
 
 Layouts built in tmp_path: flat and per-gesture (G1/ ... ), both file-name spellings
 (failure_timesG3.csv, failure_times_G2.csv) and an alternate failure_timesG4_1.csv.
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from twin.jigsaws import JigsawsError, dsn_label_files, read_dsn_labels
+from twin.jigsaws.task import JigsawsError, dsn_label_files, read_dsn_labels
 
 TASK = "Needle_Passing"
 HEAD = "Demonstration Name,Cat A,,,Cat B,,\n,Start ,End,Remarks,Start ,End,Remarks\n"

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from monitors.duration import DurationError, DurationPrior, hazard, lognormal_pmf
-from monitors.markov import MarkovPrior
+from monitors.context.duration import DurationError, DurationPrior, hazard, lognormal_pmf
+from monitors.context.markov import MarkovPrior
 from robots.errors import InputError
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import robots
-from monitors.envelope import (
+from monitors.envelope.envelope import (
     LEARNED_RULES,
     ROBOT_RULES,
     Envelope,
@@ -347,7 +347,7 @@ def test_stream_with_and_without_joints_mixed_and_the_array_path(fitted):
 
 
 def test_first_violations_are_built_when_read(fitted):
-    from monitors.envelope_rules import FirstViolations, violated_flags
+    from monitors.envelope.rules import FirstViolations, violated_flags
 
     traj = demo(5, n=300)
     jaw = traj.arms["left"].jaw.copy()

@@ -1,4 +1,5 @@
-"""`twin evaluate` and monitors.evaluate: the protocol runs on held-out data only, writes the
+"""`twin evaluate` and monitors.evaluation.evaluate: the protocol runs on held-out data only,
+writes the
 report, the plots and results.json with the stable keys, and bad input exits 2.
 
 The data are a tiny simulated campaign built here: 4 Raven II Block Transfer demonstrations
@@ -13,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitors import evaluate as E
-from monitors.data import load_folder
-from monitors.train import TrainConfig
+from monitors.evaluation import evaluate as E
+from monitors.learn.recording import load_folder
+from monitors.learn.train import TrainConfig
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
@@ -121,7 +122,7 @@ def test_metrics_come_from_held_out_recordings_only(evaluated, campaign):
 
 
 def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
-    from monitors.train import TrainConfig, train
+    from monitors.learn.train import TrainConfig, train
 
     recs = load_folder(campaign)
     cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
@@ -135,7 +136,7 @@ def test_evaluate_bundle_leaves_out_its_training_recordings(campaign):
 
 
 def test_demo_writes_report_and_states_the_sign_once(campaign, tmp_path, capsys):
-    from monitors.train import TrainConfig, train
+    from monitors.learn.train import TrainConfig, train
     from twin.cli.demo import demo_evaluate
 
     recs = load_folder(campaign)
@@ -169,7 +170,7 @@ def test_segment_level_detection_counts_each_gesture_once():
     c = E._segment_confusion(t, alarm)
     assert (c.tp, c.fn, c.fp, c.tn) == (1, 1, 1, 1)
     # the per-sample view of the same case: 1 of 5 erroneous samples flagged
-    from monitors.metrics import confusion
+    from monitors.evaluation.metrics import confusion
 
     assert confusion(t.erroneous, alarm).tpr == pytest.approx(0.2)
 
@@ -181,7 +182,7 @@ def test_identity_baseline_uses_training_anomaly_rates():
 
 
 def _rec(gesture, erroneous):
-    from monitors.data import Recording
+    from monitors.learn.recording import Recording
     from twin.types import Kinematics
 
     n = len(gesture)
@@ -292,7 +293,7 @@ def test_faulty_runs_kept_at_ticks_give_the_same_evaluation(campaign):
 def test_protocol_as_tasks_in_chunks_equals_the_local_loop(campaign):
     """run_protocols' two maps (trainings, then held-out chunks of one recording each) merge
     into the Evaluation of the local per-fold loop."""
-    from monitors.evaluate_tasks import run_protocols
+    from monitors.evaluation.evaluate_tasks import run_protocols
 
     recs = E.load_recordings(campaign, ticks_hz=20.0)
     cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monitors.fusion import Debounce, Fusion, choose_thresholds, debounce_batch
+from monitors.alarms.fusion import Debounce, Fusion, choose_thresholds, debounce_batch
 
 
 def test_debounce_k_of_n():
@@ -58,7 +58,7 @@ def test_choose_thresholds_maximises_f1_or_reaches_tpr():
 
 
 def test_segment_scores_are_the_best_debounced_window_per_segment():
-    from monitors.train import segment_scores
+    from monitors.learn.train import segment_scores
 
     p = np.array([0.9, 0.1, 0.2, 0.8, 0.7, 0.1, 0.6])
     y = np.array([0, 0, 0, 1, 1, 1, 0], bool)

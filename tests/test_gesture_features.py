@@ -1,4 +1,4 @@
-"""Tests for monitors/gesture_features.py: stream = batch, causality, resets, known values."""
+"""Tests for monitors/detect/detector_inputs.py: stream = batch, causality, resets, known values."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from monitors.gesture_features import (
+from monitors.detect.detector_inputs import (
     GestureFeatureConfig,
     GestureFeatureError,
     GestureFeatureStream,

@@ -1,4 +1,4 @@
-"""Tests for the JIGSAWS reader (twin/jigsaws.py) and `twin import-jigsaws`.
+"""Tests for the JIGSAWS reader (twin/jigsaws/task.py) and `twin import-jigsaws`.
 
 Every format and variant is built here in tmp_path; the test on the real data folder
 (/work/shared/data/jigsaws) skips when it is absent.
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.jigsaws import (
+from twin.jigsaws.task import (
     JigsawsError,
     JigsawsTask,
     loso_folds,
@@ -504,31 +504,3 @@ def test_cli_on_real_trials_matches_transcriptions(tmp_path: Path) -> None:
         msgs = _messages(out / e["file"])
         assert len(msgs["/robot/left/kinematics"]) == e["n_frames"]
     assert sum(e["erroneous_segments"] for e in index["trials"]) > 0
-
-
-def test_cli_train_labels_the_untranscribed_trial_with_the_teacher(
-    task_dir, tmp_path, capsys, monkeypatch
-):
-    import monitors.train as T
-    from twin.cli import main
-
-    taught = []  # (forward expert given, labels out) per call of the real teacher
-    real = T._teacher_labels
-
-    def spy(x, g, cfg, forward=None):
-        taught.append((forward, out := real(x, g, cfg, forward)))
-        return out
-
-    monkeypatch.setattr(T, "_teacher_labels", spy)
-    out = tmp_path / "model"
-    argv = ["train", str(task_dir), "--out", str(out), "--size", "tiny", "--context-epochs", "1",
-            "--detector-epochs", "1", "--context-members", "1", "--quiet"]  # fmt: skip
-    assert main(argv) == 0
-    assert "without gesture labels" not in capsys.readouterr().out  # off by default
-    assert taught == []
-    assert main([*argv[:3], str(tmp_path / "taught"), *argv[4:], "--self-train"]) == 0
-    said = capsys.readouterr().out
-    assert "1 without gesture labels: a teacher labels them" in said  # C001
-    assert len(taught) == 1  # the refit only; its forward expert is the routing classifier
-    forward, labels = taught[0]
-    assert forward is not None and T.unannotated(labels) == []

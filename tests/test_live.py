@@ -28,7 +28,7 @@ from scenarios.schema import load_scenario
 from tests.conftest import ROOT, sim_demo
 from twin.cli import main
 from twin.logs import read_log, write_trajectory
-from twin.ros2_dds import DdsError, String, dds_topic, participant, ros_qos
+from twin.ros.dds import DdsError, String, dds_topic, participant, ros_qos
 
 TIME_TOL_S = 1e-6  # alarm times: the same samples on the same timeline (stamps are whole ns)
 NOISE = """id: noisy_g6
@@ -182,7 +182,7 @@ def test_sigterm_stops_publisher_and_monitor_cleanly(faulty, domain, tmp_path):
 def test_joint_state_codec_is_the_bindings_byte_for_byte():
     from cyclonedds.idl import IdlStruct
 
-    from twin.ros2_dds import Header, JointState, Time, joint_state
+    from twin.ros.dds import Header, JointState, Time, joint_state
 
     msgs = [
         JointState(),
@@ -202,8 +202,8 @@ def test_joint_state_codec_is_the_bindings_byte_for_byte():
 def test_pairer_pairs_like_the_bag_importer():
     """Online pairing gives what the importer's batch `pair_nearest` gives on the same stamps:
     the right arm jittered by up to +-4 ms and missing cycles, the jaw stamped 5 ms early."""
-    from twin.live import Msg, Pairer
-    from twin.rosbag_io import pair_nearest
+    from twin.ros.bag_io import pair_nearest
+    from twin.ros.ros2_client import Msg, Pairer
 
     rng = np.random.default_rng(3)
     ms = 1_000_000

@@ -1,11 +1,12 @@
-"""Hand-computed cases for monitors.metrics (every expected number is worked out in a comment)."""
+"""Hand-computed cases for monitors.evaluation.metrics (every expected number is worked out in a
+comment)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from monitors import metrics as m
+from monitors.evaluation import metrics as m
 
 
 def L(s: str) -> np.ndarray:

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitors.data import load_folder
-from monitors.model_fit import recording_fingerprint, split_seen
+from monitors.learn.model_fit import recording_fingerprint, split_seen
+from monitors.learn.recording import load_folder
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject

@@ -8,12 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from monitors.data import from_trajectory
-from monitors.fusion import SETUPS
-from monitors.model_io import ModelError, check_compatible, load_bundle, save_bundle
+from monitors.alarms.fusion import SETUPS
+from monitors.learn.model_folder import ModelError, check_compatible, load_bundle, save_bundle
+from monitors.learn.recording import from_trajectory
+from monitors.learn.train import TrainConfig, train
 from monitors.monitor import Monitor, Sample, tick_mask
 from monitors.trace import fuse
-from monitors.train import TrainConfig, train
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
@@ -52,7 +52,7 @@ def bundle(recordings, request):
     cfg = TrainConfig(
         size="tiny", context_epochs=3, detector_epochs=2, progress=False, detector=request.param
     )
-    b = train(recordings[:6], recordings[6:], cfg)
+    b = train(recordings[:6], recordings[6:], cfg, setups=SETUPS)
     shared = getattr(b.detectors, "inputs", "window") == "gesture"
     assert shared == (request.param == "shared")
     return b

@@ -1,4 +1,4 @@
-"""Presets (monitors/presets.py, twin/cli/presets.py): chosen from the data's rate and kind,
+"""Presets (monitors/learn/presets.py, twin/cli/presets.py): chosen from the data's rate and kind,
 named with --preset, and overridden by any flag given explicitly."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from conftest import sim_demo
 
-from monitors.context import LSTMGestureClassifier
-from monitors.presets import DataKind, choose, detect
-from monitors.train import _one_classifier
+from monitors.context.classifier import LSTMGestureClassifier
+from monitors.learn.presets import DataKind, choose, detect
+from monitors.learn.train import _one_classifier
 from twin.cli import build_parser
 from twin.cli.learn_args import train_config
 from twin.cli.presets import apply_preset
@@ -65,7 +65,7 @@ def test_jigsaws_preset_from_30_hz_kinematics(kinematics_task):
     assert cfg.extra["context"]["channels"] == 96 and cfg.extra["context"]["layers"] == 6
     assert cfg.extra["context"]["val_fraction"] == 0.0  # no trial held out for early stopping
     assert cfg.extra["context"]["phase_weight"] == 5.0  # the gesture-progress regression
-    assert not cfg.extra.get("prior")  # the prior's own defaults (monitors.priors.DEFAULTS)
+    assert not cfg.extra.get("prior")  # the prior's own defaults (monitors.context.priors.DEFAULTS)
     assert args.threads == 1
 
 
@@ -119,10 +119,3 @@ def test_named_preset_and_none(joint_logs):
     assert (cfg.context_members, cfg.refit_context) == (1, True)
     args, _ = _resolve(str(joint_logs), "--context-members", "2", "--refit-context")
     assert (train_config(args).context_members, train_config(args).refit_context) == (2, True)
-
-
-def test_self_training_is_off_unless_switched_on(kinematics_task):
-    args, _ = _resolve(str(kinematics_task))
-    assert train_config(args).self_train is False
-    args, _ = _resolve(str(kinematics_task), "--self-train")
-    assert train_config(args).self_train is True

@@ -9,12 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from monitors.data import from_trajectory
-from monitors.duration import DurationPrior
-from monitors.markov import MarkovError, MarkovPrior
-from monitors.model_io import load_bundle, save_bundle
-from monitors.priors import DEFAULT_PRIOR, DEFAULTS, fit_prior, prior_from_dict, prior_kind
-from monitors.train import TrainConfig, TrainError, train
+from monitors.context.duration import DurationPrior
+from monitors.context.markov import MarkovError, MarkovPrior
+from monitors.context.priors import DEFAULT_PRIOR, DEFAULTS, fit_prior, prior_from_dict, prior_kind
+from monitors.learn.model_folder import load_bundle, save_bundle
+from monitors.learn.recording import from_trajectory
+from monitors.learn.train import TrainConfig, TrainError, train
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject

@@ -7,9 +7,9 @@ import re
 import shutil
 from pathlib import Path
 
-from monitors.data import from_log, from_trajectory
-from monitors.model_io import save_bundle
-from monitors.train import TrainConfig, train
+from monitors.learn.model_folder import save_bundle
+from monitors.learn.recording import from_log, from_trajectory
+from monitors.learn.train import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,8 +10,7 @@ import pytest
 import robots
 from robots.dh import DVRK_PSM
 from twin.fk import batch_poses
-from twin.kinematics import Twin
-from twin.reconstruct import (
+from twin.jigsaws.reconstruct import (
     COORDS,
     ReconstructionError,
     Settings,
@@ -22,6 +21,7 @@ from twin.reconstruct import (
     recorded_poses,
     to_trajectory,
 )
+from twin.kinematics import Twin
 from twin.types import GRIP, N_KIN, POS, ROT, Kinematics
 
 FAST = Settings(n_pairs=24, n_worst=6, sweep_points=5)

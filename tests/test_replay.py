@@ -18,7 +18,14 @@ from twin.cli import main
 from twin.kinematics import Twin
 from twin.logs import read_log, write_trajectory
 from twin.types import Trajectory
-from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, summarize, summary_lines
+from viz.loops.replay_loop import (
+    LogSource,
+    Replay,
+    ReplayWriter,
+    StatusLine,
+    summarize,
+    summary_lines,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE = 100.0

@@ -17,19 +17,19 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 
 import robots
-from monitors.robot_checks import (
+from monitors.envelope.robot_checks import (
     PoseConsistency,
     TrackingError,
     fit_base_transform,
     pose_check,
     pose_residuals,
 )
-from twin import rosbag_msgs as M
 from twin.cli import main as twin_main
 from twin.cli import rosbag as cli_rosbag
 from twin.fk import batch_poses
 from twin.logs import read_log
-from twin.rosbag import BagError, is_rosbag, read_bag
+from twin.ros import messages as M
+from twin.ros.bag import BagError, is_rosbag, read_bag
 
 PSM = robots.load("dvrk_psm")
 NS = 1_000_000_000

@@ -1,7 +1,7 @@
 """Damaged ROS 2 bags (.mcap and .db3 storage) are refused before rosbags reads them.
 
 rosbags trusts the length fields of a bag (an allocation of that length, up to 1.6 GB for a
-40 kB bag in benchmarks/fuzz.py): twin/rosbag_check.py checks them against the file first.
+40 kB bag in benchmarks/fuzz.py): twin/ros/bag_check.py checks them against the file first.
 Each damage below is written into a bag made here; the read must end in one BagError line
 (exit 2 in the CLI) with a traced peak within the fuzz harness's bound (2x an intact read
 + 1 MiB).
@@ -19,8 +19,8 @@ import pytest
 
 from tests.test_rosbag import dvrk_bag
 from twin.cli import main as twin_main
-from twin.rosbag import BagError, read_bag
-from twin.rosbag_check import check_ros2
+from twin.ros.bag import BagError, read_bag
+from twin.ros.bag_check import check_ros2
 
 _U64 = struct.Struct("<Q")
 _MAGIC = b"\x89MCAP0\r\n"

@@ -9,9 +9,9 @@ import json
 import numpy as np
 
 import robots
-from monitors.envelope import Envelope
-from monitors.envelope_robot import kin_poses, sample_fields
-from monitors.envelope_rules import JAW_RULES
+from monitors.envelope.envelope import Envelope
+from monitors.envelope.robot_rows import kin_poses, sample_fields
+from monitors.envelope.rules import JAW_RULES
 from scenarios.faults import inject
 from scenarios.schema import load_scenario
 from tests.test_rosbag import dvrk_bag
@@ -20,7 +20,7 @@ from twin.cli import rosbag as cli_rosbag
 from twin.fk import batch_poses
 from twin.kinematics import Twin
 from twin.logs import read_log, write_trajectory
-from viz.replay import LogSource, envelope_monitor
+from viz.loops.replay_loop import LogSource, envelope_monitor
 
 DELTA, ONSET = 0.05, 2.5  # encoder offset on outer_yaw (rad) from ONSET s
 
@@ -174,8 +174,8 @@ def test_the_twin_tool_pose_of_the_kinematics_is_batch_poses(tmp_path):
 def test_robot_checks_skip_equals_a_step_without_pose_or_setpoint():
     """`RobotCheckStream.skip` (the envelope's path for samples without robot data) keeps the
     hold rings as `step(..., None, None)` does, between samples that carry setpoints."""
-    from monitors.envelope_robot import RobotCheckStream
-    from monitors.envelope_rules import EnvelopeConfig
+    from monitors.envelope.robot_rows import RobotCheckStream
+    from monitors.envelope.rules import EnvelopeConfig
 
     psm = robots.load("dvrk_psm")
     cfg = EnvelopeConfig()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from monitors.safety_metrics import (
+from monitors.evaluation.safety_metrics import (
     SAFETY_KEYS,
     RunView,
     causal_bound,

@@ -1,5 +1,4 @@
-"""Tests for monitors/shared_detector.py (real torch training on data built here) and
-monitors/trial_metrics.py."""
+"""Tests for monitors/detect/shared_detector.py (real torch training on data built here)."""
 
 from __future__ import annotations
 
@@ -9,19 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from monitors.metrics import roc_auc
-from monitors.shared_detector import (
+from monitors.detect.shared_detector import (
     SharedDetector,
     SharedDetectorError,
     identity_scores,
     platt_fit,
 )
-from monitors.trial_metrics import (
-    auc_trial_mean,
-    best_threshold,
-    f1_weighted,
-    f1_weighted_trial,
-)
+from monitors.evaluation.metrics import roc_auc
+from monitors.evaluation.safety_metrics import weighted_f1
 
 
 def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,14 +105,10 @@ def test_input_errors() -> None:
         m.predict_proba(x[:, :3], g)
 
 
-def test_identity_and_trial_metrics() -> None:
+def test_identity_scores_and_the_weighted_f1() -> None:
     ident = identity_scores(["a", "a", "b", "b"], np.array([1, 0, 0, 0]), ["b", "a", "c"])
     np.testing.assert_allclose(ident, [0.0, 0.5, 0.25])
     y = np.array([1, 1, 0, 0, 0, 0], bool)
     p = np.array([1, 0, 0, 0, 0, 1], bool)
     # F1(err) = 2*1/(2+2) = 0.5 (support 2); F1(normal) = 2*3/(4+4) = 0.75 (support 4)
-    assert f1_weighted(y, p) == pytest.approx((0.5 * 2 + 0.75 * 4) / 6)
-    assert f1_weighted_trial([y, y], [p, y]) == pytest.approx(((0.5 * 2 + 3) / 6 + 1) / 2)
-    s = np.array([0.9, 0.8, 0.1, 0.2, 0.3, 0.85])
-    assert auc_trial_mean([y, np.zeros(3, bool)], [s, s[:3]]) == pytest.approx(7 / 8)
-    assert best_threshold([y], [s]) == pytest.approx(0.8)
+    assert weighted_f1(y, p) == pytest.approx((0.5 * 2 + 0.75 * 4) / 6)

@@ -6,15 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monitors.metrics import roc_auc
-from monitors.shared_detector import SharedDetectorError
-from monitors.shared_training import (
+from monitors.detect.shared_detector import SharedDetectorError
+from monitors.detect.shared_training import (
     GRID,
     GestureDetector,
     _group_keys,
     fit_gesture_detector,
     has_gesture_arms,
 )
+from monitors.evaluation.metrics import roc_auc
 from twin.types import N_KIN
 
 RATE = 10.0
@@ -77,8 +77,8 @@ def test_stream_equals_batch_and_files_round_trip(fitted, tmp_path):
 
 
 def test_mlp_stream_equals_batch():
-    from monitors.gesture_features import gesture_features
-    from monitors.shared_detector import SharedDetector
+    from monitors.detect.detector_inputs import gesture_features
+    from monitors.detect.shared_detector import SharedDetector
 
     arms, g, y = _trial(5)
     x = gesture_features(arms, g, GestureDetector(None, None, RATE).feature_config)
@@ -96,7 +96,7 @@ def test_inner_groups_and_arm_check():
 
 
 def test_nearest_reference_reads_normal_segments_of_the_same_gesture():
-    from monitors.gesture_features import feature_names, gesture_features
+    from monitors.detect.detector_inputs import feature_names, gesture_features
     from monitors.nearest_reference import NearestReference
 
     arms, g, y = _trial(7)

@@ -8,8 +8,8 @@ import re
 import numpy as np
 import torch
 
-from monitors.context import TCNGestureClassifier
-from monitors.detectors import ErrorDetectors
+from monitors.context.classifier import TCNGestureClassifier
+from monitors.detect.baseline_cnn import ErrorDetectors
 
 torch.set_num_threads(1)
 NUM = r"\d+\.\d"

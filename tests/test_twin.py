@@ -286,8 +286,8 @@ def test_arm_rows_is_a_read_only_mapping_of_rows():
 def test_read_only_and_other_dtype_inputs_reuse_the_compiled_kernel():
     """numba compiles anew for each array type (a read-only array, decoded from a log, is one
     of its own; a compile takes seconds): the batch paths hand the kernels one type."""
-    from monitors import envelope_kernel
-    from monitors.envelope import Envelope
+    from monitors.envelope import kernel as envelope_kernel
+    from monitors.envelope.envelope import Envelope
     from twin import fk_kernel
 
     traj = smooth_trajectory(30)

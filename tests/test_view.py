@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import pytest
 
-from viz.replay import LogSource, Replay
+from viz.loops.replay_loop import LogSource, Replay
 from viz.view import View
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,7 +2,8 @@
 
 Items (JIGSAWS trials, monitor Recordings) carry a key (user, supertrial, source
 demonstration); a fold holds out every item whose key is in one group, so that nothing of a
-held-out group is trained on. `twin.jigsaws` and `monitors.splits` name their folds on top.
+held-out group is trained on. `twin.jigsaws.task` and `monitors.learn.splits` name their folds on
+top.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from viz.replay import POLL_S, LogSource, fault_targets, fault_text
+from viz.loops.replay_loop import POLL_S, LogSource, fault_targets, fault_text
 
 # ---------------------------------------------------------------- playback of a recording
 

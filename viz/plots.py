@@ -3,7 +3,7 @@ curves, a trial timeline and the reaction-time histogram.
 
 Every function takes plain arrays/dicts and an output path, writes one PNG there (creating the
 folder) and returns the path. Nothing here computes a metric: the numbers come from
-`monitors.metrics` and `monitors.analysis`.
+`monitors.evaluation.metrics` and `monitors.evaluation.analysis`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from monitors.markov import gesture_key  # noqa: E402
+from monitors.context.markov import gesture_key  # noqa: E402
 
 DPI = 120
 RocEntry = tuple[np.ndarray, np.ndarray, float, str]  # (fpr, tpr, auc, trial name)

@@ -3,7 +3,7 @@ layer (robots, twin, scenarios, monitors, viz) and wires them into commands.
 
 One module per command group, each with `register(sub)`: robots (robots, fk), logs (info,
 import-jigsaws), scenarios (simulate, inject, campaign), learn (train, evaluate), play
-(replay, view), rosbag (import-rosbag), bench, demo, live (monitor). Every error a user can
+(replay, view), rosbag (import-rosbag), bench, demo, monitor (monitor). Every error a user can
 cause derives from
 `robots.errors.InputError`; `main` turns it into one line on stderr and exit code 2.
 """
@@ -32,7 +32,7 @@ GROUPS = {
     "learn": ("train", "evaluate"),
     "play": ("replay", "view"),
     "bench": ("bench",),
-    "live": ("monitor",),
+    "monitor": ("monitor",),
 }
 
 

@@ -1,7 +1,7 @@
 """A ROS bag where a command takes a project log: imported on the fly to a temporary MCAP.
 
 `twin replay` and `twin info` accept a bag directly (docs/rosbag.md): `as_log(path)` yields
-the path of a project log, importing a bag (`twin.rosbag.is_rosbag`) with
+the path of a project log, importing a bag (`twin.ros.bag.is_rosbag`) with
 `twin.cli.rosbag.import_rosbag` (default arms and fit window) into a temporary folder that is
 removed on exit. Also the lines that say which jaw rules a recording skips.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.cli.rosbag import check_lines, import_rosbag
-from twin.rosbag import is_rosbag
+from twin.ros.bag import is_rosbag
 
 
 @contextmanager

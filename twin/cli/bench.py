@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors.data import Recording, from_trajectory
-from monitors.model_io import check_compatible, load_bundle
+from monitors.learn.model_folder import check_compatible, load_bundle
+from monitors.learn.recording import Recording, from_trajectory
 from robots.errors import InputError
 from scenarios.block_transfer import simulate_demo
 from scenarios.consequence import label
@@ -21,7 +21,7 @@ from scenarios.schema import load_scenario
 from twin.cli import bench_grid, bench_stages
 from twin.cli.args import add_command, add_json, add_threads, write_json
 from twin.cli.bench_report import format_table
-from viz.replay import LogSource, Replay, ReplayWriter, StatusLine, model_monitor
+from viz.loops.replay_loop import LogSource, Replay, ReplayWriter, StatusLine, model_monitor
 
 GRASPER_FAULT = files("scenarios") / "library" / "grasper_g5.yaml"
 
@@ -133,5 +133,6 @@ def replay_fast(log: Path, models: Path, out: Path) -> int:
 
 
 replay_fast.how = (
-    "viz.replay: LogSource + Replay(fast=True) + ReplayWriter (tool poses at 100 Hz), backend fast"
+    "viz.loops.replay_loop: LogSource + Replay(fast=True) + ReplayWriter"
+    " (tool poses at 100 Hz), backend fast"
 )

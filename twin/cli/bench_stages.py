@@ -38,16 +38,16 @@ import numpy as np
 import onnxruntime
 import torch
 
-from monitors.context import LSTMGestureClassifier
-from monitors.data import Recording
-from monitors.detectors import ErrorDetectors
-from monitors.features import FeatureConfig
-from monitors.fusion import Fusion
-from monitors.markov import MarkovPrior
-from monitors.model_io import load_bundle, save_bundle
+from monitors.alarms.fusion import SETUPS, Fusion
+from monitors.context.classifier import LSTMGestureClassifier
+from monitors.context.classifier_inputs import FeatureConfig
+from monitors.context.markov import MarkovPrior
+from monitors.context.priors import prior_kind
+from monitors.detect.baseline_cnn import ErrorDetectors
+from monitors.learn.model_folder import load_bundle, save_bundle
+from monitors.learn.recording import Recording
+from monitors.learn.train import MonitorBundle, TrainConfig, at_model_ticks, train
 from monitors.monitor import Monitor, MonitorConfig, Sample, classifier_name
-from monitors.priors import prior_kind
-from monitors.train import MonitorBundle, TrainConfig, _ticked, train
 from robots.errors import InputError
 from twin.cli.bench_report import check_targets
 from twin.fk import batch_poses
@@ -307,7 +307,7 @@ def paper_monitor(bundle: MonitorBundle, recs: Sequence[Recording], seed: int = 
     Trained for one epoch on the model-rate ticks: latency does not depend on how well."""
     cfg = bundle.config
     fcfg = FeatureConfig.from_dict(cfg.features)
-    ticked = [_ticked(r, cfg, fcfg) for r in recs]
+    ticked = [at_model_ticks(r, cfg, fcfg) for r in recs]
     clf = LSTMGestureClassifier(hidden=PAPER["lstm"], dense=PAPER["dense"], epochs=1, seed=seed)
     clf.fit([k.x_context for k in ticked], [k.gesture for k in ticked])
     rate = cfg.input_rate_hz  # evaluated on every input sample
@@ -399,7 +399,7 @@ def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle
         progress=False,
         refit_context=False,  # its validation recording is one of recs
     )
-    return train(list(recs), list(recs[:1]), cfg)
+    return train(list(recs), list(recs[:1]), cfg, setups=SETUPS)  # the CNN row too
 
 
 def stage_labels(m: Monitor) -> dict[str, str]:

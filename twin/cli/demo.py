@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors.data import Recording, load_folder
-from monitors.evaluate import SETUPS, Evaluation, aggregate, evaluate_bundle, summarize
-from monitors.model_io import fingerprint, save_bundle
-from monitors.report import report_markdown
-from monitors.splits import folds, validation_split
-from monitors.train import MonitorBundle, TrainConfig, train
+from monitors.evaluation.evaluate import SETUPS, Evaluation, aggregate, evaluate_bundle, summarize
+from monitors.evaluation.report import report_markdown
+from monitors.learn.model_folder import fingerprint, save_bundle
+from monitors.learn.recording import Recording, load_folder
+from monitors.learn.splits import folds, validation_split
+from monitors.learn.train import MonitorBundle, TrainConfig, train
 from twin.cli.args import add_command, add_threads, write_json
 from twin.cli.learn_report import REACTION_SIGN, evaluate_plots
 from twin.cli.play import replay_log
@@ -79,7 +79,7 @@ def demo_train(out: Path, quick: bool) -> tuple[MonitorBundle, list[Recording]]:
         context_epochs=4 if quick else 12,
         detector_epochs=3 if quick else 10,
     )
-    bundle = train(fit, val, cfg)
+    bundle = train(fit, val, cfg, setups=SETUPS)  # the report compares every setup
     bundle.info["data"] = fingerprint(train_part)
     save_bundle(bundle, out / "models")
     timings = ", ".join(
@@ -99,7 +99,7 @@ def demo_evaluate(bundle: MonitorBundle, test: list[Recording], out: Path) -> di
     print(REACTION_SIGN)
     head = f"{'setup':<20s} {'AUC':>5s} {'F1':>5s} {'reaction ms':>11s} {'early %':>7s}"
     print(f"{head}  paper (AUC, F1, reaction ms)")
-    for setup in SETUPS:
+    for setup in ev.setups:  # (those the model serves)
         r = res["setups"][setup]
         paper = PAPER_BLOCK_TRANSFER.get(setup)
         ref = (

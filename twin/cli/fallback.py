@@ -1,6 +1,6 @@
 """Loading a model folder for a command, with `--fallback envelope`.
 
-A model folder that is missing or damaged (`monitors.model_io.ModelError` from loading it)
+A model folder that is missing or damaged (`monitors.learn.model_folder.ModelError` from loading it)
 ends the command with exit 2 — unless the user asked for `--fallback envelope`: then one
 warning on stderr names the problem and the command goes on with the robot envelope rules
 only (no gesture estimate, no learned detector). A model that loads but does not fit the
@@ -15,12 +15,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from monitors.data import Recording
-from monitors.envelope import Envelope
-from monitors.model_fit import check_data
-from monitors.model_io import ModelError, load_bundle
+from monitors.envelope.envelope import Envelope
+from monitors.learn.model_fit import check_data
+from monitors.learn.model_folder import ModelError, load_bundle
+from monitors.learn.recording import Recording
+from monitors.learn.train import MonitorBundle
 from monitors.monitor import MonitorConfig
-from monitors.train import MonitorBundle
 
 FALLBACKS = ("envelope",)
 
@@ -54,7 +54,7 @@ def envelope_bundle(recs: Sequence[Recording]) -> MonitorBundle:
     config = MonitorConfig(setup="envelope", robots=robots, arms=arms, input_rate_hz=rate)
     envelope = Envelope(robots or dict.fromkeys(arms, "dvrk_psm"), rate)
     info = {"data": {"recordings": []}, "fallback": "envelope"}  # it has seen nothing
-    return MonitorBundle(config, envelope, None, None, None, None, {}, info)
+    return MonitorBundle(config, envelope, None, None, None, None, ("envelope",), {}, info)
 
 
 def load_model(args: argparse.Namespace, recs: Sequence[Recording]) -> MonitorBundle:
@@ -90,13 +90,14 @@ def replay_monitor(
     source, models, setup: str | None, backend: str, fallback: str | None, command: str
 ):
     """`twin replay/view --models`: the model folder's monitor checked against the log (as
-    `viz.replay.model_monitor`); with --fallback envelope a missing/damaged folder gives the
-    envelope-only monitor (`viz.replay.envelope_monitor`) after one warning."""
+    `viz.loops.replay_loop.model_monitor`); with --fallback envelope a missing/damaged folder gives
+    the
+    envelope-only monitor (`viz.loops.replay_loop.envelope_monitor`) after one warning."""
     import torch
 
-    from monitors.model_io import check_compatible
+    from monitors.learn.model_folder import check_compatible
     from monitors.monitor import Monitor
-    from viz.replay import envelope_monitor, model_monitor
+    from viz.loops.replay_loop import envelope_monitor, model_monitor
 
     if fallback != "envelope":
         return model_monitor(models, setup, source, backend)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors import evaluate as E
-from monitors.evaluate_tasks import run_protocols
-from monitors.model_io import fingerprint, save_bundle
-from monitors.splits import validation_split
-from monitors.train import model_rate, train
+from monitors.evaluation import evaluate as E
+from monitors.evaluation.evaluate_tasks import run_protocols
+from monitors.learn.model_folder import fingerprint, save_bundle
+from monitors.learn.splits import validation_split
+from monitors.learn.train import model_rate, train
 from robots.errors import InputError
 from twin.cli.args import (
     add_command,
@@ -80,13 +80,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise InputError(f"{args.data}: no recordings")
     fit, val = validation_split(recs, args.split)
     refits = cfg.refit_context and bool(val)  # as train() decides
-    taught_from = recs if refits else fit  # the refit also teaches `val`
-    blank = sum(not r.gesture.any() for r in taught_from) if cfg.self_train else 0
-    taught = f"; {blank} without gesture labels: a teacher labels them" if blank else ""
     refit = " (then the gesture classifier on all)" if refits else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
-        f"({args.split}){refit}{taught}"
+        f"({args.split}){refit}"
     )
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)
@@ -145,7 +142,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )  # fmt: skip
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
     protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
-    protocol["faulty_runs_held_at_hz"] = ticks  # monitors.data.at_ticks (None: whole)
+    protocol["faulty_runs_held_at_hz"] = ticks  # monitors.learn.recording.at_ticks (None: whole)
     if bundle is not None:  # how the model was trained, not this command's training flags
         protocol |= model_protocol(bundle, evals[seeds[0]].model)
     results = E.aggregate(per_seed, protocol)
@@ -162,7 +159,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _ticks_hz(args: argparse.Namespace, cfg) -> float | None:
     """The model rate at which the faulty runs of high-rate joint logs are kept in memory
-    (`monitors.data.at_ticks`), None when that saves nothing (e.g. JIGSAWS at 30 Hz)."""
+    (`monitors.learn.recording.at_ticks`), None when that saves nothing (e.g. JIGSAWS at 30 Hz)."""
     data = getattr(args, "data_kind", None)
     if data is None or not data.joints:
         return None

@@ -8,10 +8,10 @@ import json
 
 import numpy as np
 
-from monitors.fusion import SETUPS
-from monitors.priors import DEFAULT_PRIOR, PRIORS
-from monitors.targets import MODES
-from monitors.train import TrainConfig
+from monitors.alarms.fusion import SETUPS
+from monitors.context.priors import DEFAULT_PRIOR, PRIORS
+from monitors.detect.targets import MODES
+from monitors.learn.train import TrainConfig
 from robots.errors import InputError
 from twin.cli.args import add_labels, add_quiet, add_threads, positive_int
 from twin.cli.presets import add_preset, preset_help
@@ -64,13 +64,6 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         help="after the alarm thresholds are chosen, train the gesture classifier and prior "
         f"again on the training and validation recordings {preset_help('on')}",
-    )
-    p.add_argument(
-        "--self-train",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="label the training recordings that have no gesture annotation with an offline "
-        "teacher and learn from them too (default off; docs/context_prior.md)",
     )
     p.add_argument("--detector", choices=("shared", "library"), default="shared",
                    help="error detector: shared (one gesture-conditioned model, default) or "
@@ -134,7 +127,6 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         detector_epochs=args.detector_epochs,
         use_prior=not args.no_prior and args.prior != "none",
         refit_context=args.refit_context is not False,  # None: not resolved by a preset
-        self_train=args.self_train,
         prior="none" if args.no_prior else args.prior,
         detector=args.detector,
         threshold_mode=args.threshold_mode,

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from monitors.analysis import distribution_analysis, gesture_chain
-from monitors.detectors import select_features
-from monitors.evaluate import Evaluation, plot_data
-from monitors.train import MonitorBundle
+from monitors.detect.baseline_cnn import select_features
+from monitors.evaluation.analysis import distribution_analysis, gesture_chain
+from monitors.evaluation.evaluate import Evaluation, plot_data
+from monitors.learn.train import MonitorBundle
 from monitors.types import tick_mask
 from viz import plots
 
@@ -53,7 +53,7 @@ def evaluate_plots(out: Path, ev: Evaluation, recs: list, seed: int) -> list[Pat
         )  # fmt: skip
     paths.append(plots.plot_reaction_histogram(d["reaction_ms"], out / "reaction_times.png"))
     # the analysis at ~30 Hz: neighbouring frames add little (a ticks-only recording,
-    # monitors.data.at_ticks, is at the 20 Hz model rate already)
+    # monitors.learn.recording.at_ticks, is at the 20 Hz model rate already)
     steps = [max(1, round(r.samples_hz / 30)) for r in recs]
     arms = sorted(recs[0].kin.arms)
     feats = [select_features(r.kin, "CRGV", arms)[::k] for r, k in zip(recs, steps, strict=True)]

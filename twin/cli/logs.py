@@ -16,10 +16,10 @@ import numpy as np
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_labels, add_quiet, labels_arg, write_json
 from twin.cli.bagged import as_log, jaw_skipped, robot_check_lines
-from twin.jigsaws import JigsawsTask, index_entry, log_meta, write_log
+from twin.jigsaws.reconstruct import reconstruct_trial, to_trajectory
+from twin.jigsaws.task import JigsawsTask, index_entry, log_meta, write_log
 from twin.logs import Log, LogWarning, read_log
 from twin.progress import progress
-from twin.reconstruct import reconstruct_trial, to_trajectory
 from twin.types import gesture_key
 
 
@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--reconstruct-joints",
         action="store_true",
-        help="also recover PSM joint streams (twin.reconstruct) and write /robot/joint_states",
+        help="also recover PSM joint streams (twin.jigsaws.reconstruct), write /robot/joint_states",
     )
     add_quiet(p)
     add_json(p, "index.json's content")
@@ -229,7 +229,8 @@ def _totals(entries: list[dict[str, Any]]) -> dict[str, int]:
 
 
 def _reconstruct(trial) -> tuple:
-    """A trial's joint streams (twin.reconstruct) and their per-arm figures for index.json."""
+    """A trial's joint streams (twin.jigsaws.reconstruct) and their per-arm figures for
+    index.json."""
     recon = reconstruct_trial(trial.kinematics, sweep=False)
     traj = to_trajectory(trial.kinematics, recon, meta=log_meta(trial))
     figures = {

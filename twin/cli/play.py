@@ -8,13 +8,12 @@ import math
 import sys
 from pathlib import Path
 
-from monitors.fusion import SETUPS
+from monitors.alarms.fusion import SETUPS
 from robots.errors import InputError
 from twin.cli.args import add_command, add_json, add_threads, write_json
 from twin.cli.bagged import as_log, jaw_skipped
 from twin.cli.fallback import add_fallback, replay_monitor
-from viz.playback import Playback
-from viz.replay import (
+from viz.loops.replay_loop import (
     LogSource,
     Replay,
     ReplayWriter,
@@ -23,6 +22,7 @@ from viz.replay import (
     summarize,
     summary_lines,
 )
+from viz.playback import Playback
 from viz.view import View
 
 
@@ -197,7 +197,7 @@ def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, ling
 
 def _foxglove_writer(fox: int, port: int | None, source, monitor, pose_rate, writer):
     """The live Foxglove output (beside --out's file when both are asked for)."""
-    from viz.foxglove_live import FoxgloveReplayWriter, Writers
+    from viz.loops.foxglove_server import FoxgloveReplayWriter, Writers
 
     if not 0 <= fox <= 65535:
         raise InputError(f"--foxglove must be a port in 0..65535, got {fox}")

@@ -1,4 +1,4 @@
-"""`--preset` of `twin train` and `twin evaluate`: the data's preset (monitors/presets.py)
+"""`--preset` of `twin train` and `twin evaluate`: the data's preset (monitors/learn/presets.py)
 fills every flag the user did not give; a flag given on the command line always wins."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from monitors.presets import PRESETS, Preset, choose, detect
+from monitors.learn.presets import PRESETS, Preset, choose, detect
 
 # The built-in defaults of the flags a preset sets (used with `--preset none`, and for any
 # flag the preset leaves alone). Their parser default is None: "not given".

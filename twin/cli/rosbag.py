@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 import robots
-from monitors.robot_checks import (
+from monitors.envelope.robot_checks import (
     PoseConsistency,
     TrackingError,
     best_pose_lag,
@@ -29,7 +29,7 @@ from twin.fk import batch_poses
 from twin.jsonio import write_json
 from twin.logs import LogWriter
 from twin.logs.trajectory import write_robot_data
-from twin.rosbag import BagRecording, read_bag
+from twin.ros.bag import BagRecording, read_bag
 from twin.types import Trajectory
 
 

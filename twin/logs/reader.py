@@ -81,7 +81,8 @@ class Log:
         return float(1.0 / np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
 
     def alarm_starts(self) -> list[dict[str, Any]]:
-        """The /monitor/alarm events that start an alarm: a replayed log (viz/replay.py) holds
+        """The /monitor/alarm events that start an alarm: a replayed log (viz/loops/replay_loop.py)
+        holds
         one message with event "start" when an alarm starts and one with "end" when it ends."""
         return [a for a in self.alarms if a.get("event") != "end"]
 

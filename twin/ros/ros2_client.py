@@ -1,0 +1,364 @@
+"""Live CRTK joint streams over ROS 2 (DDS): the subscriber, the online pairing of topics into
+twin samples, the JSON publisher of alarms and status, and the log publisher that stands in
+for a robot (docs/live.md).
+
+- `CrtkSubscriber` reads `/<ARM>/measured_js`, `/<ARM>/jaw/measured_js`, `setpoint_js` and
+  `measured_cp` of each arm. Its DDS listener converts each message at the edge (the bag
+  importer's joint-name matching and pose conversion, `twin.ros.bag_io`) and hands it to a
+  bounded queue without ever blocking: a full queue drops the message and counts it.
+- `Pairer` is the bag importer's pairing made online: the first arm's measured_js is the
+  timeline; the other arms' joints and the setpoints and poses pair by the nearest header stamp
+  within one period, the jaw is interpolated at the stamp; a sample waits for its partners at
+  most `wait` newer timeline messages, then goes without them (an arm missing: dropped and
+  counted, as the importer does). Repeated or backward stamps are dropped and counted.
+- `JsonPublisher` writes std_msgs/String JSON (`/twin/alarm`, `/twin/status`).
+- `LogPublisher` publishes a project log's joints as CRTK measured_js + jaw/measured_js at
+  the recorded rate (times `rate_scale`), header stamps on the log's timeline.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from cyclonedds.core import Listener
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader, InvalidSample
+from cyclonedds.topic import Topic
+
+import robots
+from robots.errors import InputError
+from twin import jsonio
+from twin.ros.bag_io import joint_columns, pose_matrix
+from twin.ros.dds import (
+    JointState,
+    PoseStamped,
+    String,
+    dds_topic,
+    joint_state,
+    ros_qos,
+    stamp_ns,
+)
+
+KINDS = {  # kind -> (CRTK topic under /<ARM>/, message type)
+    "js": ("measured_js", JointState),
+    "jaw": ("jaw/measured_js", JointState),
+    "setpoint": ("setpoint_js", JointState),
+    "cp": ("measured_cp", PoseStamped),
+}
+QUEUE_SIZE = 2000  # messages between the subscriber and the monitor (2 s of 1 kHz x 1 arm)
+DVRK_DEFAULT_ARMS = {"PSM1": "left", "PSM2": "right"}
+
+
+def arm_robots(robot: str, arms: tuple[str, ...]) -> dict[str, str]:
+    """{arm: robots.load name}: dvrk_psm for every arm; raven2: left/right models."""
+    if robot == "dvrk_psm":
+        return {a: "dvrk_psm" for a in arms}
+    if robot == "raven2":
+        bad = [a for a in arms if a not in ("left", "right")]
+        if bad:
+            raise InputError(f"--arms: Raven II arms are left and right, not {bad}")
+        return {a: f"raven2_{a}" for a in arms}
+    raise InputError(f"--robot {robot}: live input knows dvrk_psm and raven2")
+
+
+@dataclass(frozen=True)
+class Msg:
+    """One converted message: arm, kind (js, jaw, setpoint, cp), header stamp (ns), values
+    (joints in the robot's order, the jaw opening, or a 4x4 pose), receive time (perf s)."""
+
+    arm: str
+    kind: str
+    stamp: int
+    values: np.ndarray | float
+    recv: float
+
+
+# ---------------------------------------------------------------- the subscriber
+
+
+class CrtkSubscriber:
+    """DDS readers of each arm's CRTK topics feeding a bounded queue (never blocking)."""
+
+    def __init__(
+        self,
+        dp: DomainParticipant,
+        namespaces: dict[str, str],
+        robots_by_arm: dict[str, str],
+        queue_size: int = QUEUE_SIZE,
+    ) -> None:
+        self.queue: queue.Queue[Msg] = queue.Queue(maxsize=queue_size)
+        self.dropped = 0  # queue full
+        self.received = 0
+        self.last_arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
+        self.bad: dict[str, str] = {}  # topic -> first conversion problem (message skipped)
+        self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
+        self._cols: dict[tuple, list[int]] = {}
+        self._readers = []
+        self.topics: dict[tuple[str, str], str] = {}
+        self.live: set[tuple[str, str]] = set()  # (arm, kind) with a matched publisher
+        for ns, arm in namespaces.items():
+            for kind, (crtk, msgtype) in KINDS.items():
+                name = f"/{ns}/{crtk}"
+                self.topics[(arm, kind)] = name
+                topic = Topic(dp, dds_topic(name), msgtype, qos=ros_qos())
+                listener = Listener(
+                    on_data_available=self._callback(arm, kind, name),
+                    on_subscription_matched=self._matched(arm, kind),
+                )
+                self._readers.append(DataReader(dp, topic, qos=ros_qos(), listener=listener))
+
+    def _callback(self, arm: str, kind: str, name: str) -> Callable:
+        def on_data(reader: DataReader) -> None:
+            for m in reader.take(N=256):
+                if isinstance(m, InvalidSample):  # a writer went away (dispose/unregister)
+                    continue
+                now = time.perf_counter()
+                self.received += 1
+                self.last_arrival[(arm, kind)] = now
+                try:
+                    msg = Msg(arm, kind, stamp_ns(m), self._convert(arm, kind, m, name), now)
+                except InputError as exc:
+                    self.bad.setdefault(name, str(exc))
+                    continue
+                try:
+                    self.queue.put_nowait(msg)
+                except queue.Full:
+                    self.dropped += 1
+
+        return on_data
+
+    def _matched(self, arm: str, kind: str) -> Callable:
+        def on_matched(_reader: DataReader, status) -> None:
+            if status.current_count > 0:
+                self.live.add((arm, kind))
+            else:
+                self.live.discard((arm, kind))
+
+        return on_matched
+
+    def _convert(self, arm: str, kind: str, m, name: str) -> np.ndarray | float:
+        if kind == "cp":
+            return pose_matrix(m)
+        pos = np.asarray(m.position, dtype=float)
+        if kind == "jaw":
+            if not len(pos) or not np.isfinite(pos[0]):
+                raise InputError(f"{name}: no finite jaw position")
+            return float(pos[0])
+        robot = self._robots[arm]
+        key = (arm, tuple(m.name))
+        if key not in self._cols:
+            cols = joint_columns(list(m.name), robot, name) if m.name else list(range(robot.nq))
+            self._cols[key] = cols
+        cols = self._cols[key]
+        if len(pos) <= max(cols):
+            raise InputError(f"{name}: {len(pos)} positions for {len(cols)} joints")
+        q = pos[cols]
+        if not np.isfinite(q).all():
+            raise InputError(f"{name}: non-finite value")
+        return q
+
+
+# ---------------------------------------------------------------- pairing
+
+
+@dataclass
+class Paired:
+    """One twin sample from the paired messages of every arm."""
+
+    stamp: int
+    q: dict[str, np.ndarray]
+    jaw: dict[str, float]
+    jaw_known: dict[str, bool]
+    setpoint: dict[str, np.ndarray | None]
+    pose: dict[str, np.ndarray | None]
+    recv: float  # when the last message this sample uses arrived (perf s)
+
+
+@dataclass
+class Pairer:
+    """The bag importer's nearest-stamp pairing, online (see the module doc)."""
+
+    arms: tuple[str, ...]
+    expected: set = field(default_factory=set)  # (arm, kind) with a publisher: wait for it
+    wait: int = 2
+    period_ns: float = 0.0  # median step of the timeline (0 until known)
+    unpaired: int = 0  # timeline samples dropped: an arm had no partner
+    backward: int = 0  # repeated or backward stamps dropped
+    _buf: dict = field(default_factory=dict)
+    _pending: deque = field(default_factory=deque)
+    _steps: deque = field(default_factory=lambda: deque(maxlen=64))
+    _last: int = -1
+
+    def push(self, m: Msg) -> list[Paired]:
+        """Take one message; return the samples it completes (in time order)."""
+        ref = m.arm == self.arms[0] and m.kind == "js"
+        buf = self._buf.setdefault((m.arm, m.kind), deque(maxlen=64))
+        if buf and m.stamp <= buf[-1][0]:
+            self.backward += ref
+            return []
+        buf.append((m.stamp, m.values, m.recv))
+        if ref:
+            if self._last >= 0:
+                self._steps.append(m.stamp - self._last)
+                if len(self._steps) < 16 or len(self._steps) % 16 == 0:  # a median is ~10 us
+                    self.period_ns = float(np.median(self._steps))
+            self._last = m.stamp
+            self._pending.append((m.stamp, m.recv))
+        out = []
+        while self._pending and (len(self._pending) > self.wait or self._complete()):
+            out += self._resolve(*self._pending.popleft())
+        return out
+
+    def flush(self) -> list[Paired]:
+        """Resolve every waiting sample with what has arrived (e.g. when the stream stalls)."""
+        out = []
+        while self._pending:
+            out += self._resolve(*self._pending.popleft())
+        return out
+
+    def _complete(self) -> bool:
+        t = self._pending[0][0]
+        for arm in self.arms:
+            for kind in ("js", "jaw"):
+                buf = self._buf.get((arm, kind))
+                if (kind == "js" or (arm, kind) in self.expected) and (not buf or buf[-1][0] < t):
+                    return False
+        return True
+
+    def _nearest(self, arm: str, kind: str, t: int) -> tuple | None:
+        """The buffered message nearest to stamp t within one period (`pair_nearest`'s rule:
+        the earlier one on a tie), scanning back from the newest (usually the match)."""
+        buf = self._buf.get((arm, kind))
+        if not buf:
+            return None
+        gap = self.period_ns or 5e8
+        best, best_d = None, math.inf
+        for b in reversed(buf):
+            d = abs(b[0] - t)
+            if d <= best_d:
+                best, best_d = b, d
+            if b[0] < t - gap:
+                break
+        return best if best_d <= gap else None
+
+    def _resolve(self, t: int, recv: float) -> list[Paired]:
+        q, jaw, known, sp, pose = {}, {}, {}, {}, {}
+        for arm in self.arms:
+            hit = self._nearest(arm, "js", t)
+            if hit is None:
+                self.unpaired += 1
+                return []
+            q[arm], recv = hit[1], max(recv, hit[2])
+            jbuf = self._buf.get((arm, "jaw"))
+            known[arm] = bool(jbuf)
+            jaw[arm] = self._interp(jbuf, t) if jbuf else 0.0  # unknown jaw: a placeholder
+            s = self._nearest(arm, "setpoint", t)
+            sp[arm] = None if s is None else s[1]
+            p = self._nearest(arm, "cp", t)
+            pose[arm] = None if p is None else p[1]
+        return [Paired(t, q, jaw, known, sp, pose, recv)]
+
+    @staticmethod
+    def _interp(buf: deque, t: int) -> float:
+        """np.interp of the jaw at t (held at the ends), as the importer does: jaw topics may
+        run at their own rate. Scans back from the newest message."""
+        after = None
+        for b in reversed(buf):
+            if b[0] <= t:
+                if after is None or b[0] == t:
+                    return float(b[1])
+                w = (t - b[0]) / (after[0] - b[0])
+                return float(b[1] + w * (after[1] - b[1]))
+            after = b
+        return float(buf[0][1])
+
+
+# ---------------------------------------------------------------- publishing
+
+
+class JsonPublisher:
+    """A std_msgs/String topic carrying one JSON object per message."""
+
+    def __init__(self, dp: DomainParticipant, ros_topic: str) -> None:
+        self.topic = ros_topic
+        self._w = DataWriter(dp, Topic(dp, dds_topic(ros_topic), String, qos=ros_qos()))
+
+    def publish(self, obj: dict) -> None:
+        self._w.write(String(jsonio.dumps(obj)))
+
+
+def wait_matched(writers: list[DataWriter], timeout_s: float, stop: threading.Event) -> bool:
+    """Wait until every writer has a matched reader (False on timeout or stop)."""
+    end = time.perf_counter() + timeout_s
+    while time.perf_counter() < end and not stop.is_set():
+        if all(w.get_publication_matched_status().current_count > 0 for w in writers):
+            return True
+        time.sleep(0.02)
+    return False
+
+
+class LogPublisher:
+    """A project log's joints published as CRTK topics at the recorded rate (a robot stand-in)."""
+
+    def __init__(
+        self,
+        dp: DomainParticipant,
+        path: str | Path,
+        namespaces: dict[str, str],
+        rate_scale: float = 1.0,
+    ) -> None:
+        from twin.logs import read_log
+
+        log = read_log(path)
+        if log.trajectory is None:
+            raise InputError(f"{path}: has no /robot/joint_states to publish")
+        self.traj = log.trajectory
+        missing = sorted(set(namespaces.values()) - set(self.traj.arms))
+        if missing:
+            raise InputError(f"--arms names arms {missing}; {path} has {sorted(self.traj.arms)}")
+        self.rate_scale = float(rate_scale)
+        self.published = 0
+        self._arms = []
+        for ns, arm in namespaces.items():
+            names = list(robots.load(self.traj.arms[arm].robot).joint_names)
+            js = self._writer(dp, f"/{ns}/measured_js")
+            jaw = self._writer(dp, f"/{ns}/jaw/measured_js")
+            self._arms.append((arm, names, js, jaw))
+
+    @staticmethod
+    def _writer(dp: DomainParticipant, name: str) -> DataWriter:
+        return DataWriter(dp, Topic(dp, dds_topic(name), JointState, qos=ros_qos()), qos=ros_qos())
+
+    @property
+    def writers(self) -> list[DataWriter]:
+        return [w for _, _, js, jaw in self._arms for w in (js, jaw)]
+
+    def run(self, stop: threading.Event, start_ns: int | None = None) -> int:
+        """Publish every sample, paced; returns how many were published (stops early on stop).
+        Stamps: `start_ns` (default: now) + the log's time since its first sample."""
+        t = self.traj.t
+        base = time.time_ns() if start_ns is None else int(start_ns)
+        wall0 = time.perf_counter()
+        cols = [(arm, names, js, jaw, self.traj.arms[arm]) for arm, names, js, jaw in self._arms]
+        for i in range(len(t)):
+            if stop.is_set():
+                break
+            dt = float(t[i] - t[0])
+            ahead = wall0 + dt / self.rate_scale - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
+            ns = base + int(round(dt * 1e9))
+            for _arm, names, js, jaw, a in cols:
+                js.write(joint_state(ns, names, a.q[i]))
+                jaw.write(joint_state(ns, ["jaw"], np.array([a.jaw[i]])))
+            self.published += 1
+        return self.published

@@ -1,0 +1,147 @@
+"""`twin replay --foxglove`: the live replay over Foxglove's WebSocket protocol (foxglove-sdk).
+
+The messages are the ones the replay writes to MCAP (`viz.loops.outputs.ReplayWriter`): a
+`FoxgloveSink` is a `twin.logs.LogWriter` whose messages go to a foxglove-sdk WebSocket server
+on 127.0.0.1 instead of a file, with the same topics and JSON schemas (foxglove.FrameTransforms
+on /tf, foxglove.PoseInFrame tool poses, twin.JointStates, twin.Context with p_unsafe,
+twin.Alarm, foxglove.Log alarm lines), so viz/foxglove_layout.json works for both. Channels
+are advertised when the server starts. `Writers` fans one replay out to several writers
+(--out and --foxglove together).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import foxglove
+
+from robots.errors import InputError
+from twin.logs import schemas as S
+from twin.logs.topics import (
+    ALARM,
+    CONTEXT,
+    JOINT_STATES,
+    LOG,
+    SIM_EPOCH_NS,
+    TF,
+    kinematics_topic,
+    tool_pose_topic,
+)
+from twin.logs.writer import LogWriter, _bases
+from viz.loops.outputs import ReplayWriter
+
+HOST = "127.0.0.1"  # never another interface
+
+
+class FoxgloveSink(LogWriter):
+    """A LogWriter that publishes on a Foxglove WebSocket server (no file, no time checks
+    beyond the writer's message building)."""
+
+    def __init__(self, port: int, meta: Mapping[str, Any], topics: Iterable[tuple[str, str]]):
+        # the LogWriter state its message builders use (no file is opened)
+        self.path = Path(f"ws://{HOST}:{port}")
+        self.epoch_ns = int(meta.get("epoch_ns", SIM_EPOCH_NS))
+        self._bases = _bases(meta.get("bases"))
+        self._count: dict[str, int] = {}
+        self._last_t: dict[str, float] = {}
+        self._nq: dict[str, int] = {}
+        self._closed = False
+        self._ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(
+                name="surgical-twin replay", host=HOST, port=port, context=self._ctx
+            )
+        except Exception as exc:  # the SDK raises its own error for a port in use
+            raise InputError(f"--foxglove {port}: cannot serve there ({exc})") from None
+        self._ch: dict[str, foxglove.Channel] = {}
+        for topic, schema in topics:
+            self._channel_for(topic, schema)
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    def _channel_for(self, topic: str, schema: str) -> foxglove.Channel:
+        ch = self._ch.get(topic)
+        if ch is None:
+            sch = foxglove.Schema(name=schema, encoding=S.ENCODING, data=S.schema_bytes(schema))
+            ch = foxglove.Channel(
+                topic, schema=sch, message_encoding=S.MESSAGE_ENCODING, context=self._ctx
+            )
+            self._ch[topic] = ch
+        return ch
+
+    def _emit(self, topic: str, schema: str, t: float, data: bytes, strict: bool) -> None:
+        if self._closed or not math.isfinite(t):
+            return
+        self._channel_for(topic, schema).log(data, log_time=self.epoch_ns + round(t * 1e9))
+        self._count[topic] = self._count.get(topic, 0) + 1
+
+    def close(self) -> None:
+        """Stop the server (clients are disconnected, the port is freed)."""
+        if not self._closed:
+            self._closed = True
+            self.server.stop()
+
+
+def live_topics(source: Any) -> list[tuple[str, str]]:
+    """The channels advertised from the start: frames, tool poses, /tf, context, alarms."""
+    frames = (
+        [(JOINT_STATES, "twin.JointStates")]
+        if source.joints
+        else [(kinematics_topic(a), "twin.Kinematics") for a in source.arms]
+    )
+    poses = [(tool_pose_topic(a), "foxglove.PoseInFrame") for a in source.arms]
+    fixed = [
+        (TF, "foxglove.FrameTransforms"),
+        (CONTEXT, "twin.Context"),
+        (ALARM, "twin.Alarm"),
+        (LOG, "foxglove.Log"),
+    ]
+    return frames + poses + fixed
+
+
+class FoxgloveReplayWriter(ReplayWriter):
+    """The replay's output, live on a Foxglove WebSocket server on 127.0.0.1:port."""
+
+    def __init__(self, port: int, source: Any, monitor: Any, pose_rate_hz: float | None):
+        self._port = port
+        super().__init__(Path(f"foxglove-ws-{port}"), source, monitor, pose_rate_hz)
+        self.path = None  # no file holds this output
+
+    def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> FoxgloveSink:
+        return FoxgloveSink(self._port, meta, live_topics(self.source))
+
+    @property
+    def url(self) -> str:
+        return f"ws://{HOST}:{self.w.port}"
+
+
+class Writers:
+    """Several replay writers as one (what `Replay` calls on its writer)."""
+
+    def __init__(self, *writers: ReplayWriter) -> None:
+        self.writers = writers
+        self.path = writers[0].path
+
+    @property
+    def last_t(self) -> float:
+        return self.writers[0].last_t
+
+    def sample(self, *args: Any, **kw: Any) -> bool:
+        return any([w.sample(*args, **kw) for w in self.writers])
+
+    def alarm(self, *args: Any) -> None:
+        for w in self.writers:
+            w.alarm(*args)
+
+    def note(self, *args: Any) -> None:
+        for w in self.writers:
+            w.note(*args)
+
+    def close(self) -> None:
+        for w in self.writers:
+            w.close()

@@ -1,0 +1,353 @@
+"""The live monitor loop (`twin monitor --source ros2`): CRTK messages from the subscriber's
+bounded queue -> online pairing -> `MonitorStream.step` per sample -> alarms on `/twin/alarm`,
+a heartbeat on `/twin/status` (10 Hz), the replay's MCAP writer and the browser view.
+
+The loop also watches its input: a timeline that stops for more than `stall_periods` periods
+raises a `stream_stalled` alarm (source "stream"), ended by the next sample. Per sample it
+measures the latency from the arrival of the last message the sample needs to the alarm
+decision (`MonitorStream.step` done), and, where the header stamps are wall-clock times,
+the age of the sample at its decision (transport + queue + monitor). Docs: docs/live.md.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from monitors.alarms.fusion import Alarm
+from monitors.monitor import Monitor, Sample
+from twin.ros.ros2_client import CrtkSubscriber, JsonPublisher, Paired, Pairer
+from viz.loops.outputs import STATUS_HZ, ReplayWriter, describe_alarm
+
+STALL_PERIODS = 3.0
+WARMUP = 10  # samples before the period is trusted for stall detection
+VIEW_HZ = 30.0
+POLL_S = 0.005  # queue wait while idle: bounds how late a stall or a heartbeat is noticed
+
+
+class _Never:
+    """label_changes() of a live source: no labels ever change."""
+
+    def __getitem__(self, i: int) -> bool:
+        return False
+
+
+@dataclass
+class LiveSource:
+    """What the replay's writer and `envelope_monitor` read from a source, for a live stream
+    (no labels, no faults; times from the first sample's stamp)."""
+
+    path: Path
+    robots: dict[str, str]
+    arms: tuple[str, ...]
+    rate_hz: float
+    meta: dict = field(default_factory=dict)
+    log: SimpleNamespace = field(
+        default_factory=lambda: SimpleNamespace(
+            gesture=None, erroneous=None, error_onset=None, fault=None
+        )
+    )
+    labelled: bool = False
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def labels(self, i: int) -> tuple[str, bool, float, str]:
+        return ("", False, math.nan, "")
+
+    def label_changes(self) -> _Never:
+        return _Never()
+
+    def fault_parts(self, label: str) -> list[dict]:
+        return []
+
+
+class LiveWriter(ReplayWriter):
+    """The replay's writer on a live stream: tool poses decimated online by time."""
+
+    def __init__(self, path, source: LiveSource, monitor: Monitor, pose_rate_hz=100.0) -> None:
+        super().__init__(path, source, monitor, pose_rate_hz=None)
+        self._rate = pose_rate_hz or None
+        self._k = -1.0
+
+    def _pose_due(self, i: int, t: float) -> bool:
+        if self._rate is None:
+            return True
+        k = math.floor(t * self._rate + 1e-9)
+        due, self._k = k > self._k, max(k, self._k)
+        return due
+
+
+@dataclass
+class LiveStats:
+    """What the loop counted and measured."""
+
+    samples: int = 0
+    latency_us: list = field(default_factory=list)  # last message received -> decision
+    age_us: list = field(default_factory=list)  # header stamp (wall clock) -> decision
+    gaps: int = 0  # timeline steps > 1.5 periods (messages lost before us)
+    stalls: int = 0
+    alarms: list = field(default_factory=list)  # start/end events as published
+
+
+class LiveMonitor:
+    """The loop: queue -> Pairer -> MonitorStream -> alarm/status topics, writer, view."""
+
+    def __init__(
+        self,
+        monitor: Monitor,
+        subscriber: CrtkSubscriber,
+        alarm_pub: JsonPublisher,
+        status_pub: JsonPublisher,
+        source: LiveSource,
+        *,
+        out: str | Path | None = None,
+        pose_rate_hz: float | None = 100.0,
+        view=None,
+        print_events: bool = True,
+        stall_periods: float = STALL_PERIODS,
+    ) -> None:
+        self.monitor, self.sub, self.source = monitor, subscriber, source
+        self.alarm_pub, self.status_pub = alarm_pub, status_pub
+        self.out, self.pose_rate_hz, self.view = out, pose_rate_hz, view
+        self.print_events, self.stall_periods = print_events, stall_periods
+        self.pairer = Pairer(source.arms, subscriber.live)
+        self.stream = monitor.stream()
+        self.stats = LiveStats()
+        self.writer: LiveWriter | None = None
+        self._open: list[Alarm] = []
+        self._stall: Alarm | None = None
+        self._t0: int | None = None
+        self._last: tuple[float, int] | None = None  # (receive perf s, stamp) of the newest
+        self._t = 0.0
+        self._out = None
+        self._next_status = 0.0
+        self._next_view = 0.0
+
+    # ---- the loop -------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> LiveStats:
+        """Until `stop` is set; the output file is closed and complete whatever ends it."""
+        try:
+            while not stop.is_set():
+                try:
+                    msg = self.sub.queue.get(timeout=POLL_S)
+                except queue.Empty:
+                    msg = None
+                if msg is not None:
+                    for p in self.pairer.push(msg):
+                        self._step(p)
+                now = time.perf_counter()
+                self._watch(now)
+                if now >= self._next_status:
+                    self._heartbeat(now)
+        finally:
+            self._finish()
+        return self.stats
+
+    def _step(self, p: Paired) -> None:
+        if self._t0 is None:
+            self._t0 = p.stamp
+            self._open_writer(p)
+        t = (p.stamp - self._t0) * 1e-9
+        period = self.pairer.period_ns
+        if self._last is not None and period and p.stamp - self._last[1] > 1.5 * period:
+            self.stats.gaps += 1
+        s = Sample(t, q=p.q, jaw=p.jaw)
+        out = self.stream.step(s)
+        done = time.perf_counter()
+        st = self.stats
+        st.samples += 1
+        st.latency_us.append((done - p.recv) * 1e6)
+        st.age_us.append((time.time_ns() - p.stamp) * 1e-3)
+        self._last, self._t, self._out = (p.recv, p.stamp), t, out
+        if self._stall is not None:
+            self._end_stall(t)
+        if self.writer is not None:
+            self.writer.sample(0, s, out)
+        for a in out.new_alarms:
+            self._open.append(a)
+            self._alarm(t, a, "start", p.stamp)
+        for a in [a for a in self._open if a.end is not None]:
+            self._open.remove(a)
+            self._alarm(t, a, "end", p.stamp)
+        if self.view is not None and (done >= self._next_view or out.new_alarms):
+            self._publish_view(s, out)
+            self._next_view = done + 1.0 / VIEW_HZ
+
+    def _watch(self, now: float) -> None:
+        """A timeline silent for > stall_periods periods: flush waiting samples, alarm."""
+        period = self.pairer.period_ns * 1e-9
+        if self.stats.samples < WARMUP or not period or self._stall is not None:
+            return
+        key = (self.source.arms[0], "js")
+        silent = now - self.sub.last_arrival.get(key, now)  # arrivals, not our progress
+        if silent <= self.stall_periods * period or not self.sub.queue.empty():
+            return
+        for p in self.pairer.flush():  # samples still waiting for partners that never came
+            self._step(p)
+        topic = self.sub.topics[(self.source.arms[0], "js")]
+        t = self._t  # on the stream's clock: silent since its last sample
+        reason = (
+            f"stream_stalled: no {topic} for {silent * 1e3:.0f} ms "
+            f"(> {self.stall_periods:g} periods of {period * 1e3:.2f} ms)"
+        )
+        gesture = self._out.gesture if self._out is not None else ""
+        self._stall = Alarm(t, gesture, "stream", reason, float(silent), self.source.arms[0])
+        self.stats.stalls += 1
+        self._alarm(t, self._stall, "start", self._last[1])
+
+    def _end_stall(self, t: float) -> None:
+        a, self._stall = self._stall, None
+        a.end = t
+        self._alarm(t, a, "end", self._t0 + int(t * 1e9))
+
+    # ---- outputs --------------------------------------------------------------------------
+    def _alarm(self, t: float, a: Alarm, event: str, stamp: int) -> None:
+        """One alarm event to /twin/alarm, the MCAP file, the event list and the terminal."""
+        d = a.to_dict() | {"event": event, "t": t, "stamp_ns": int(stamp)}
+        d["rule"] = "stream_stalled" if a.source == "stream" else a.reason.split(" ", 1)[0]
+        lat = self.stats.latency_us
+        d["latency_us"] = float(lat[-1]) if lat and a.source != "stream" else None
+        self.alarm_pub.publish(d)
+        self.stats.alarms.append(d)
+        if self.writer is not None:
+            self.writer.alarm(max(t, self.writer.last_t), a, "", event)
+        if self.print_events:
+            what = "ALARM" if event == "start" else "end  "
+            print(f"{t:8.3f} s  {what} {describe_alarm(a)}", flush=True)
+
+    def status(self) -> dict:
+        """The heartbeat's content (also the end of the summary)."""
+        lat = self.stats.latency_us[-1000:]
+        state = "waiting" if self._t0 is None else "ok"
+        if self._open:
+            state = "alarm"
+        if self._stall is not None:
+            state = "stalled"
+        return {
+            "state": state,
+            "t": self._t,
+            "samples": self.stats.samples,
+            "rate_hz": 1e9 / self.pairer.period_ns if self.pairer.period_ns else None,
+            "active_alarms": [a.source for a in self._open] + ["stream"] * bool(self._stall),
+            "alarms": sum(1 for a in self.stats.alarms if a["event"] == "start"),
+            "latency_us_p50": float(np.median(lat)) if lat else None,
+            "latency_us_max": float(np.max(lat)) if lat else None,
+            "queue": self.sub.queue.qsize(),
+            "dropped": self.sub.dropped,
+            "unpaired": self.pairer.unpaired,
+            "backward": self.pairer.backward,
+            "gaps": self.stats.gaps,
+            "wall_ns": time.time_ns(),
+        }
+
+    def _heartbeat(self, now: float) -> None:
+        self.status_pub.publish(self.status())
+        self._next_status = now + 1.0 / STATUS_HZ
+
+    def _open_writer(self, p: Paired) -> None:
+        self.source.meta.update(
+            start_ns=int(p.stamp),
+            epoch_ns=int(p.stamp),
+            jaw_known={a: bool(k) for a, k in p.jaw_known.items()},
+        )
+        if self.out:
+            self.writer = LiveWriter(self.out, self.source, self.monitor, self.pose_rate_hz)
+
+    def _publish_view(self, s: Sample, out) -> None:
+        from viz.view import ViewFrame
+
+        arms = {v.arm for v in out.violations if v.arm} or set(self.source.arms)
+        self.view.publish(
+            ViewFrame(
+                t=s.t,
+                q=s.q,
+                jaw=s.jaw or {},
+                gesture=out.gesture,
+                gesture_truth="",
+                p_unsafe=out.p_unsafe,
+                alarm=out.alarm or self._stall is not None,
+                alarm_arms=frozenset(arms if out.alarm else ()),
+                rules=[
+                    {"arm": v.arm, "rule": v.rule, "explanation": v.explanation}
+                    for v in out.violations
+                ],
+                alarms=[a for a in self.stats.alarms if a["event"] == "start"],
+                kin=out.kin,
+            )
+        )
+
+    def _finish(self) -> None:
+        for p in self.pairer.flush():
+            self._step(p)
+        if self.writer is not None:
+            self.writer.note(self.writer.last_t, f"live monitor stopped at t = {self._t:.3f} s")
+            self.writer.close()
+        final = self.status() | {"state": "stopped"}
+        self.status_pub.publish(final)
+
+
+def live_summary(loop: LiveMonitor, wall_s: float) -> dict:
+    """The machine-readable summary of a live run (what --json writes)."""
+    st = loop.stats
+
+    def stats(x: list) -> dict:
+        a = np.asarray(x, dtype=float)
+        if not len(a):
+            return {"median": None, "p99": None, "max": None}
+        return {
+            "median": float(np.median(a)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()),
+        }
+
+    return {
+        "monitor": loop.monitor.describe(),
+        "setup": loop.monitor.config.setup,
+        "samples": st.samples,
+        "log_s": loop._t,
+        "wall_s": wall_s,
+        "rate_hz": loop.status()["rate_hz"],
+        "latency_us": stats(st.latency_us),
+        "age_us": stats(st.age_us),
+        "received": loop.sub.received,
+        "dropped": loop.sub.dropped,
+        "unpaired": loop.pairer.unpaired,
+        "backward": loop.pairer.backward,
+        "bad_messages": dict(loop.sub.bad),
+        "gaps": st.gaps,
+        "stalls": st.stalls,
+        "alarms": st.alarms,
+        "out": str(loop.out) if loop.writer is not None else None,
+    }
+
+
+def summary_lines(s: dict) -> list[str]:
+    """The one-screen summary printed when `twin monitor` stops."""
+    lat, age = s["latency_us"], s["age_us"]
+    n = sum(1 for a in s["alarms"] if a["event"] == "start")
+    lines = [
+        f"monitor: {s['samples']} samples, {s['log_s']:.2f} s of stream in {s['wall_s']:.2f} s",
+        f"  monitor: {s['monitor']}",
+        f"  input: {s['received']} messages, {s['dropped']} dropped (queue full), "
+        f"{s['unpaired']} unpaired, {s['gaps']} gaps, {s['stalls']} stalls",
+        f"  alarms: {n}",
+    ]
+    if lat["median"] is not None:
+        lines.append(
+            f"  latency receive->decision: median {lat['median']:.0f} us, "
+            f"p99 {lat['p99']:.0f} us, max {lat['max']:.0f} us"
+        )
+        lines.append(
+            f"  age stamp->decision: median {age['median']:.0f} us, p99 {age['p99']:.0f} us"
+        )
+    for topic, why in s["bad_messages"].items():
+        lines.append(f"  skipped messages on {topic}: {why}")
+    if s["out"]:
+        lines.append(f"  wrote {s['out']}")
+    return lines
