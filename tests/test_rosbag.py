@@ -403,41 +403,52 @@ def test_base_fit_recovers_a_transform_from_orientation_alone():
 
 def test_rules_need_consecutive_violations():
     rule = TrackingError(hold=3).fit(("a",), np.array([False]))
-    s = rule.stream("left")
-    fired = [s.step(np.zeros(1), np.array([e]))[0].violated for e in (0.2, 0.0, 0.2, 0.2, 0.2)]
-    assert fired == [False, False, False, False, True]
+    err = np.array([0.2, 0.0, 0.2, 0.2, 0.2])[:, None]
+    assert rule.run("left", np.zeros_like(err), err)[:, 0].tolist() == [0, 0, 0, 0, 1]
     pose = PoseConsistency(fit_seconds=None, hold=1)
     T = batch_poses(PSM, known_q(PSM, np.linspace(0, 1, 10)))
     pose.fit(np.linspace(0, 1, 10), T, T)
-    moved = T[0].copy()
-    moved[:3, 3] += [0.004, 0, 0]
-    assert pose.stream("left").step(T[0], moved)[0].violated
-    assert not pose.stream("left").step(T[0], T[0])[0].violated
+    moved = T[:1].copy()
+    moved[:, :3, 3] += [0.004, 0, 0]
+    assert pose.run("left", T[:1], moved)[0] and not pose.run("left", T[:1], T[:1])[0]
     none = np.full_like(T, np.nan)  # a bag whose poses pair with no joint sample
     empty = PoseConsistency(fit_seconds=None).fit(np.linspace(0, 1, 10), T, none)
     assert not empty.run("left", T, none).any()
     assert pose_check(empty.base_transform_, T, none)["samples"] == 0
 
 
-def test_streaming_and_batch_rules_agree():
+def test_the_importer_and_the_envelope_hold_the_robot_checks_alike():
+    """One hold rule: the bag importer's rules fire on the samples where the envelope's
+    pose_consistency / tracking_error rows (batch and streaming) exceed their bounds."""
+    from monitors.envelope.robot_rows import RobotCheckStream, pose_rows
+    from monitors.envelope.rules import EnvelopeConfig
+
     rng = np.random.default_rng(3)
-    n = 200
+    n = 300
     t = np.arange(n) * 0.01
     q = known_q(PSM, t)
     twin_T = batch_poses(PSM, q)
     robot_T = _base() @ twin_T
-    robot_T[:, :3, 3] += (rng.random((n, 1)) < 0.2) * rng.normal(0, 0.004, (n, 3))
-    robot_T[50:60] = np.nan  # no pose paired: never fires, breaks a run
+    robot_T[:, :3, 3] += (rng.random((n, 1)) < 0.3) * rng.normal(0, 0.006, (n, 3))
+    robot_T[150:160] = np.nan  # no pose paired: never fires, breaks a run
+    cfg = EnvelopeConfig(pose_fit_seconds=0.3, robot_check_hold=2)
     pose = PoseConsistency(fit_seconds=0.3, hold=2).fit(t, twin_T, robot_T)
-    s = pose.stream("left")
-    stepped = [s.step(a, b)[0].violated for a, b in zip(twin_T, robot_T, strict=True)]
-    assert stepped == pose.run("left", twin_T, robot_T).tolist() and any(stepped)
+    after = t - t[0] > 0.3  # (the envelope's rows are NaN in the fit window)
+    fired = pose.run("left", twin_T, robot_T)
+    rows = pose_rows(t, twin_T, robot_T, cfg)
+    with np.errstate(invalid="ignore"):
+        by_rows = (rows > pose.bounds).any(axis=1)
+    assert fired[after].tolist() == by_rows[after].tolist() and fired[after].any()
     setpoint = q + (rng.random(q.shape) < 0.5) * rng.normal(0, 0.1, q.shape)
     setpoint[20:30] = np.nan
     rule = TrackingError(hold=2).fit(PSM.joint_names, np.array([0, 0, 1, 0, 0, 0], bool))
-    s = rule.stream("left")
-    stepped = [[v.violated for v in s.step(m, d)] for m, d in zip(q, setpoint, strict=True)]
-    assert stepped == rule.run("left", q, setpoint).tolist() and np.any(stepped)
+    stream = RobotCheckStream({"left": PSM}, ("left",), cfg)
+    stepped = [
+        stream.step(ti, {"left": np.r_[T[:3, 3], T[:3, :3].ravel(), np.zeros(7)]},
+                    {"left": qi}, None, {"left": si})[1][0] > rule.bounds_
+        for ti, T, qi, si in zip(t, twin_T, q, setpoint, strict=True)
+    ]  # fmt: skip
+    assert np.array_equal(np.array(stepped), rule.run("left", q, setpoint)) and np.any(stepped)
 
 
 # ---------------------------------------------------------------- bad bags: exit 2

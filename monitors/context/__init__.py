@@ -1,7 +1,8 @@
 """The context estimator: which gesture is being performed, from kinematics, causally.
 
 classifier_inputs.py  the classifier's per-frame inputs (features, FeatureStream)
-classifier.py         TCN and LSTM gesture classifiers, ensembles, load_classifier
+classifier.py         TCN and LSTM gesture classifiers, load_classifier
+ensemble.py           GestureEnsemble: the mean of several classifiers' probabilities
 nets.py               their networks and one-sample streaming forms (torch, ONNX, numpy)
 markov.py             MarkovPrior: a Markov-chain prior over the classifier's output
 duration.py           DurationPrior: the explicit-duration prior (the default)
@@ -14,8 +15,8 @@ from twin.exports import lazy
 __getattr__, __dir__, __all__ = lazy(
     __name__,
     {
+        "ensemble": ["GestureEnsemble"],
         "classifier": [
-            "GestureEnsemble",
             "LSTMGestureClassifier",
             "TCNGestureClassifier",
             "load_classifier",

@@ -338,3 +338,11 @@ def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:
     if not np.isfinite(x).all():
         raise ContextError(f"non-finite feature(s) at index {np.flatnonzero(~np.isfinite(x))}")
     return x
+
+
+def model_paths(prefix: str | Path) -> tuple[Path, Path]:
+    """`prefix.json`, `prefix.pt` (a trailing .json / .pt on `prefix` is dropped)."""
+    p = Path(prefix)
+    if p.suffix in (".json", ".pt"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".json"), p.with_name(p.name + ".pt")

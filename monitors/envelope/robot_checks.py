@@ -1,8 +1,7 @@
 """The twin checks the robot: its own Cartesian pose against the twin's FK, setpoints vs joints.
 
-Pure functions and two envelope rules in the fit/stream style of DESIGN.md (constructor takes
-configuration, `fit` learns attributes ending in `_`, `stream()` returns the per-stream state
-whose `step` returns `Verdict`s):
+Pure functions and two rules in the fit/run style of DESIGN.md (constructor takes
+configuration, `fit` learns attributes ending in `_`, `run` gives the fired flags):
 
 - `fit_base_transform`: the fixed transform B with robot_pose ~= B . twin_pose, least squares
   over positions and orientations (closed form, Kabsch/SVD on one cross-covariance).
@@ -12,6 +11,8 @@ whose `step` returns `Verdict`s):
   `jump_deg` for `hold` consecutive samples: an encoder fault, a slipped tool, a wrong tool.
 - `TrackingError` (rule `tracking_error`, per joint): |setpoint_js - measured_js| above a
   bound for `hold` consecutive samples.
+Both hold through `held_min`, the rule the envelope's rows use too (robot_rows.py streams it),
+so the bag importer's summary and the monitor's alarms fire on the same samples.
 Defaults and their reasons are in docs/rosbag.md.
 """
 
@@ -21,7 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monitors.envelope.rules import Verdict
 from twin.kinematics import rotation_angle
 from twin.ros.bag_io import pair_nearest, take
 
@@ -124,24 +124,16 @@ def _median(x: np.ndarray) -> float:
     return float(np.median(x)) if x.size else float("nan")
 
 
-def held(over: np.ndarray, hold: int) -> np.ndarray:
-    """Batch form of `_Hold`: True where `over` has been True for `hold` samples in a row."""
-    over = np.asarray(over, dtype=bool)
-    idx = np.arange(len(over)).reshape((-1,) + (1,) * (over.ndim - 1))
-    last_false = np.maximum.accumulate(np.where(over, -1, idx), axis=0)
-    return (idx - last_false) >= hold
-
-
-class _Hold:
-    """Counts consecutive violations: a rule fires after `hold` in a row (one glitch is not)."""
-
-    def __init__(self, n: int, hold: int) -> None:
-        self.hold = hold
-        self.count = np.zeros(n, dtype=int)
-
-    def update(self, over: np.ndarray) -> np.ndarray:
-        self.count = np.where(over, self.count + 1, 0)
-        return self.count >= self.hold
+def held_min(x: np.ndarray, hold: int) -> np.ndarray:
+    """Per row the minimum of it and the hold-1 rows before (NaN for the first hold-1 rows or
+    when one of them is NaN): `held_min(x) > bound` holds exactly where the bound was exceeded
+    `hold` samples in a row (one glitch is not an alarm; a missing sample breaks the run).
+    The one hold rule of the robot checks: the importer's summary and the envelope's rows."""
+    out = np.full(np.shape(x), np.nan)
+    if len(x) >= hold:
+        win = np.lib.stride_tricks.sliding_window_view(np.asarray(x, float), hold, axis=0)
+        out[hold - 1 :] = win.min(axis=-1)
+    return out
 
 
 @dataclass
@@ -164,35 +156,20 @@ class PoseConsistency:
         self.baseline_deg_ = float(np.degrees(_median(da)))
         return self
 
-    def stream(self, arm: str) -> _PoseStream:
-        return _PoseStream(self, arm)
+    @property
+    def bounds(self) -> np.ndarray:
+        """[2] the bounds of the two rises: mm and deg."""
+        return np.array([self.jump_mm, self.jump_deg])
 
-    def over(self, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
-        """Per sample: is the residual above its baseline by more than a jump bound."""
+    def rises(self, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
+        """[n, 2] the position (mm) and orientation (deg) residual over the fitted baseline."""
         dp, da = pose_residuals(self.base_transform_, twin_T, robot_T)
-        rise_mm, rise_deg = dp * 1e3 - self.baseline_mm_, np.degrees(da) - self.baseline_deg_
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(rise_mm) & ((rise_mm > self.jump_mm) | (rise_deg > self.jump_deg))
+        return np.stack([dp * 1e3 - self.baseline_mm_, np.degrees(da) - self.baseline_deg_], 1)
 
     def run(self, arm: str, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
-        """Fired flag per sample (the batch path; the same flags as stepping)."""
-        return held(self.over(twin_T, robot_T), self.hold)
-
-
-class _PoseStream:
-    def __init__(self, rule: PoseConsistency, arm: str) -> None:
-        self.rule, self.arm = rule, arm
-        self._hold = _Hold(1, rule.hold)
-
-    def step(self, twin_T: np.ndarray, robot_T: np.ndarray) -> list[Verdict]:
-        """One sample (4x4 twin FK, 4x4 robot pose, NaN when none): one verdict."""
-        r = self.rule
-        dp, da = pose_residuals(r.base_transform_, twin_T[None], robot_T[None])
-        rise_mm = float(dp[0] * 1e3 - r.baseline_mm_)
-        rise_deg = float(np.degrees(da[0]) - r.baseline_deg_)
-        fired = bool(self._hold.update(r.over(twin_T[None], robot_T[None]))[0])
-        why = f"pose residual +{rise_mm:.2f} mm / +{rise_deg:.2f} deg over the fitted baseline"
-        return [Verdict("pose_consistency", self.arm, rise_mm, r.jump_mm, fired, why)]
+        """Fired flag per sample: a rise above its bound `hold` samples in a row."""
+        with np.errstate(invalid="ignore"):
+            return (held_min(self.rises(twin_T, robot_T), self.hold) > self.bounds).any(axis=1)
 
 
 @dataclass
@@ -217,42 +194,14 @@ class TrackingError:
         self.joint_names_ = tuple(joint_names)
         return self
 
-    def stream(self, arm: str) -> _TrackingStream:
-        return _TrackingStream(self, arm)
-
-    def over(self, measured: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
-        """[..., nq] |setpoint - measured| above the bound (no setpoint: False)."""
-        err = np.abs(np.asarray(setpoint, float) - np.asarray(measured, float))
-        return np.nan_to_num(err, nan=0.0) > self.bounds_
+    def errors(self, measured: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
+        """[..., nq] |setpoint - measured| (NaN where there is no setpoint)."""
+        return np.abs(np.asarray(setpoint, float) - np.asarray(measured, float))
 
     def run(self, arm: str, measured: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
-        """[N, nq] fired flags (the batch path; the same flags as stepping)."""
-        return held(self.over(measured, setpoint), self.hold)
-
-
-class _TrackingStream:
-    def __init__(self, rule: TrackingError, arm: str) -> None:
-        self.rule, self.arm = rule, arm
-        self._hold = _Hold(len(rule.bounds_), rule.hold)
-
-    def step(self, measured: np.ndarray, setpoint: np.ndarray) -> list[Verdict]:
-        """One sample: a verdict per joint (no setpoint: NaN value, never fires)."""
-        err = np.abs(np.asarray(setpoint, float) - np.asarray(measured, float))
-        fired = self._hold.update(self.rule.over(measured, setpoint))
-        return [
-            Verdict(
-                "tracking_error",
-                self.arm,
-                float(e),
-                float(b),
-                bool(f),
-                f"{name}: |setpoint - measured| {e:.4g} (bound {b:.4g})",
-                item=name,
-            )
-            for name, e, b, f in zip(
-                self.rule.joint_names_, err, self.rule.bounds_, fired, strict=True
-            )
-        ]
+        """[N, nq] fired flags: an error above its bound `hold` samples in a row."""
+        with np.errstate(invalid="ignore"):
+            return held_min(self.errors(measured, setpoint), self.hold) > self.bounds_
 
 
 def tracking_summary(rule: TrackingError, arm: str, measured, setpoint, t) -> dict:

@@ -21,32 +21,16 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from monitors.envelope.robot_checks import PoseConsistency, pose_residuals
+from monitors.envelope.robot_checks import PoseConsistency, held_min
 from monitors.envelope.rules import EnvelopeConfig
 from robots import Robot
 from twin.types import POS, ROT, Trajectory
-
-
-def held_min(x: np.ndarray, hold: int) -> np.ndarray:
-    """Per row the minimum of it and the hold-1 rows before (NaN for the first hold-1 rows or
-    when one of them is NaN)."""
-    out = np.full(x.shape, np.nan)
-    if len(x) >= hold:
-        win = np.lib.stride_tricks.sliding_window_view(x, hold, axis=0)
-        out[hold - 1 :] = win.min(axis=-1)
-    return out
 
 
 def _pose_rule(config: EnvelopeConfig) -> PoseConsistency:
     return PoseConsistency(
         config.pose_jump_mm, config.pose_jump_deg, config.pose_fit_seconds, config.robot_check_hold
     )
-
-
-def _rises(rule: PoseConsistency, twin_T: np.ndarray, robot_T: np.ndarray) -> np.ndarray:
-    """[n, 2] position (mm) and orientation (deg) residual rise over the fitted baseline."""
-    dp, da = pose_residuals(rule.base_transform_, twin_T, robot_T)
-    return np.stack([dp * 1e3 - rule.baseline_mm_, np.degrees(da) - rule.baseline_deg_], 1)
 
 
 def kin_poses(K: np.ndarray) -> np.ndarray:
@@ -66,7 +50,7 @@ def pose_rows(t: np.ndarray, twin_T: np.ndarray, pose: np.ndarray, config) -> np
     after = ~win
     if after.any():
         rule = _pose_rule(config).fit(t[win], twin_T[win], pose[win])
-        out[after] = _rises(rule, twin_T[after], pose[after])
+        out[after] = rule.rises(twin_T[after], pose[after])
     return held_min(out, config.robot_check_hold)
 
 
@@ -161,7 +145,7 @@ class RobotCheckStream:
             ts, tw, ps = (np.array(x) for x in zip(*self._fit[arm], strict=True))
             self._rule[arm] = _pose_rule(self.config).fit(ts, tw, ps)
             self._fit[arm] = []
-        return _rises(self._rule[arm], twin_T, np.asarray(pose, float)[None])[0]
+        return self._rule[arm].rises(twin_T, np.asarray(pose, float)[None])[0]
 
 
 def sample_fields(arms: Mapping) -> Callable[[int], dict]:
