@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all bench lint urdf
+.PHONY: setup demo test test-all bench lint urdf results
 
 setup: $(STAMP)
 
@@ -32,3 +32,7 @@ bench: setup
 
 urdf: setup
 	$(BIN)/python -m robots.generate
+
+# README, docs/results.md and docs/performance.md tables from docs/results/*.json
+results: setup
+	$(BIN)/python benchmarks/results.py
