@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from nearest_reference import NearestReference  # (benchmarks/, beside this script)
 
 from monitors.detect.detector_inputs import feature_names, gesture_features
 from monitors.detect.shared_detector import SharedDetector, identity_scores
@@ -36,41 +35,8 @@ from monitors.evaluation.metrics import roc_auc
 from monitors.evaluation.safety_metrics import weighted_f1
 from twin.jigsaws.task import read_task
 
-# Candidates with the nearest-reference columns (benchmarks/nearest_reference.py) added.
-GRID = {
-    **SHARED_GRID,
-    "logistic-compact-ref": dict(SHARED_GRID["logistic-compact"], ref=True),
-    "logistic-all-ref": dict(SHARED_GRID["logistic-all"], ref=True),
-}
+GRID = SHARED_GRID
 DEFAULT_GRID = ",".join(SHARED_GRID)
-
-
-class RefDetector:
-    """A SharedDetector over chosen columns plus the nearest-reference columns."""
-
-    def __init__(self, idx: list[int] | slice, model: SharedDetector) -> None:
-        self.idx, self.model = idx, model
-        self.ref = NearestReference(feature_names())
-
-    def _x(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        return np.hstack([x[:, self.idx], r])
-
-    def fit(self, x, g, y) -> RefDetector:
-        self.model.fit(self._x(x, self.ref.fit_transform(x, g, y)), g, y)
-        return self
-
-    def decision_function(self, x, g) -> np.ndarray:
-        return self.model.decision_function(self._x(x, self.ref.transform(x, g)), g)
-
-    def calibrate(self, z, g, y) -> RefDetector:
-        self.model.calibrate(z, g, y)
-        return self
-
-    def calibrated(self, z, g) -> np.ndarray:
-        return self.model.calibrated(z, g)
-
-    def predict_proba(self, x, g) -> np.ndarray:
-        return self.calibrated(self.decision_function(x, g), g)
 
 
 @dataclass
@@ -128,13 +94,10 @@ def load(
 
 
 def _model(params: dict, seed: int):
-    """The feature columns a grid entry uses and its (unfitted) detector (a RefDetector
-    takes every column and picks its own)."""
+    """The feature columns a grid entry uses and its (unfitted) detector."""
     p = dict(params)
-    cols, ref = p.pop("cols", None), p.pop("ref", False)
+    cols = p.pop("cols", None)
     idx = [feature_names().index(c) for c in cols] if cols else slice(None)
-    if ref:
-        return slice(None), RefDetector(idx, SharedDetector(**p, seed=seed))
     return idx, SharedDetector(**p, seed=seed)
 
 

@@ -6,7 +6,9 @@ Inside the packages, the subpackages by role (docs/architecture.md): the monitor
 (envelope, context, detect, alarms) never import the runtime, learn or evaluation; the runtime
 (monitor, trace, types) never imports evaluation; learn never imports evaluation; the twin's
 core never imports its adapters (logs, jigsaws, ros) and the adapters never import each other
-but logs. No installed module imports benchmarks/, and no benchmark imports a private name."""
+but logs. Inside the product a name is imported from the module that defines it, never through
+a package's lazy re-exports (which would hide the role it comes from). No installed module
+imports benchmarks/, and no benchmark imports a private name."""
 
 from __future__ import annotations
 
@@ -16,8 +18,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("robots", "twin", "scenarios", "monitors", "viz")
 RANK = {"robots": 0, "twin": 1, "scenarios": 2, "monitors": 2, "viz": 3, "twin.cli": 4}
-# Imports that break the rules today in modules other helpers own; each is fixed at merge.
-KNOWN: set[tuple[str, str]] = set()
 
 
 def layer(module: str) -> str | None:
@@ -72,9 +72,8 @@ def violations(root: Path = ROOT) -> list[tuple[str, str, int]]:
 
 def test_no_module_outside_the_cli_imports_a_higher_layer():
     found = violations()
-    new = [v for v in found if (v[0], v[1]) not in KNOWN]
-    assert not new, "imports against the layering:\n" + "\n".join(
-        f"  {m}:{line} imports {t}" for m, t, line in new
+    assert not found, "imports against the layering:\n" + "\n".join(
+        f"  {m}:{line} imports {t}" for m, t, line in found
     )
 
 
@@ -135,6 +134,10 @@ def role_forbidden(mine: str, theirs: str) -> bool:
     return False
 
 
+def allowed(mine: str, target: str) -> bool:
+    return any(mine == m and (target == t or target.startswith(t + ".")) for m, t in ALLOWED)
+
+
 def role_violations(root: Path = ROOT) -> list[tuple[str, str, int]]:
     """(module, imported name, line) of every import against the roles inside a package."""
     bad = []
@@ -142,47 +145,110 @@ def role_violations(root: Path = ROOT) -> list[tuple[str, str, int]]:
         for path in sorted((root / pkg).rglob("*.py")):
             me = module_name(path, root)
             mine = role(me)
-            if mine is None or path.name == "__init__.py":
-                continue  # (a package's __init__ re-exports its own modules, lazily)
+            if mine is None:
+                continue
             for target, line in imports(path, root):
                 theirs = role(target)
                 if theirs is None or theirs == mine or not role_forbidden(mine, theirs):
                     continue
-                if any(mine == m and target.startswith(t) for m, t in ALLOWED):
+                if not allowed(mine, target):
+                    bad.append((me, target, line))
+    return bad
+
+
+def lazy_packages(root: Path = ROOT) -> set[str]:
+    """The packages whose __init__ re-exports names lazily (twin.exports.lazy)."""
+    return {
+        module_name(init, root)
+        for pkg in PACKAGES
+        for init in (root / pkg).rglob("__init__.py")
+        if "lazy(" in init.read_text()
+    }
+
+
+def re_export_imports(root: Path = ROOT) -> list[tuple[str, str, int]]:
+    """(module, name, line) where a product module imports a name from a lazy package
+    instead of from the module that defines it (submodules may be imported as modules)."""
+    lazy, bad = lazy_packages(root), []
+    for pkg in PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if not isinstance(node, ast.ImportFrom) or node.module not in lazy:
                     continue
-                bad.append((me, target, line))
+                base = root.joinpath(*node.module.split("."))
+                for a in node.names:
+                    if not ((base / f"{a.name}.py").exists() or (base / a.name).is_dir()):
+                        bad.append(
+                            (module_name(path, root), f"{node.module}.{a.name}", node.lineno)
+                        )
     return bad
 
 
 def test_subpackages_import_by_role():
-    found = role_violations()
+    found = role_violations() + re_export_imports()
     assert not found, "imports against the roles:\n" + "\n".join(
         f"  {m}:{line} imports {t}" for m, t, line in found
     )
 
 
-def test_the_role_check_can_fail(tmp_path):
-    for d in ("monitors/context", "twin"):
-        (tmp_path / d).mkdir(parents=True)
-    (tmp_path / "monitors" / "context" / "probe.py").write_text(
-        "from monitors.learn.train import train\nfrom monitors.alarms.fusion import Alarm\n"
-    )
-    (tmp_path / "twin" / "fk.py").write_text("def f():\n    from twin.logs import read_log\n")
+TRAIN, METRICS = "monitors.learn.train", "monitors.evaluation.metrics"
+PROBES = {  # module path -> source breaking one rule, and the import it must be found for
+    "monitors/context/probe.py": (f"from {TRAIN} import train\n", TRAIN),  # part -> learn
+    "monitors/trace.py": (f"def f():\n    from {TRAIN} import train\n", TRAIN),  # runtime
+    "monitors/monitor.py": (f"import {METRICS}\n", METRICS),  # runtime -> evaluation
+    "monitors/learn/probe.py": (
+        "from monitors.evaluation import report\n",
+        METRICS[:-8] + ".report",
+    ),
+    "twin/fk.py": ("def f():\n    from twin.logs import read_log\n", "twin.logs"),  # core
+    "twin/ros/probe.py": ("from twin.jigsaws.task import read_task\n", "twin.jigsaws.task"),
+    "twin/jigsaws/probe.py": ("from twin.cli import main\n", "twin.cli"),  # adapter -> cli
+}
+
+
+def test_each_role_rule_can_fail(tmp_path):
+    for rel, (src, _) in PROBES.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(src)
+    (tmp_path / "monitors" / "alarms").mkdir()
+    (tmp_path / "monitors" / "alarms" / "ok.py").write_text("from monitors.envelope import rules\n")
     found = {(m, t) for m, t, _ in role_violations(tmp_path)}
-    assert ("monitors.context.probe", "monitors.learn.train") in found
-    assert ("twin.fk", "twin.logs") in found
-    assert not [v for v in found if v[1].startswith("monitors.alarms")]  # parts with parts
+    for rel, (_, target) in PROBES.items():
+        assert (module_name(tmp_path / rel, tmp_path), target) in found, rel
+    assert not [v for v in found if v[0] == "monitors.alarms.ok"]  # parts may use parts
+    # the allowed exceptions hold only for their own module names, on a dot boundary
+    assert allowed("monitors.runtime", "monitors.learn.recording.Recording")
+    assert not allowed("monitors.runtime", "monitors.learn.recordings")
+
+
+def test_a_lazy_re_export_import_is_found(tmp_path):
+    (tmp_path / "monitors" / "learn").mkdir(parents=True)
+    (tmp_path / "monitors" / "__init__.py").write_text("__getattr__ = lazy(__name__, {})\n")
+    (tmp_path / "monitors" / "learn" / "train.py").write_text("")
+    (tmp_path / "monitors" / "learn" / "probe.py").write_text(
+        "from monitors import run_protocol\nfrom monitors import learn\n"
+    )
+    assert [t for _, t, _ in re_export_imports(tmp_path)] == ["monitors.run_protocol"]
+
+
+def test_an_installed_module_importing_benchmarks_is_found(tmp_path):
+    (tmp_path / "viz").mkdir()
+    (tmp_path / "viz" / "probe.py").write_text("def f():\n    import benchmarks.results\n")
+    assert benchmark_imports(tmp_path) == [("viz.probe", "benchmarks.results")]
+
+
+def benchmark_imports(root: Path = ROOT) -> list[tuple[str, str]]:
+    return [
+        (module_name(path, root), t)
+        for pkg in PACKAGES
+        for path in sorted((root / pkg).rglob("*.py"))
+        for t, _ in imports(path, root)
+        if t.split(".")[0] in ("benchmarks", "research")
+    ]
 
 
 def test_installed_modules_never_import_benchmarks():
-    found = [
-        (module_name(path), t)
-        for pkg in PACKAGES
-        for path in sorted((ROOT / pkg).rglob("*.py"))
-        for t, _ in imports(path)
-        if t.split(".")[0] in ("benchmarks", "research")
-    ]
-    assert not found
+    assert not benchmark_imports()
 
 
 def private_imports(folder: Path) -> list[tuple[str, str]]:

@@ -93,24 +93,3 @@ def test_inner_groups_and_arm_check():
     assert keys[0] == keys[1] != keys[2]  # the super-trial is the group
     assert len(set(_group_keys([f"r{i}x" for i in range(9)]).tolist())) == 4
     assert has_gesture_arms(("left", "right")) and not has_gesture_arms(("psm1",))
-
-
-def test_nearest_reference_reads_normal_segments_of_the_same_gesture():
-    from monitors.detect.detector_inputs import feature_names, gesture_features
-    from monitors.nearest_reference import NearestReference
-
-    arms, g, y = _trial(7)
-    x = gesture_features(arms, g)
-    ref = NearestReference(feature_names(), k=1).fit(x, g, y)
-    assert set(ref.refs_) == {"G1", "G2", "G3"}
-    own = ref.fit_transform(x, g, y)
-    plain = ref.transform(x, g)
-    normal = ~y
-    assert np.all(plain[normal, 0] == 0.0)  # a normal segment is its own nearest reference
-    # ... unless its own segment is left out (all segments start alike: 0 at their first tick)
-    assert np.all(own[normal, 0] >= plain[normal, 0]) and own[normal, 0].mean() > 0.1
-    # the share of normal references already over rises within a long (erroneous) segment
-    first_bad = np.flatnonzero(y)[:1]
-    seg_end = first_bad[0] + np.flatnonzero(y[first_bad[0] :] != True)[:1]  # noqa: E712
-    ended = plain[first_bad[0] : seg_end[0] if len(seg_end) else None, 1]
-    assert ended[0] == 0.0 and ended[-1] == 1.0 and np.all(np.diff(ended) >= 0)

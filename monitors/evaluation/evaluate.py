@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -361,6 +362,8 @@ def evaluate_bundle(
     out."""
     from monitors.learn.model_fit import split_seen
 
+    if missing := [s for s in setups if s not in bundle.setups]:
+        warnings.warn(f"the model was not trained for {', '.join(missing)}: left out", stacklevel=2)
     setups = tuple(s for s in setups if s in bundle.setups)
     if not setups:
         raise DataError(f"the model serves none of the setups asked for ({bundle.setups})")

@@ -90,9 +90,7 @@ def format_table(r: dict[str, Any]) -> str:
         f"samples p50 {d['no_tick_us']['p50']:.0f} µs); a detector model ran on "
         f"{100 * d['detector_ran_fraction']:.0f} % of ticks",
         f"ratio p99 published / ours: {r['ratio_p99']:.1f}x wall clock, "
-        f"{r['ratio_p99_cpu']:.1f}x on-CPU; with a CNN on every tick of ours too: "
-        f"{r.get('ratio_p99_worst', math.nan):.1f}x wall clock, "
-        f"{r.get('ratio_p99_worst_cpu', math.nan):.1f}x on-CPU (a non-context CNN)",
+        f"{r['ratio_p99_cpu']:.1f}x on-CPU; " + _worst_ratio(r),
         f"eager torch at its faster setting, oneDNN {'on' if mk['enabled'] else 'off'} "
         f"(published pipeline p50 {mk['probe_p50_us']['on']:.0f} µs on, "
         f"{mk['probe_p50_us']['off']:.0f} µs off)",
@@ -116,3 +114,13 @@ def summary_keys() -> Iterable[str]:
         "offline_x_realtime",
         "replay_x_realtime", "machine",
     )  # fmt: skip
+
+
+def _worst_ratio(r: dict) -> str:
+    """The ratio with a CNN on every tick of ours too, or why it is missing."""
+    if "ratio_p99_worst" not in r:
+        return "no CNN row: the model folder has no non-context baseline (--setup non-context)"
+    return (
+        f"with a CNN on every tick of ours too: {r['ratio_p99_worst']:.1f}x wall clock, "
+        f"{r['ratio_p99_worst_cpu']:.1f}x on-CPU (a non-context CNN)"
+    )

@@ -1,7 +1,7 @@
 """ROS message definitions and topic names the ROS-bag importer knows (no ROS install needed).
 
 The project ships the .msg texts of the types that are not in the standard ROS type stores
-(twin/msgs/): crtk_msgs' OperatingState (and its older name operating_state) and the four
+(twin/ros/msgs/): crtk_msgs' OperatingState (and its older name operating_state) and the four
 variants of Raven II's raven_2/raven_state. They are registered into rosbags type stores for
 bags that do not embed their definitions (ROS 2 bags recorded without them); ROS 1 bags
 always embed theirs. The alias table maps dVRK 1.x topic names onto the CRTK (dVRK 2.x) ones.
