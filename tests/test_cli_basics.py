@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import json
 import subprocess
@@ -150,7 +151,11 @@ def test_every_option_has_help_and_shows_its_default():
     for path, parser, action in _walk(build_parser()):
         seen += 1
         where = f"{path} {'/'.join(action.option_strings) or action.dest}"
+        # an advanced option's help is what --help-all shows (--help leaves it out)
+        action = copy.copy(action)
+        action.help = getattr(action, "advanced_help", action.help)
         assert action.help and action.help.strip(), f"{where}: no help text"
+        assert action.help != argparse.SUPPRESS, f"{where}: hidden, and not in --help-all"
         shown = parser._get_formatter()._get_help_string(action)
         if action.option_strings and action.default is not None and action.default is not False:
             assert "default" in shown, f"{where}: help does not show the default"

@@ -44,8 +44,11 @@ def recordings():
 
 
 def _train(recs, prior: str, **extra):
+    # preset "none": the built-in settings these tests were written for (50 Hz data would get
+    # the jigsaws-30hz preset: three members, F1 thresholds)
     cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False,
-                      prior=prior, extra={"prior": extra} if extra else {})  # fmt: skip
+                      prior=prior, extra={"prior": extra} if extra else {},
+                      preset="none")  # fmt: skip
     return train(recs[:4], recs[4:], cfg)
 
 
@@ -138,7 +141,8 @@ def test_calibrated_temperature_uses_the_classifiers_validation_trials(recording
 def test_calibrated_temperature_without_validation_trials_is_refused_before_training(
     recordings,
 ):
-    base = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False)
+    base = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False,
+                       preset="none")  # fmt: skip
     for over in ({"context_members": 2}, {"extra": {"context": {"val_fraction": 0.0}}}):
         extra = {**over.get("extra", {}), "prior": {"temperature": "calibrated"}}
         cfg = dataclasses.replace(base, **{**over, "extra": extra})
@@ -147,7 +151,8 @@ def test_calibrated_temperature_without_validation_trials_is_refused_before_trai
 
 
 def test_deployed_classifier_is_refit_on_training_and_validation(recordings):
-    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False)
+    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False,
+                      preset="none")  # fmt: skip
     refit = train(recordings[:4], recordings[4:], cfg)
     once = train(recordings[:4], recordings[4:], dataclasses.replace(cfg, refit_context=False))
     with pytest.warns(UserWarning, match="no validation"):  # (so nothing to refit)
@@ -167,7 +172,7 @@ def test_deployed_classifier_is_refit_on_training_and_validation(recordings):
 
 def test_context_members_train_an_ensemble_that_streams_and_round_trips(recordings, tmp_path):
     cfg = TrainConfig(size="tiny", context_epochs=1, detector_epochs=1, progress=False,
-                      context_members=2, seed=1)  # fmt: skip
+                      context_members=2, seed=1, preset="none")  # fmt: skip
     bundle = train(recordings[:4], recordings[4:], cfg)
     ens = bundle.classifier
     assert [m.seed for m in ens.members] == [2, 3]  # seed * n + i: no member shared by seeds

@@ -4,26 +4,52 @@ Two kinds of data reach `twin train` and `twin evaluate`: ~30 Hz tool kinematics
 (JIGSAWS-like, e.g. a JIGSAWS task folder) and ~1 kHz joint logs (Raven-like, e.g. a
 simulated campaign). Each preset holds the settings docs/results.md measured best for its
 kind (docs/context.md for the gesture classifier), so the documented commands need no flags.
-`detect(path)` looks at the data (the folder layout, one log's rate and whether it carries
-joints) and names the preset; explicit flags override a preset's values (twin/cli/presets.py).
+`monitors.learn.train.train` chooses the preset from its recordings (`recordings_kind` +
+`choose`) and `resolve` fills every setting its TrainConfig leaves None from it, so the Python
+API and the command line train the same model; `detect(path)` names the same preset from a
+folder before it is read (the CLI prints it, and the evaluation's tick storage needs it).
+Settings given explicitly (TrainConfig fields, CLI flags) override a preset's values.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from robots.errors import InputError
 
+if TYPE_CHECKING:
+    from monitors.learn.recording import Recording
+
 LOW_RATE_HZ = 60.0  # below: kinematics-like (JIGSAWS 30 Hz); at or above: joint-log-like
+
+# The built-in value of every TrainConfig setting a preset may set: what `--preset none`
+# gives, and what a preset leaves alone. model_rate_hz None: the input rate up to 30 Hz, else
+# 20 Hz (monitors.learn.train.model_rate); threads None: torch's own choice.
+BASE: dict[str, Any] = {
+    "size": "full",
+    "model_rate_hz": None,
+    "context_epochs": 60,
+    "detector_epochs": 15,
+    "threshold_mode": "policy",
+    "refit_context": True,
+    "context_members": 1,
+    "threads": None,
+}
+# A part's options that are its architecture, which `size` otherwise sets: a preset's values
+# of these refine the preset's own size only, so a config that names another size gets that
+# size's models (e.g. size "tiny" in tests: 8 channels, not the raven preset's 64).
+ARCHITECTURE = {"context": ("channels", "layers")}
 
 
 @dataclass(frozen=True)
 class Preset:
-    """Named settings: flag destinations -> values, and options per trained part."""
+    """Named settings: TrainConfig fields (and the CLI's `decimate`) -> values, and options
+    per trained part ("context", "detectors", "prior")."""
 
     name: str
     description: str
@@ -38,7 +64,7 @@ JIGSAWS_30HZ = Preset(
     "~30 Hz tool kinematics (JIGSAWS): 3 x TCN 96x6 at 10 Hz, 12 context epochs",
     values={
         "size": "full",
-        "model_rate": 10.0,
+        "model_rate_hz": 10.0,
         "context_epochs": 12,
         # three classifiers of 96 channels averaged: +1.5 points on Needle_Passing LOSO over
         # one of 128 (cached posteriors, docs/context_prior.md); a context tick 174-205 us, at
@@ -127,10 +153,47 @@ def choose(kind: DataKind | None, name: str | None = None) -> Preset:
     """The preset for a kind of data (or the one named): below LOW_RATE_HZ jigsaws-30hz,
     else raven-1khz."""
     if name is not None:
+        if name not in PRESETS:
+            raise InputError(f"unknown preset {name!r} (one of {', '.join(sorted(PRESETS))})")
         return PRESETS[name]
     if kind is not None and kind.rate_hz < LOW_RATE_HZ:
         return JIGSAWS_30HZ
     return RAVEN_1KHZ
+
+
+def recordings_kind(recs: Sequence[Recording]) -> DataKind:
+    """The kind of a set of recordings: their median input rate (the rate train() gives the
+    monitor), and whether every one carries joint angles."""
+    rate = float(np.median([r.rate_hz for r in recs]))
+    return DataKind(round(rate, 3), all(r.traj is not None for r in recs))
+
+
+Config = TypeVar("Config")
+
+
+def resolve(cfg: Config, preset: Preset) -> Config:
+    """`cfg` (a monitors.learn.train.TrainConfig) with every BASE setting it leaves None taken
+    from `preset` (else BASE), the preset's part options under those `cfg.extra` gives (the
+    given ones win), and `preset` naming the preset used. Resolving twice changes nothing."""
+    given = {f.name: getattr(cfg, f.name) for f in fields(cfg)}  # type: ignore[arg-type]
+    values = {k: preset.values.get(k, v) if given[k] is None else given[k] for k, v in BASE.items()}
+    user = dict(given["extra"] or {})
+    extra = {}
+    for part in [*user, *(p for p in preset.options if p not in user)]:
+        ours = _part_options(preset, part, values["size"], given["classifier"])
+        extra[part] = {**ours, **(user.get(part) or {})}
+    return replace(cfg, **values, extra=extra, preset=preset.name)  # type: ignore[type-var]
+
+
+def _part_options(preset: Preset, part: str, size: str, classifier: str) -> dict[str, Any]:
+    """The preset's options of one part for a config of `size` and `classifier`."""
+    options = dict(preset.options.get(part, {}))
+    if part == "context" and classifier != "tcn":
+        return {}  # the presets' classifier options are the TCN's (channels, layers, aids)
+    if size != preset.values.get("size", BASE["size"]):
+        for key in ARCHITECTURE.get(part, ()):
+            options.pop(key, None)
+    return options
 
 
 def detect(path: str | Path) -> DataKind | None:

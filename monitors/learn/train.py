@@ -20,13 +20,15 @@ The result is a `MonitorBundle`: all parts, from which a Monitor of any setup is
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import torch
 
 from monitors.alarms.fusion import (
     SETUPS,
@@ -44,6 +46,7 @@ from monitors.detect.baseline_cnn import ErrorDetectors, select_features
 from monitors.detect.shared_training import fit_gesture_detector, has_gesture_arms
 from monitors.detect.targets import MODES, training_weights
 from monitors.envelope.envelope import Envelope
+from monitors.learn.presets import choose, recordings_kind, resolve
 from monitors.learn.recording import Recording, full_recording, iter_progress
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
 from monitors.trace import Trace, detector_key, gesture_source, trace
@@ -75,33 +78,41 @@ class TrainError(InputError):
 
 @dataclass
 class TrainConfig:
-    """How to train. Defaults follow the method (DSN 2020) where it says, else documented."""
+    """How to train. The settings a preset sets (monitors/learn/presets.py: size, model rate,
+    epochs, classifier members, refit, threshold mode, torch threads, part options) default to
+    None, "the preset's": `train` takes the preset `preset` names, else the one for its
+    recordings' kind, so `TrainConfig()` trains what `twin train` does on the same data;
+    `preset="none"` gives the built-in values (presets.BASE). Other defaults follow the
+    method (DSN 2020) where it says, else documented."""
 
     classifier: str = "tcn"  # "tcn" (ours) or "lstm" (the method's baseline)
-    size: str = "full"
-    model_rate_hz: float | None = None  # None: the input rate up to 30 Hz, else 20 Hz
-    window: int | None = None  # detector window; None: 5 at <= 30 Hz (JIGSAWS), else 10
+    size: str | None = None  # "tiny", "small" or "full" (SIZES)
+    model_rate_hz: float | None = None  # after the preset: None = input rate up to 30 Hz, else 20
+    window: int | None = None  # library detector window; None: 5 at <= 30 Hz (JIGSAWS), else 10
     detector_groups: str = "CRGV"
-    context_epochs: int = 60
-    detector_epochs: int = 15
+    context_epochs: int | None = None
+    detector_epochs: int | None = None  # of the library detectors and the non-context baseline
     use_prior: bool = True
     # after the thresholds are chosen on the validation recordings, train the gesture
     # classifier and prior again on training + validation recordings (the deployed ones)
-    refit_context: bool = True
-    context_members: int = 1  # > 1: an ensemble of classifiers (mean probability), seeds apart
+    refit_context: bool | None = None
+    context_members: int | None = None  # > 1: an ensemble of classifiers (mean probability)
     prior: str = DEFAULT_PRIOR  # "duration", "markov" or "none" (monitors/context/priors.py)
     detector: str = "shared"  # "shared" (one gesture-conditioned model) or "library" (method)
     # "policy" (an AlarmPolicy per setup on fault-free validation recordings), or the older
     # per-tick thresholds: "f1" per tick, "tpr", or "segment" (F1 over gesture segments)
-    threshold_mode: str = "policy"
+    threshold_mode: str | None = None
     fa_per_min: float = 0.2  # the policy's false-alarm budget on fault-free recordings
     min_alarm_s: float = 0.1  # the policy's minimum alarm duration
     off_ratio: float = 0.8  # the policy's hysteresis: off level = off_ratio * on level
-    target_mode: str = "masked"  # detector targets: "masked", "unsafe" or "method"
+    target_mode: str = "masked"  # library detector targets: "masked", "unsafe" or "method"
     seed: int = 0
     progress: bool = True
     # constructor options passed through: {"context": {...}, "detectors": {...}, "prior": {...}}
+    # (the preset's are added under them)
     extra: dict[str, Any] = field(default_factory=dict)
+    threads: int | None = None  # torch threads while training (restored after)
+    preset: str | None = None  # a preset name (presets.PRESETS); None: from the recordings
 
 
 @dataclass
@@ -151,9 +162,38 @@ class MonitorBundle:
         )
 
 
+def resolve_config(recs: Sequence[Recording], cfg: TrainConfig | None = None) -> TrainConfig:
+    """`cfg` (default `TrainConfig()`) with every setting left None taken from its preset: the
+    one `cfg.preset` names, else the one for the recordings' kind (their median rate)."""
+    cfg = cfg or TrainConfig()
+    if not recs:
+        raise TrainError("no training recordings")
+    try:
+        preset = choose(recordings_kind(recs), cfg.preset)
+    except InputError as e:
+        raise TrainError(str(e)) from None
+    return resolve(cfg, preset)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """torch at `n` threads inside the block, its earlier count restored after (None: as it
+    is). Float sums on more threads differ in the last bit, so a preset's one thread makes a
+    training the same whatever the caller's setting."""
+    if n is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def model_rate(input_rate_hz: float, cfg: TrainConfig) -> float:
-    """The models' rate for an input rate: the configured one, else the input rate up to
-    30 Hz (JIGSAWS), else 20 Hz."""
+    """The models' rate for an input rate: the configured one (of a resolved config), else the
+    input rate up to 30 Hz (JIGSAWS), else 20 Hz."""
     return float(cfg.model_rate_hz or (input_rate_hz if input_rate_hz <= 30.5 else 20.0))
 
 
@@ -236,15 +276,27 @@ def train(
 ) -> MonitorBundle:
     """Train every part on `recs`; choose thresholds on `val` (held-out recordings).
 
-    `setup` is the model's default setup; `setups` the setups it serves (default: every
-    setup but the non-context baseline, whose own detector is trained only when `setup` or
-    `setups` names it)."""
-    cfg = cfg or TrainConfig()
+    `cfg` (default `TrainConfig()`) is resolved first (`resolve_config`: the preset's value of
+    every setting left None) and recorded in `bundle.info["train_config"]`; training runs on
+    its torch thread count. `setup` is the model's default setup; `setups` the setups it
+    serves (default: every setup but the non-context baseline, whose own detector is trained
+    only when `setup` or `setups` names it)."""
+    cfg = resolve_config(recs, cfg)
+    with torch_threads(cfg.threads):
+        return _train(recs, val, cfg, setup, setups)
+
+
+def _train(
+    recs: Sequence[Recording],
+    val: Sequence[Recording],
+    cfg: TrainConfig,
+    setup: str,
+    setups: Sequence[str] | None,
+) -> MonitorBundle:
+    """`train` with a resolved config."""
     served = _served(setup, setups)
     if cfg.target_mode not in MODES:
         raise TrainError(f"unknown target mode {cfg.target_mode!r} (one of {', '.join(MODES)})")
-    if not recs:
-        raise TrainError("no training recordings")
     if cfg.detector not in ("shared", "library"):
         raise TrainError(f"unknown detector {cfg.detector!r} (shared or library)")
     if not any(r.gesture.any() for r in recs):
@@ -300,7 +352,7 @@ def train(
     t0 = time.perf_counter()
     if not val:
         msg = "no validation recordings: alarm thresholds chosen on the training data"
-        warnings.warn(msg, stacklevel=2)
+        warnings.warn(msg, stacklevel=3)  # (the caller of train())
     if cfg.threshold_mode == "policy":
         bundle.policies = fit_setup_policies(bundle, val or recs, cfg)
     else:
@@ -323,6 +375,7 @@ def train(
         "timings": timings,
         "shared_detector": shared_info,
         "train_config": {k: v for k, v in vars(cfg).items() if k != "extra"},
+        "preset": cfg.preset,
     }
     return bundle
 
@@ -346,7 +399,8 @@ def fit_context(
     ticked: list[Ticked], cfg: TrainConfig, model_rate: float
 ) -> tuple[Any, PriorModel | None]:
     """The gesture classifier and its prior, both fitted on `ticked` (recordings without
-    gesture labels enter the classifier's input normalisation only)."""
+    gesture labels enter the classifier's input normalisation only). `cfg` gives every
+    setting it uses (a resolved config, `resolve_config`, or one that names them)."""
     x, g = [k.x_context for k in ticked], [k.gesture for k in ticked]
     classifier = _classifier(cfg, model_rate)
     classifier.fit(x, g)
@@ -413,7 +467,7 @@ def fit_setup_policies(
     clean = fault_free(val)
     if not clean:
         msg = "no fault-free validation recordings: alarm levels fitted on all of them"
-        warnings.warn(msg, stacklevel=3)
+        warnings.warn(msg, stacklevel=4)  # (the caller of train())
         clean = list(val)
     traces = [bundle.trace(full_recording(rec)) for rec in clean]  # one per recording
     out: dict[str, AlarmPolicy] = {}

@@ -1,5 +1,6 @@
 """Shared pieces of the command modules: the help formatter, the common flags (`--json`,
-`--quiet`, `--threads`, `--overwrite`), the robot vocabulary and checked argument types."""
+`--quiet`, `--threads`, `--overwrite`, `--speed`), advanced options (hidden from `--help`,
+listed by `--help-all`), the robot vocabulary and checked argument types."""
 
 from __future__ import annotations
 
@@ -65,6 +66,39 @@ class HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
+# The section --help-all adds: options --help leaves out (each says which path it acts on).
+ADVANCED = "advanced options (research knobs, not needed for the default pipeline)"
+
+
+class HelpAll(argparse._HelpAction):
+    """`--help-all`: the help with the advanced options shown, in their own section."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        hidden = [a for a in parser._actions if hasattr(a, "advanced_help")]
+        for action in hidden:
+            action.help = action.advanced_help
+        try:
+            parser.print_help()
+        finally:
+            for action in hidden:  # (a parser built once may be asked again)
+                action.help = argparse.SUPPRESS
+        parser.exit()
+
+
+def add_advanced(p: argparse.ArgumentParser, *flags: str, help: str, **kw: Any) -> argparse.Action:
+    """An advanced option: accepted as any other, but hidden from `--help` (which shows what a
+    user of the default pipeline needs); `--help-all` (added with the first one) lists it."""
+    group = next((g for g in p._action_groups if g.title == ADVANCED), None)
+    if group is None:
+        p.add_argument(
+            "--help-all", action=HelpAll, help="show this help and the advanced options, then exit"
+        )
+        group = p.add_argument_group(ADVANCED)
+    action = group.add_argument(*flags, help=argparse.SUPPRESS, **kw)
+    action.advanced_help = help  # type: ignore[attr-defined]
+    return action
+
+
 def add_command(
     sub: argparse._SubParsersAction, name: str, func: Command
 ) -> argparse.ArgumentParser:
@@ -81,23 +115,43 @@ def add_json(p: argparse.ArgumentParser, what: str = "the summary") -> None:
     p.add_argument("--json", metavar="PATH", help=f"write {what} as JSON (NaN as null)")
 
 
-def add_quiet(p: argparse.ArgumentParser, what: str = "progress") -> None:
-    p.add_argument(
-        "--quiet",
-        action="store_true",
-        help=f"{what} as one plain line per step instead of a redrawn bar (the same as when "
-        "stderr is not a terminal)",
-    )
+QUIET_HELP = (
+    "progress as one plain line per step, with no redrawn bar or status line (as when "
+    "stderr is not a terminal)"
+)
 
 
-def add_threads(p: argparse.ArgumentParser, default: int | None = None) -> None:
-    shown = "torch's choice" if default is None else str(default)
+def add_quiet(p: argparse.ArgumentParser) -> None:
+    """`--quiet`, one meaning in every command: QUIET_HELP (`apply_common` sets it)."""
+    p.add_argument("--quiet", action="store_true", help=QUIET_HELP)
+
+
+def add_threads(
+    p: argparse.ArgumentParser,
+    default: int | None = None,
+    advanced: bool = False,
+    shown: str | None = None,
+) -> None:
+    """`--threads N` (torch threads); `advanced`: hidden from --help; `shown`: the default's
+    wording when it is not `default` itself."""
+    shown = shown or ("torch's choice" if default is None else str(default))
+    kw = {"type": positive_int, "default": default, "metavar": "N"}
+    text = f"torch threads (default: {shown}; on a shared machine 1 is often fastest)"
+    if advanced:
+        add_advanced(p, "--threads", help=text, **kw)
+    else:
+        p.add_argument("--threads", help=text, **kw)
+
+
+def add_speed(p: argparse.ArgumentParser | argparse._ActionsContainer, what: str) -> None:
+    """`--speed X`: times real time (the recorded timeline played X times faster), one name and
+    one range (`check_speed`) in every command that paces a log."""
     p.add_argument(
-        "--threads",
-        type=positive_int,
-        default=default,
-        metavar="N",
-        help=f"torch threads (default: {shown}; on a shared machine 1 is often fastest)",
+        "--speed",
+        type=finite_float,
+        default=1.0,
+        metavar="X",
+        help=f"{what} at X times real time ({SPEED_RANGE[0]:g}..{SPEED_RANGE[1]:g})",
     )
 
 
@@ -159,6 +213,16 @@ def positive_int(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, not {text!r}")
     return v
+
+
+SPEED_RANGE = (0.01, 100.0)
+
+
+def check_speed(speed: float) -> None:
+    """`--speed` in SPEED_RANGE (InputError otherwise: exit 2 with one line)."""
+    lo, hi = SPEED_RANGE
+    if not lo <= speed <= hi:
+        raise InputError(f"--speed must be in {lo:g}..{hi:g}, got {speed:g}")
 
 
 def finite_float(text: str) -> float:

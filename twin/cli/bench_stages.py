@@ -398,6 +398,7 @@ def train_models(recs: Sequence[Recording], opts: BenchOptions) -> MonitorBundle
         seed=opts.seed,
         progress=False,
         refit_context=False,  # its validation recording is one of recs
+        preset="none",  # the bench's own settings (README's speed figures), not a preset's
     )
     return train(list(recs), list(recs[:1]), cfg, setups=SETUPS)  # the CNN row too
 

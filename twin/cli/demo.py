@@ -74,10 +74,11 @@ def demo_train(out: Path, quick: bool) -> tuple[MonitorBundle, list[Recording]]:
     recs = load_folder(out / "campaign", progress=True)
     _, train_part, test = next(folds(recs, "kfold", k=3))
     fit, val = validation_split(train_part, "kfold")
-    cfg = TrainConfig(
+    cfg = TrainConfig(  # the demo's own settings (README's demo figures), not a preset's
         size="tiny" if quick else "small",
         context_epochs=4 if quick else 12,
         detector_epochs=3 if quick else 10,
+        preset="none",
     )
     bundle = train(fit, val, cfg, setups=SETUPS)  # the report compares every setup
     bundle.info["data"] = fingerprint(train_part)

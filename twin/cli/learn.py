@@ -15,8 +15,10 @@ import numpy as np
 from monitors.evaluation import evaluate as E
 from monitors.evaluation.evaluate_tasks import run_protocols
 from monitors.learn.model_folder import fingerprint, save_bundle
+from monitors.learn.presets import resolve
+from monitors.learn.recording import Recording
 from monitors.learn.splits import validation_split
-from monitors.learn.train import model_rate, train
+from monitors.learn.train import TrainConfig, model_rate, resolve_config, train
 from robots.errors import InputError
 from twin.cli.args import (
     add_command,
@@ -28,6 +30,7 @@ from twin.cli.args import (
 from twin.cli.cluster import add_cluster_arg, cluster_from_args
 from twin.cli.fallback import add_fallback, load_model, model_protocol
 from twin.cli.learn_args import (
+    add_advanced_args,
     add_data_args,
     add_train_args,
     parse_seeds,
@@ -46,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--setup", default="hybrid", choices=E.SETUPS, help="default setup of the model")
     p.add_argument("--onnx", action="store_true", help="also export ONNX models")
     add_json(p, "the training summary")
+    add_advanced_args(p)
     p = add_command(sub, "evaluate", cmd_evaluate)
     add_data_args(p)
     add_train_args(p)
@@ -67,19 +71,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a separate test set (repeatable; e.g. the generalisation campaign, "
         "fault-free demos): scored by the first fold's model, reported on its own",
     )
+    add_advanced_args(p)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a monitor (every part) on a data folder and write a model folder."""
     t0 = time.perf_counter()
     apply_preset(args, keep_rate=True)  # the model must fit logs at their own rate
-    cfg = train_config(args)
-    kind, path = labels_arg(args.labels)
-    recs = E.load_recordings(args.data, kind, path, args.decimate, True)
-    if not recs:
-        raise InputError(f"{args.data}: no recordings")
+    cfg = train_config(args)  # what the flags gave; train() resolves the rest from the data
+    recs = _load(args)
     fit, val = validation_split(recs, args.split)
-    refits = cfg.refit_context and bool(val)  # as train() decides
+    refits = resolve_config(fit, cfg).refit_context and bool(val)  # as train() decides
     refit = " (then the gesture classifier on all)" if refits else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
@@ -88,11 +90,30 @@ def cmd_train(args: argparse.Namespace) -> int:
     bundle = train(fit, val, cfg, setup=args.setup)
     bundle.info["data"] = fingerprint(recs)
     bundle.info["split"] = args.split
-    bundle.info["preset"] = args.preset_used
     path = save_bundle(bundle, args.out, onnx=args.onnx)
     print_train_summary(bundle, path, time.perf_counter() - t0)
     write_json(args.json, {"model": str(path), **bundle.info})
     return 0
+
+
+def _load(args: argparse.Namespace) -> list[Recording]:
+    """The recordings of DATA for `twin train` (InputError when there are none)."""
+    kind, path = labels_arg(args.labels)
+    _check_labels(args.data, kind)
+    recs = E.load_recordings(args.data, kind, path, args.decimate, True)
+    if not recs:
+        raise InputError(f"{args.data}: no recordings")
+    return recs
+
+
+def _check_labels(data: str, kind: str | None) -> None:
+    """--labels reads a JIGSAWS task folder's error labels; MCAP logs carry their own, so
+    there it would change nothing: refused rather than ignored."""
+    if kind is not None and not (Path(data) / "kinematics").is_dir():
+        raise InputError(
+            f"--labels {kind}: only for a JIGSAWS task folder (one with kinematics/); "
+            f"the logs in {data} carry their own error labels"
+        )
 
 
 # ---------------------------------------------------------------- evaluate
@@ -106,12 +127,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args)
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
-    apply_preset(args)
-    cfg = train_config(args)
+    preset = apply_preset(args)
+    cfg = train_config(args)  # what the flags gave: each fold's train() resolves the rest
+    resolved = resolve(cfg, preset)  # what that resolves to (the protocol records it)
     kind, path = labels_arg(args.labels)
+    _check_labels(args.data, kind)
     if args.cluster is not None and args.test:
         raise InputError("--test with --cluster: separate test sets are scored locally only")
-    ticks = None if args.models else _ticks_hz(args, cfg)
+    ticks = None if args.models else _ticks_hz(args, resolved)
     per_seed, evals = {}, {}
     with cluster_from_args(args) as cluster:  # reading the logs, then the fold trainings
         recs = E.load_recordings(args.data, kind, path, args.decimate, True, ticks, cluster)
@@ -141,7 +164,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 tests=tests,
             )  # fmt: skip
         evals[seed], per_seed[seed] = ev, E.summarize(ev)
-    protocol = _protocol(args, cfg, recs, seeds, evals, per_seed, kind)
+    protocol = _protocol(args, resolved, recs, seeds, evals, per_seed, kind)
     protocol["faulty_runs_held_at_hz"] = ticks  # monitors.learn.recording.at_ticks (None: whole)
     if bundle is not None:  # how the model was trained, not this command's training flags
         protocol |= model_protocol(bundle, evals[seeds[0]].model)
@@ -157,7 +180,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _ticks_hz(args: argparse.Namespace, cfg) -> float | None:
+def _ticks_hz(args: argparse.Namespace, cfg: TrainConfig) -> float | None:
     """The model rate at which the faulty runs of high-rate joint logs are kept in memory
     (`monitors.learn.recording.at_ticks`), None when that saves nothing (e.g. JIGSAWS at 30 Hz)."""
     data = getattr(args, "data_kind", None)

@@ -1,9 +1,14 @@
 """The flags of `twin train` and `twin evaluate` (data, training, alarms) and how they become
-a `TrainConfig`; small argparse types for them."""
+a `TrainConfig`; small argparse types for them.
+
+`--help` shows only flags that change what the default pipeline does (tests/test_cli_surface.py
+checks each); the research knobs are advanced options (`add_advanced_args`: accepted, hidden,
+listed by `--help-all`)."""
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 
 import numpy as np
@@ -13,11 +18,13 @@ from monitors.context.priors import DEFAULT_PRIOR, PRIORS
 from monitors.detect.targets import MODES
 from monitors.learn.train import TrainConfig
 from robots.errors import InputError
-from twin.cli.args import add_labels, add_quiet, add_threads, positive_int
+from twin.cli.args import add_advanced, add_labels, add_quiet, add_threads, positive_int
 from twin.cli.presets import add_preset, preset_help
 
 
 def add_data_args(p: argparse.ArgumentParser) -> None:
+    """DATA and the visible data flags of `twin train` / `twin evaluate` (--decimate and
+    --threads are advanced: `add_advanced_args`)."""
     p.add_argument(
         "data", metavar="DATA", help="a folder of MCAP logs, a campaign or a JIGSAWS task folder"
     )
@@ -27,30 +34,17 @@ def add_data_args(p: argparse.ArgumentParser) -> None:
         default="kfold",
         help="folds: leave one supertrial out, leave one user out, or k-fold by demonstration",
     )
-    add_labels(p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH")
+    add_labels(
+        p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH (JIGSAWS task folders only)"
+    )
     add_quiet(p)
-    add_threads(p)
     add_preset(p)
-    p.add_argument("--decimate", type=positive_int,
-                   help=f"keep every k-th input sample {preset_help(1)}")  # fmt: skip
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
+    """The visible training flags: each changes what the default pipeline trains."""
     p.add_argument("--classifier", choices=("tcn", "lstm"), default="tcn",
                    help="gesture classifier: tcn (ours) or lstm (the method's)")  # fmt: skip
-    p.add_argument("--size", choices=("tiny", "small", "full"),
-                   help=f"size of the learned models {preset_help('full')}")  # fmt: skip
-    p.add_argument("--model-rate", type=float,
-                   help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}")  # fmt: skip
-    p.add_argument("--window", type=int, help="detector window in model ticks (default 5 / 10)")
-    p.add_argument("--groups", default="CRGV", help="detector feature groups from C, R, G, V, J")
-    p.add_argument("--context-members", type=positive_int,
-                   help="gesture classifiers averaged (an ensemble; seeds seed*n..seed*n+n-1) "
-                   f"{preset_help(1)}")  # fmt: skip
-    p.add_argument("--context-epochs", type=positive_int,
-                   help=f"gesture classifier epochs {preset_help(60)}")  # fmt: skip
-    p.add_argument("--detector-epochs", type=positive_int,
-                   help=f"error detector epochs {preset_help(15)}")  # fmt: skip
     p.add_argument(
         "--prior",
         choices=PRIORS,
@@ -58,64 +52,101 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
         help=f"gesture prior: duration (explicit-duration filter), markov, or none "
         f"(default {DEFAULT_PRIOR}; docs/context_prior.md)",
     )
-    p.add_argument("--no-prior", action="store_true", help="the same as --prior none")
     p.add_argument(
         "--refit-context",
         action=argparse.BooleanOptionalAction,
         help="after the alarm thresholds are chosen, train the gesture classifier and prior "
         f"again on the training and validation recordings {preset_help('on')}",
     )
-    p.add_argument("--detector", choices=("shared", "library"), default="shared",
-                   help="error detector: shared (one gesture-conditioned model, default) or "
-                   "library (the method's per-gesture CNNs)")  # fmt: skip
     p.add_argument(
+        "--fa-per-min",
+        type=positive_float,
+        default=0.2,
+        help="false alarms per minute the alarm policy may raise on fault-free recordings "
+        "(the policy: raven-1khz; jigsaws-30hz keeps per-tick F1 thresholds)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of training and splits")
+
+
+def add_advanced_args(p: argparse.ArgumentParser) -> None:
+    """The research knobs: accepted, hidden from --help, listed by --help-all. Several act
+    only off the default path (the library detectors, the non-context baseline), as their
+    help says."""
+    lib = "of the library detectors (--detector library) and the non-context baseline"
+    a = functools.partial(add_advanced, p)
+    a("--decimate", type=positive_int, help=f"keep every k-th input sample {preset_help(1)}")
+    add_threads(p, advanced=True, shown="the preset's, 1; with --preset none torch's")
+    a(
+        "--size",
+        choices=("tiny", "small", "full"),
+        help="size of the learned models: the gesture classifier, and the detectors "
+        f"{lib}; a size other than the preset's leaves out the preset's classifier channels "
+        f"and layers {preset_help('full')}",
+    )
+    a(
+        "--model-rate",
+        type=float,
+        help=f"model rate in Hz {preset_help('30 Hz data as is, else 20')}",
+    )
+    a(
+        "--context-members",
+        type=positive_int,
+        help="gesture classifiers averaged (an ensemble; seeds seed*n..seed*n+n-1) "
+        f"{preset_help(1)}",
+    )
+    a("--context-epochs", type=positive_int, help=f"gesture classifier epochs {preset_help(60)}")
+    a(
+        "--detector",
+        choices=("shared", "library"),
+        default="shared",
+        help="error detector: shared (one gesture-conditioned model) or library (the "
+        "method's per-gesture CNNs)",
+    )
+    a("--window", type=int, help=f"window in model ticks {lib} (default 5 at <= 30 Hz, else 10)")
+    a("--groups", default="CRGV", help=f"feature groups {lib}: from C, R, G, V, J")
+    a("--detector-epochs", type=positive_int, help=f"epochs {lib} {preset_help(15)}")
+    a(
+        "--target-mode",
+        choices=MODES,
+        default="masked",
+        help=f"training targets {lib}: erroneous with fault-free prefixes masked, the causal "
+        "unsafe label, or the method's labels",
+    )
+    a(
         "--threshold-mode",
         choices=("policy", "f1", "segment", "tpr"),
         help="alarms: a false-alarm-budgeted policy per setup on fault-free validation "
         "recordings (docs/alarms.md), or the older per-tick thresholds: max F1 per tick, over "
         f"gesture segments, or a TPR {preset_help('policy')}",
     )
-    p.add_argument(
-        "--fa-per-min",
-        type=positive_float,
-        default=0.2,
-        help="policy: false alarms per minute allowed on fault-free recordings",
-    )
-    p.add_argument(
+    a(
         "--min-alarm-s",
         type=nonneg_float,
         default=0.1,
         help="policy: seconds the alarm condition must hold before it is raised",
     )
-    p.add_argument(
+    a(
         "--off-ratio",
         type=ratio,
         default=0.8,
         help="policy hysteresis: the alarm clears below off-ratio x its level",
     )
-    p.add_argument(
-        "--target-mode",
-        choices=MODES,
-        default="masked",
-        help="detector targets: erroneous with fault-free prefixes masked (default), "
-        "the causal unsafe label, or the method's labels",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of training and splits")
-    for part, example in (
-        ("context", "dropout=0.5"),
-        ("detector", "patience=3"),
-        ("prior", "freq_power=0.5"),
+    for part, example, which in (
+        ("context", "dropout=0.5", "gesture classifier option"),
+        ("detector", "patience=3", f"option {lib}"),
+        ("prior", "freq_power=0.5", "gesture prior option"),
     ):
-        p.add_argument(
+        a(
             f"--{part}-option",
             action="append",
             metavar="KEY=VALUE",
-            help=f"{part} model option (repeatable), e.g. {example} (default: none)",
+            help=f"{which} (repeatable), e.g. {example}, over the preset's (default: none)",
         )
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
-    """The TrainConfig the flags describe (constructor options included)."""
+    """The TrainConfig of what the flags gave: a setting left out stays None, "the preset's",
+    which `monitors.learn.train.train` resolves from the data (or --preset)."""
     return TrainConfig(
         classifier=args.classifier,
         size=args.size,
@@ -123,11 +154,11 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         window=args.window,
         detector_groups=args.groups,
         context_epochs=args.context_epochs,
-        context_members=args.context_members or 1,
+        context_members=args.context_members,
         detector_epochs=args.detector_epochs,
-        use_prior=not args.no_prior and args.prior != "none",
-        refit_context=args.refit_context is not False,  # None: not resolved by a preset
-        prior="none" if args.no_prior else args.prior,
+        use_prior=args.prior != "none",
+        refit_context=args.refit_context,
+        prior=args.prior,
         detector=args.detector,
         threshold_mode=args.threshold_mode,
         fa_per_min=args.fa_per_min,
@@ -141,6 +172,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
             "detectors": parse_options(args.detector_option, "--detector-option"),
             "prior": parse_options(args.prior_option, "--prior-option"),
         },
+        threads=args.threads,
+        preset=args.preset,
     )
 
 

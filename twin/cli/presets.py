@@ -1,34 +1,20 @@
-"""`--preset` of `twin train` and `twin evaluate`: the data's preset (monitors/learn/presets.py)
-fills every flag the user did not give; a flag given on the command line always wins."""
+"""`--preset` of `twin train` and `twin evaluate`: which preset (monitors/learn/presets.py) the
+data gets, said before the data are read. The settings themselves are resolved by
+`monitors.learn.train.train` from what the flags gave (a flag given always wins), so the CLI
+and the Python API train the same model; the CLI keeps the data-loading part (`--decimate`)
+and the torch threads of the whole command."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import TextIO
 
-from monitors.learn.presets import PRESETS, Preset, choose, detect
-
-# The built-in defaults of the flags a preset sets (used with `--preset none`, and for any
-# flag the preset leaves alone). Their parser default is None: "not given".
-BASE = {
-    "size": "full",
-    "model_rate": None,
-    "context_epochs": 60,
-    "detector_epochs": 15,
-    "decimate": 1,
-    "threads": None,
-    "threshold_mode": "policy",
-    "refit_context": True,
-    "context_members": 1,
-}
-OPTION_FLAGS = {
-    "context": "context_option",
-    "detectors": "detector_option",
-    "prior": "prior_option",
-}
+from monitors.learn.presets import BASE, PRESETS, Preset, choose, detect
 
 
 def add_preset(p: argparse.ArgumentParser) -> None:
+    """`--preset NAME` (default: chosen from the data)."""
     p.add_argument(
         "--preset",
         choices=sorted(PRESETS),
@@ -36,9 +22,6 @@ def add_preset(p: argparse.ArgumentParser) -> None:
         "(~1 kHz joint logs) or none (built-in defaults) (default: chosen from the data); "
         "flags given explicitly override the preset's values",
     )
-    for action in p._actions:  # --threads (added before): its default now comes from here
-        if action.dest == "threads":
-            action.help = "torch threads (default: the preset's, 1; with --preset none torch's)"
 
 
 def preset_help(base: object) -> str:
@@ -46,10 +29,13 @@ def preset_help(base: object) -> str:
     return f"(default: the preset's, else {base})"
 
 
-def apply_preset(args: argparse.Namespace, out=None, keep_rate: bool = False) -> Preset:
-    """Resolve the preset (named, or detected from args.data), fill the flags left unset,
-    print what was chosen and why; returns the preset. `keep_rate` (twin train): no preset
-    decimation, as a model folder only monitors logs at the rate it was trained on."""
+def apply_preset(
+    args: argparse.Namespace, out: TextIO | None = None, keep_rate: bool = False
+) -> Preset:
+    """The preset of the data (named by --preset, or detected from args.data), printed with
+    why; sets `args.decimate` when not given (`keep_rate`, twin train: 1, as a model folder
+    only monitors logs at the rate it was trained on) and torch's threads for the command
+    (--threads, else the preset's). Returns the preset."""
     kind = args.data_kind = detect(args.data)  # (the evaluation's tick storage uses it too)
     if args.preset:
         preset, why = choose(kind, args.preset), "named by --preset"
@@ -57,22 +43,15 @@ def apply_preset(args: argparse.Namespace, out=None, keep_rate: bool = False) ->
         preset, why = choose(kind), f"from the data: {kind.describe()}"
     else:
         preset, why = PRESETS["none"], "no data recognised"
-    if keep_rate and args.decimate is None:
-        args.decimate = 1
-    for dest, base in BASE.items():
-        if hasattr(args, dest) and getattr(args, dest) is None:
-            setattr(args, dest, preset.values.get(dest, base))
-    for part, dest in OPTION_FLAGS.items():
-        given = list(getattr(args, dest, None) or [])
-        options = preset.options.get(part, {})
-        if part == "context" and getattr(args, "classifier", "tcn") != "tcn":
-            options = {}  # the presets' classifier options are the TCN's (channels, layers...)
-        preset_items = [f"{k}={v}" for k, v in options.items()]
-        setattr(args, dest, preset_items + given)  # later items win: the user's
+    if args.decimate is None:
+        args.decimate = 1 if keep_rate else preset.values.get("decimate", 1)
     print(f"preset: {preset.name} ({why})", file=out or sys.stdout, flush=True)
-    if args.threads is not None:
+    threads = args.threads
+    if threads is None:
+        threads = preset.values.get("threads", BASE["threads"])
+    if threads is not None:
         import torch  # (as twin.cli.args.apply_common: only model commands import torch)
 
-        torch.set_num_threads(args.threads)
+        torch.set_num_threads(threads)
     args.preset_used = preset.name
     return preset
