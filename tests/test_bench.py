@@ -21,7 +21,7 @@ STAT_KEYS = {"p50", "p99", "max"}
 def result(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     argv = ["bench", "--quick", "--size", "tiny", "--duration", "10", "--samples", "300",
-            "--baseline-samples", "150", "--quiet", "--json", str(out)]  # fmt: skip
+            "--baseline-samples", "150", "--json", str(out)]  # fmt: skip
     assert main(argv) == 0
     return json.loads(out.read_text())
 

@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import io
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -359,11 +360,13 @@ class _Terminal(io.StringIO):
         return True
 
 
-@pytest.mark.parametrize("command", ["train", "evaluate", "simulate"])
+@pytest.mark.parametrize("command", ["train", "evaluate", "simulate", "replay"])
 def test_quiet_means_plain_lines(command):
     """One meaning of --quiet: progress as plain lines on a terminal (no redrawn bar)."""
     parser = build_parser()
-    argv = {"simulate": ["simulate", "--out", "o"]}.get(command, [command, "d", "--out", "o"])
+    argv = {"simulate": ["simulate", "--out", "o"], "replay": ["replay", "x.mcap"]}.get(
+        command, [command, "d", "--out", "o"]
+    )
     try:
         apply_common(parser.parse_args(argv))
         assert not plain_mode(_Terminal())
@@ -371,6 +374,9 @@ def test_quiet_means_plain_lines(command):
         assert plain_mode(_Terminal())
     finally:
         set_plain(False)
+    for name, sub in _commands(parser).items():  # the same words wherever it exists
+        quiet = [a for a in sub._actions if "--quiet" in a.option_strings]
+        assert not quiet or "plain line" in quiet[0].help, name
 
 
 # ---------------------------------------------------------------- one surface, one name
@@ -397,9 +403,14 @@ def test_help_hides_the_advanced_options_and_help_all_lists_them(capsys):
     "argv, message",
     [
         (["train", "d", "--out", "o", "--no-prior"], "unrecognized arguments: --no-prior"),
+        (["monitor", "--source", "replay:x.mcap", "--rate-scale", "2"], "--rate-scale"),
+        (["monitor", "--source", "ros2", "--quiet"], "unrecognized arguments: --quiet"),
+        (["bench", "--quiet"], "unrecognized arguments: --quiet"),
+        (["monitor", "--source", "replay:x.mcap", "--speed", "0"], "--speed must be in"),
+        (["replay", "x.mcap", "--speed", "500"], "--speed must be in"),
     ],
 )
-def test_old_names_exit_2(argv, message, capsys):
+def test_old_names_and_bad_speeds_exit_2(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
@@ -413,10 +424,43 @@ def test_no_prior_is_prior_none():
     assert (cfg.prior, cfg.use_prior) == ("none", False)
 
 
+def test_monitor_and_replay_speed_are_one_option():
+    commands = _commands()
+    helps = {
+        name: next(a for a in commands[name]._actions if "--speed" in a.option_strings)
+        for name in ("monitor", "replay", "view")
+    }
+    assert all("times real time" in a.help and a.default == 1.0 for a in helps.values())
+
+
 def test_labels_on_mcap_logs_are_refused(data, tmp_path, capsys):
     argv = ["train", str(data), "--out", str(tmp_path / "m"), "--labels", "consensus"]
     assert main(argv) == 2
     assert "only for a JIGSAWS task folder" in capsys.readouterr().err
+
+
+def test_monitor_refuses_a_setup_that_needs_the_true_gesture(
+    default_model, monkeypatch, tmp_path, capsys
+):
+    import twin.cli.monitor as live
+
+    def no_network(*args):
+        raise AssertionError("connected before refusing")
+
+    monkeypatch.setattr(live, "participant", no_network)
+    argv = ["monitor", "--source", "ros2", "--setup", "perfect-boundaries"]
+    assert main([*argv, "--models", str(default_model)]) == 2
+    err = capsys.readouterr().err
+    assert "true gesture" in err and len(err.strip().splitlines()) == 1
+    # a model whose own default setup needs it is refused the same way
+    folder = tmp_path / "pb"
+    shutil.copytree(default_model, folder)
+    doc = json.loads((folder / "monitor.json").read_text())
+    doc["config"]["setup"] = "perfect-boundaries"
+    (folder / "monitor.json").write_text(json.dumps(doc))
+    assert main(["monitor", "--source", "ros2", "--models", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "true gesture" in err and len(err.strip().splitlines()) == 1
 
 
 # ---------------------------------------------------------------- the Python API

@@ -114,11 +114,11 @@ def test_live_alarms_equal_replay_and_stalls_are_alarms(faulty, domain, tmp_path
     alarms, status = Collector(dp, "/twin/alarm"), Collector(dp, "/twin/status")
     out, summary = tmp_path / "live.mcap", tmp_path / "live.json"
     mon = _twin("--source", f"ros2:{dom}", *ARMS, "--rate", "100", "--out", str(out),
-                "--json", str(summary), "--quiet")  # fmt: skip
+                "--json", str(summary))  # fmt: skip
     try:
         assert status.wait(lambda s: s["state"] == "waiting", 30), "no heartbeat"
         pub = _twin("--source", f"replay:{faulty}", "--domain", str(dom), *ARMS[2:],
-                    "--rate-scale", "2", "--wait", "30")  # fmt: skip
+                    "--speed", "2", "--wait", "30")  # fmt: skip
         text, _ = pub.communicate(timeout=60)
         assert pub.returncode == 0, text
         assert "published 1201 of 1201 samples" in text
@@ -155,7 +155,7 @@ def test_sigterm_stops_publisher_and_monitor_cleanly(faulty, domain, tmp_path):
     dom, dp = domain
     alarms, status = Collector(dp, "/twin/alarm"), Collector(dp, "/twin/status")
     out = tmp_path / "live.mcap"
-    mon = _twin("--source", f"ros2:{dom}", *ARMS, "--rate", "100", "--out", str(out), "--quiet")
+    mon = _twin("--source", f"ros2:{dom}", *ARMS, "--rate", "100", "--out", str(out))
     pub = None
     try:
         assert status.wait(lambda s: s["state"] == "waiting", 30), "no heartbeat"

@@ -46,7 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="samples of the published pipeline (default 10000, quick 1500)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the log and the models")
-    p.add_argument("--quiet", action="store_true", help="no stage messages")
     p.add_argument(
         "--grid",
         metavar="DIR",
@@ -84,7 +83,7 @@ def bench_options(args: argparse.Namespace) -> bench_stages.BenchOptions:
         context_epochs=1 if quick else 2,
         detector_epochs=1 if quick else 2,
         seed=args.seed,
-        progress=not args.quiet,
+        progress=True,  # its stage lines are plain lines already (no bar to make --quiet)
         threads=args.threads,
     )
 

@@ -10,9 +10,9 @@ import threading
 import time
 from pathlib import Path
 
-from monitors.alarms.fusion import SETUPS
+from monitors.alarms.fusion import SETUPS, USES_TRUTH
 from robots.errors import InputError
-from twin.cli.args import add_command, add_json, add_threads, write_json
+from twin.cli.args import add_command, add_json, add_speed, add_threads, check_speed, write_json
 from twin.ros.bag import parse_arms
 from twin.ros.dds import parse_domain, participant
 from twin.ros.ros2_client import (
@@ -44,7 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="topic namespace of each twin arm (default PSM1=left,PSM2=right)",
     )
     p.add_argument("--models", metavar="MODELS", help="a model folder (default: envelope only)")
-    p.add_argument("--setup", choices=SETUPS, help="setup of the model (default: the model's)")
+    p.add_argument(
+        "--setup",
+        choices=SETUPS,
+        help="setup of the model (default: the model's); not "
+        f"{', '.join(sorted(USES_TRUTH))}, which needs the true gesture",
+    )
     p.add_argument(
         "--backend", choices=("fast", "onnx", "torch"), default="fast", help="model backend"
     )
@@ -58,13 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="LOG.mcap", help="write the stream + monitor topics here")
     p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
     p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
-    p.add_argument(
-        "--rate-scale",
-        type=float,
-        default=1.0,
-        metavar="X",
-        help="replay: publish X times faster than recorded (stamps keep the log's timeline)",
-    )
+    add_speed(p, "replay: publish the log (stamps keep its timeline)")
     p.add_argument(
         "--wait",
         type=float,
@@ -83,7 +82,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="ros2: stream_stalled when no measured_js arrives for N input periods",
     )
     add_json(p)
-    p.add_argument("--quiet", action="store_true", help="no alarm lines on the terminal")
     add_threads(p)
 
 
@@ -106,8 +104,10 @@ def _stop_on_signals() -> threading.Event:
 def cmd_monitor(args: argparse.Namespace) -> int:
     """Monitor a live ROS 2 stream, or publish a log onto ROS 2."""
     kind, _, rest = args.source.partition(":")
-    if args.rate_scale <= 0 or args.wait < 0 or not args.stall_periods > 0:
-        raise InputError("--rate-scale and --stall-periods must be > 0, --wait >= 0")
+    _check_live_setup(args.setup, "--setup")
+    check_speed(args.speed)
+    if args.wait < 0 or not args.stall_periods > 0:
+        raise InputError("--stall-periods must be > 0, --wait >= 0")
     if kind == "replay":
         if not rest:
             raise InputError("--source replay:LOG.mcap needs a log")
@@ -118,12 +118,22 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return monitor_ros2(parse_domain(args.source), args)
 
 
+def _check_live_setup(setup: str | None, what: str) -> None:
+    """A live stream has no true gesture: the evaluation-only setups (USES_TRUTH) are refused
+    before anything is connected."""
+    if setup in USES_TRUTH:
+        raise InputError(
+            f"{what} {setup} acts on the true gesture, which a live stream does not have "
+            "(evaluation only: twin evaluate, or twin replay of a labelled log)"
+        )
+
+
 def publish_log(path: Path, domain: int, namespaces: dict[str, str], args) -> int:
     if not path.is_file():
         raise InputError(f"--source replay:{path}: no such file")
     stop = _stop_on_signals()
     dp = participant(domain)
-    pub = LogPublisher(dp, path, namespaces, args.rate_scale)
+    pub = LogPublisher(dp, path, namespaces, args.speed)
     if args.wait and not wait_matched(pub.writers, args.wait, stop):
         print(f"no subscriber on every topic after {args.wait:g} s: publishing anyway", flush=True)
     n = len(pub.traj.t)
@@ -152,6 +162,7 @@ def _monitor(args, robots_by_arm: dict[str, str], arms: tuple[str, ...]):
         torch.set_num_threads(args.threads or 1)
         monitor = Monitor.load(args.models, args.setup, backend=args.backend)
         cfg = monitor.config
+        _check_live_setup(cfg.setup, f"--models {args.models}: its default setup")
         if cfg.robots and dict(cfg.robots) != robots_by_arm:
             raise InputError(
                 f"--models {args.models}: trained on {cfg.robots}, the stream is {robots_by_arm}"
@@ -181,7 +192,7 @@ def monitor_ros2(domain: int, args) -> int:
     view = _view(robots_by_arm, arms, args, monitor) if args.view else None
     loop = LiveMonitor(
         monitor, sub, alarm_pub, status_pub, source, out=args.out, view=view,
-        print_events=not args.quiet, stall_periods=args.stall_periods,
+        stall_periods=args.stall_periods,
     )  # fmt: skip
     topics = ", ".join(f"/{ns}/measured_js" for ns in namespaces)
     print(f"monitoring ROS 2 domain {domain}: {topics} ({monitor.describe()}); "

@@ -10,7 +10,15 @@ from pathlib import Path
 
 from monitors.alarms.fusion import SETUPS
 from robots.errors import InputError
-from twin.cli.args import add_command, add_json, add_threads, write_json
+from twin.cli.args import (
+    add_command,
+    add_json,
+    add_quiet,
+    add_speed,
+    add_threads,
+    check_speed,
+    write_json,
+)
 from twin.cli.bagged import as_log, jaw_skipped
 from twin.cli.fallback import add_fallback, replay_monitor
 from viz.loops.replay_loop import (
@@ -30,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = add_command(sub, "replay", cmd_replay)
     _add_playback_args(p)
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    add_speed(pace, "play the log")
     pace.add_argument("--fast", action="store_true", help="as fast as possible")
     p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
     p.add_argument("--out", metavar="OUT.mcap", help="write the input + monitor topics here")
@@ -52,11 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "0 or 'all': every sample)",
     )
     add_json(p)
-    p.add_argument("--quiet", action="store_true", help="no status line")
+    add_quiet(p)
     add_threads(p)
     p = add_command(sub, "view", cmd_view)
     _add_playback_args(p)
-    p.add_argument("--speed", type=float, default=1.0, help="times wall-clock speed")
+    add_speed(p, "play the log")
     add_threads(p)
 
 
@@ -101,8 +109,7 @@ def pose_rate(text: str) -> float:
 def _check_playback_args(args: argparse.Namespace) -> None:
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port must be in 0..65535, got {args.port}")
-    if not 0.01 <= args.speed <= 100.0:
-        raise InputError(f"--speed must be in 0.01..100, got {args.speed}")
+    check_speed(args.speed)
     if args.linger is not None and args.linger < 0:
         raise InputError(f"--linger must be >= 0 s, got {args.linger}")
 
@@ -163,7 +170,8 @@ def replay_log(
 ) -> tuple[dict, bool]:
     """Replay `log` through a monitor (the model folder's, else envelope rules), with the
     browser view on `port` and the Foxglove WebSocket server on `foxglove` when given; prints
-    the summary. Returns (summary, complete)."""
+    the alarm events (with a redrawn status line on a terminal, unless `quiet`) and the
+    summary. Returns (summary, complete)."""
     if out and Path(out).resolve() == Path(log).resolve():
         raise InputError(f"--out {out}: must differ from the input log")
     with as_log(log) as (path, _imported):  # a ROS bag: imported to a temporary log
@@ -180,7 +188,8 @@ def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, ling
         writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
         if fox is not None:
             writer = _foxglove_writer(fox, port, source, monitor, pose_rate, writer)
-        status = StatusLine(enabled=not quiet)
+        status = StatusLine()
+        status.tty = status.tty and not quiet  # --quiet: alarm lines stay, no redrawn status
         replay = Replay(
             source, monitor, speed=speed, fast=fast, writer=writer, status=status, view=view
         )
