@@ -101,16 +101,18 @@ JIGSAWS_30HZ = Preset(
         },
     },  # the prior: monitors.context.priors.DEFAULTS (the same for every kind of data)
 )
-# docs/results.md's simulated Raven II runs: input at its native rate, small models, few
-# epochs. The models run at 20 Hz whatever the input rate; the evaluation keeps the faulty
+# docs/results.md's simulated Raven II runs: input at its native rate, a small classifier,
+# few epochs. The models run at 20 Hz whatever the input rate; the evaluation keeps the faulty
 # runs at their model ticks in memory (monitors.learn.recording.at_ticks), so 1 kHz needs no
 # decimation.
 RAVEN_1KHZ = Preset(
     "raven-1khz",
-    "~1 kHz joint logs (Raven II / dVRK): native rate, TCN 64x8, small detectors, 10 + 5 epochs",
+    "~1 kHz joint logs (Raven II / dVRK): native rate, one TCN 64x8 at 20 Hz, 10 epochs",
     values={
         "size": "small",
         "context_epochs": 10,
+        # size small's detectors and these epochs shape only the library detectors and the
+        # non-context baseline: the default shared detector has its own (shared_training)
         "detector_epochs": 5,
         "decimate": 1,
         "threads": 1,
