@@ -18,6 +18,7 @@ import contextlib
 import io
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -377,6 +378,27 @@ def test_quiet_means_plain_lines(command):
     for name, sub in _commands(parser).items():  # the same words wherever it exists
         quiet = [a for a in sub._actions if "--quiet" in a.option_strings]
         assert not quiet or "plain line" in quiet[0].help, name
+
+
+def test_replay_quiet_drops_the_status_line_and_keeps_the_alarm_lines(
+    data, default_model, monkeypatch, tmp_path
+):
+    log = str(data / "runs" / "S1_T1_fault.mcap")
+    printed = {}
+    for quiet in ([], ["--quiet"]):
+        terminal = _Terminal()
+        with monkeypatch.context() as m, contextlib.redirect_stdout(io.StringIO()):
+            m.setattr(sys, "stderr", terminal)
+            out = str(tmp_path / f"replay{len(quiet)}.mcap")
+            argv = ["replay", log, "--fast", "--models", str(default_model), "--out", out]
+            try:
+                assert main([*argv, *quiet]) == 0
+            finally:
+                set_plain(False)
+        printed[bool(quiet)] = terminal.getvalue()
+    assert "\r" in printed[False] and "\r" not in printed[True]  # the redrawn status line
+    alarms = [line for line in printed[True].splitlines() if " ALARM " in line]
+    assert alarms and all(line in printed[False] for line in alarms)
 
 
 # ---------------------------------------------------------------- one surface, one name
