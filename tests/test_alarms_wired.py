@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from monitors.alarms.fusion import Fusion
+from monitors.alarms.fusion import SETUPS, Fusion
 from monitors.alarms.policy import AlarmPolicy, episodes
 from monitors.learn.model_folder import load_bundle
 from monitors.learn.recording import from_log
@@ -224,3 +224,28 @@ def test_the_non_context_baseline_is_trained_only_when_its_setup_is_asked(campai
         load_bundle(tmp_path / "plain").monitor("non-context")
     assert main(["replay", str(root / "runs" / "S1_T1_fault.mcap"), "--fast", "--quiet",
                  "--models", str(tmp_path / "plain"), "--setup", "non-context"]) == 2  # fmt: skip
+    for name, doc in docs.items():  # a folder written before "setups": derived from its parts
+        doc.pop("setups")
+        (tmp_path / name / "monitor.json").write_text(json.dumps(doc))
+    assert "non-context" not in load_bundle(tmp_path / "plain").setups
+    assert load_bundle(tmp_path / "baseline").setups == SETUPS
+
+
+def test_a_subset_of_setups_trains_them_as_all_setups_do(campaign):
+    """Training for fewer setups leaves the others' parts out but changes none of theirs:
+    the hybrid alone gets the learned thresholds it gets beside every setup (per-tick F1
+    thresholds) and the same policy (the budgeted default)."""
+    root, trajs = campaign
+    runs = [from_log(root / "runs" / f"{n}.mcap") for n in trajs]
+    demos = [from_log(p) for p in sorted((root / "demos").glob("*.mcap"))]
+    fit, val = runs[:3] + demos[:2], runs[3:] + demos[2:]
+    base = dict(size="tiny", context_epochs=1, progress=False, refit_context=False)
+    for mode in ("f1", "policy"):
+        cfg = TrainConfig(**base, threshold_mode=mode)
+        every = train(fit, val, cfg, setups=SETUPS)
+        alone = train(fit, val, cfg, setup="hybrid", setups=("hybrid",))
+        assert alone.setups == ("hybrid",) and alone.non_context is None
+        if mode == "f1":
+            assert alone.thresholds["hybrid"] == every.thresholds["hybrid"] != {}
+        else:
+            assert alone.policies["hybrid"].to_dict() == every.policies["hybrid"].to_dict()

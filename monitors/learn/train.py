@@ -14,8 +14,8 @@
 Detectors are taught with `monitors.detect.targets.training_weights` (`target_mode`): a fault-free
 prefix of an erroneous gesture is never a training positive (docs/alarms.md).
 
-The result is a `MonitorBundle`: all parts, from which a Monitor of any setup is made
-(`bundle.monitor(setup)`), so one training serves every setup of an evaluation.
+The result is a `MonitorBundle`: all parts, from which a Monitor of each setup it was trained
+for is made (`bundle.monitor(setup)`), so one training serves every setup of an evaluation.
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ from monitors.alarms.fusion import (
     choose_thresholds,
 )
 from monitors.alarms.policy import AlarmPolicy
-from monitors.context.classifier import GestureEnsemble, LSTMGestureClassifier, TCNGestureClassifier
+from monitors.context.classifier import LSTMGestureClassifier, TCNGestureClassifier
 from monitors.context.classifier_inputs import FeatureConfig, features
+from monitors.context.ensemble import GestureEnsemble
 from monitors.context.priors import DEFAULT_PRIOR, PriorModel, fit_prior
 from monitors.detect.baseline_cnn import ErrorDetectors, select_features
 from monitors.detect.shared_training import fit_gesture_detector, has_gesture_arms
@@ -508,7 +509,9 @@ def choose_setup_thresholds(
     out: dict[str, dict[str, float]] = {}
     if bundle.detectors is None:
         return out
-    setups = [s for s in ("learned", "non-context", "perfect-boundaries") if s in bundle.setups]
+    # the hybrid's learned thresholds are the learned setup's: chosen when either is served
+    served = set(bundle.setups) | ({"learned"} if "hybrid" in bundle.setups else set())
+    setups = [s for s in ("learned", "non-context", "perfect-boundaries") if s in served]
     debounce = Fusion().learned_debounce
     cols: dict[str, tuple[list, list, list]] = {s: ([], [], []) for s in setups}
     for rec in val:  # one recording at a time, whole, one computation each
