@@ -441,7 +441,7 @@ def setup_summary(ev: Evaluation, setup: str) -> dict[str, Any]:
     g = [t.gesture[m] for t, m in zip(truths, lab, strict=True)]
     d["per_gesture_auc"] = M.auc_by_group(y, score, g)
     d["per_gesture"] = _per_gesture(truths, outs, react)
-    d["safety"] = SR.setup_safety(truths, outs)  # issue 12's safety view (docs/alarms.md)
+    d["safety"] = SR.setup_safety(truths, outs)  # the safety view (docs/alarms.md)
     d |= {k: d["safety"][k] for k in SR.SAFETY_KEYS}  # (FA/min: policy events now)
     return d
 

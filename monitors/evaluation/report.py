@@ -96,7 +96,7 @@ def report_markdown(results: dict[str, Any], plots: Sequence[str] = ()) -> str:
 
 
 def _safety_section(r: dict) -> list[str]:
-    """Issue 12's safety view per setup against its targets, and the causal bound."""
+    """The safety view per setup against its targets, and the causal bound."""
     from monitors.evaluation.safety_report import safety_table
 
     setups = r.get("setups", {})

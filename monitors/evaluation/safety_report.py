@@ -1,4 +1,4 @@
-"""The safety view of an evaluation: issue 12's per-setup keys, the causal bound, report rows.
+"""The safety view of an evaluation: its per-setup keys, the causal bound, report rows.
 
 `monitors.evaluation.evaluate` keeps per held-out recording its truth (`Truth`: gestures,
 `erroneous`,
@@ -11,7 +11,7 @@ with `monitors.evaluation.safety_metrics` (docs/alarms.md has the definitions):
   alarms, `f1_weighted_trial`, `auc_trial_mean`) and the method's % early over all erroneous
   gestures (`early_pct_all_gestures`);
 - `bound(truths)`: what any causal monitor can reach on the method's labels (`causal_bound`);
-- `safety_table(results)`: the report.md rows of both views against issue 12's targets.
+- `safety_table(results)`: the report.md rows of both views against the targets.
 """
 
 from __future__ import annotations

@@ -159,7 +159,7 @@ def load_bundle(folder: str | Path, backend: str = "torch") -> MonitorBundle:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ModelError(f"{folder}: a weight file is damaged or not ours ({first})") from None
     thresholds, info = doc.get("thresholds", {}), doc.get("info", {})
-    try:  # folders written before the alarm policy (issue 12) have none: thresholds then
+    try:  # folders written before the alarm policy have none: thresholds then
         policies = {k: AlarmPolicy.from_dict(v) for k, v in (doc.get("policies") or {}).items()}
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ModelError(f"{path}: bad alarm policy ({type(exc).__name__}: {exc})") from None

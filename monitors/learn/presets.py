@@ -57,8 +57,7 @@ class Preset:
     options: dict[str, dict[str, Any]] = field(default_factory=dict)  # context/detector/prior
 
 
-# docs/context.md's best TCN on JIGSAWS (docs/results.md "$CTX"): 6 layers at 10 Hz, here three
-# of 96 channels averaged (issue 14; one of 128 before).
+# docs/context.md's best TCN on JIGSAWS: 6 layers at 10 Hz, three of 96 channels averaged.
 JIGSAWS_30HZ = Preset(
     "jigsaws-30hz",
     "~30 Hz tool kinematics (JIGSAWS): 3 x TCN 96x6 at 10 Hz, 12 context epochs",
@@ -67,8 +66,8 @@ JIGSAWS_30HZ = Preset(
         "model_rate_hz": 10.0,
         "context_epochs": 12,
         # three classifiers of 96 channels averaged: +1.5 points on Needle_Passing LOSO over
-        # one of 128 (cached posteriors, docs/context_prior.md); a context tick 174-205 us, at
-        # the 200 us budget (three of 128: 260-310 us)
+        # one of 128 (docs/notes.md); a context tick 142-152 us median (docs/context.md "Cost
+        # of a context tick"; three of 128 would cost about twice that)
         "context_members": 3,
         "detector_epochs": 15,
         "decimate": 1,
@@ -93,8 +92,7 @@ JIGSAWS_30HZ = Preset(
             # across surgeons, NP LOUO, it helped: docs/context.md)
             "val_fraction": 0.0,
             # the auxiliary gesture-progress regression (monitors.context.classifier): +0.3-0.7
-            # point per
-            # model on both JIGSAWS tasks, nothing at run time (docs/context_prior.md)
+            # point per model on both JIGSAWS tasks, nothing at run time (docs/notes.md)
             "phase_weight": 5.0,
             "patience": 4,  # (only with --context-option val_fraction=...)
             "label_smoothing": 0.0,
@@ -117,14 +115,14 @@ RAVEN_1KHZ = Preset(
         "decimate": 1,
         "threads": 1,
         # hundreds of recordings: refitting the classifier on the validation part would add
-        # ~50 s per fold of the paper grid (issue 16's evaluate budget) for little more data
+        # ~50 s per fold of the paper grid's evaluation for little more data
         "refit_context": False,
     },  # fmt: skip
     options={
-        # issue 14, simulated paper grid (docs/results.md): with JIGSAWS' training aids (the
-        # MS-TCN smoothing loss, the gesture-progress regression, noise and time warping) and
-        # 64 channels instead of size small's 32: gestures 93.1 -> 97.3 % (3 seeds), at the
-        # cost of the paper-grid evaluation's 15-min budget (13.0 -> 18.0 min, issue 16).
+        # simulated paper grid (docs/results.md): with JIGSAWS' training aids (the MS-TCN
+        # smoothing loss, the gesture-progress regression, noise and time warping) and 64
+        # channels instead of size small's 32: gestures 93.1 -> 97.3 % (3 seeds), the
+        # evaluation 18-21 min instead of 13 (docs/notes.md).
         # Whole recordings, not pieces: a demonstration's gestures sit at fractions of its
         # length, which 8 layers at 20 Hz (25.6 s) see from the start.
         "context": {

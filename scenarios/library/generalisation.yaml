@@ -1,4 +1,4 @@
-# A second campaign for generalisation (issue 12): faults the paper grid (paper_grid.yaml)
+# A second campaign for generalisation: faults the paper grid (paper_grid.yaml)
 # lacks, on demonstrations it never saw (simulate seed 1, not 0). Train on the paper grid,
 # test here, report separately. Every window is gesture-relative ({at: G<n>, offset_ms,
 # duration_ms}); every scenario is one fault on the transfer arm (packet faults: all arms),

@@ -1,4 +1,4 @@
-"""`twin bench --grid DIR`: the offline jobs of issue 16, timed as the user runs them.
+"""`twin bench --grid DIR`: the offline jobs (campaign, evaluation), timed as the user runs them.
 
 Runs the real commands as subprocesses, one after the other, in DIR:
 

@@ -6,7 +6,7 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-# Issue 16's targets: name -> (where the value is in the result, bound). Figures another
+# The targets: name -> (where the value is in the result, bound). Figures another
 # part of the bench has not measured (the grid runs: no key) are left out of the check.
 TARGETS: dict[str, tuple[tuple[str, ...], str, float]] = {
     "monitor_step_p99_us": (("monitor_step_us", "p99"), "<=", 100.0),  # model ticks included
