@@ -446,6 +446,38 @@ def test_no_prior_is_prior_none():
     assert (cfg.prior, cfg.use_prior) == ("none", False)
 
 
+def test_prior_none_is_one_setting_in_the_python_api_too(data, tmp_path):
+    """TrainConfig(prior="none") makes the model `--prior none` makes: no prior, use_prior
+    off in monitor.json (not two settings that disagree)."""
+    from monitors.learn.train import TrainConfig
+
+    recs = load_recordings(data)
+    fit, val = validation_split(recs, "kfold")
+    bundle = train(fit, val, TrainConfig(prior="none", context_epochs=1, progress=False))
+    assert bundle.prior is None and bundle.config.use_prior is False
+
+
+def test_fa_per_min_is_refused_where_the_alarms_have_no_budget(jigsaws, tmp_path, capsys):
+    """jigsaws-30hz's alarms are per-tick F1 thresholds (JIGSAWS has no fault-free trials):
+    a budget there would change nothing, so it is refused in one line."""
+    task, _ = jigsaws
+    for command, out in (("train", "m"), ("evaluate", "r")):
+        argv = [command, str(task), "--out", str(tmp_path / out), "--fa-per-min", "1"]
+        assert main(argv) == 2
+        assert "per-tick f1 thresholds, not a false-alarm budget" in capsys.readouterr().err
+
+
+def test_the_preset_trained_is_the_one_printed(data, tmp_path, capsys):
+    """The CLI chooses the preset from the data as it reads it; train() trains that one,
+    also when --decimate brings the rate under the 30 Hz preset's threshold."""
+    out = tmp_path / "decimated"
+    argv = ["train", str(data), "--out", str(out), *FAST, "--decimate", "2"]
+    assert main(argv) == 0
+    assert "preset: raven-1khz" in capsys.readouterr().out
+    info = json.loads((out / "monitor.json").read_text())["info"]
+    assert info["preset"] == info["train_config"]["preset"] == "raven-1khz"
+
+
 def test_monitor_and_replay_speed_are_one_option():
     commands = _commands()
     helps = {

@@ -319,7 +319,7 @@ def _train(
         features=fcfg.to_dict(),
         detector_groups=cfg.detector_groups,
         gestures=tuple(gestures),
-        use_prior=cfg.use_prior,
+        use_prior=cfg.use_prior and cfg.prior != "none",  # one name: prior "none"
     )
     t0 = time.perf_counter()
     ticked = [at_model_ticks(r, mcfg, fcfg) for r in iter_progress(recs, "features", cfg.progress)]

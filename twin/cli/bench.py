@@ -123,7 +123,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def replay_fast(log: Path, models: Path, out: Path) -> int:
-    """What `twin replay LOG --models M --fast --out OUT --quiet` runs (samples processed)."""
+    """What `twin replay LOG --models M --fast --out OUT` runs, without its status and alarm
+    lines (samples processed)."""
     source = LogSource.open(log)
     monitor = model_monitor(models, None, source)
     writer = ReplayWriter(out, source, monitor)

@@ -33,6 +33,7 @@ from twin.cli.learn_args import (
     add_advanced_args,
     add_data_args,
     add_train_args,
+    check_budget,
     parse_seeds,
     parse_setups,
     train_config,
@@ -81,7 +82,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = train_config(args)  # what the flags gave; train() resolves the rest from the data
     recs = _load(args)
     fit, val = validation_split(recs, args.split)
-    refits = resolve_config(fit, cfg).refit_context and bool(val)  # as train() decides
+    resolved = resolve_config(fit, cfg)  # what train() will resolve
+    check_budget(args, resolved)
+    refits = resolved.refit_context and bool(val)  # as train() decides
     refit = " (then the gesture classifier on all)" if refits else ""
     print(
         f"training on {len(fit)} recordings, {len(val)} held out for thresholds "
@@ -130,6 +133,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     preset = apply_preset(args)
     cfg = train_config(args)  # what the flags gave: each fold's train() resolves the rest
     resolved = resolve(cfg, preset)  # what that resolves to (the protocol records it)
+    check_budget(args, resolved)
     kind, path = labels_arg(args.labels)
     _check_labels(args.data, kind)
     if args.cluster is not None and args.test:

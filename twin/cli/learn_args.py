@@ -32,7 +32,9 @@ def add_data_args(p: argparse.ArgumentParser) -> None:
         "--split",
         choices=("loso", "louo", "kfold"),
         default="kfold",
-        help="folds: leave one supertrial out, leave one user out, or k-fold by demonstration",
+        help="how recordings are grouped: leave one supertrial out, leave one user out, or "
+        "k-fold by demonstration (evaluate: the folds; train: the part held out for the "
+        "alarm levels)",
     )
     add_labels(
         p, "JIGSAWS error labels: consensus [PATH] or dsn2020 PATH (JIGSAWS task folders only)"
@@ -61,11 +63,13 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--fa-per-min",
         type=positive_float,
-        default=0.2,
         help="false alarms per minute the alarm policy may raise on fault-free recordings "
-        "(the policy: raven-1khz; jigsaws-30hz keeps per-tick F1 thresholds)",
+        "(default 0.2; the raven-1khz preset's alarms; jigsaws-30hz keeps per-tick F1 "
+        "thresholds and refuses it)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of training and splits")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of training (weights, augmentation, draws)"
+    )
 
 
 def add_advanced_args(p: argparse.ArgumentParser) -> None:
@@ -161,7 +165,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         prior=args.prior,
         detector=args.detector,
         threshold_mode=args.threshold_mode,
-        fa_per_min=args.fa_per_min,
+        fa_per_min=0.2 if args.fa_per_min is None else args.fa_per_min,
         min_alarm_s=args.min_alarm_s,
         off_ratio=args.off_ratio,
         target_mode=args.target_mode,
@@ -173,8 +177,19 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
             "prior": parse_options(args.prior_option, "--prior-option"),
         },
         threads=args.threads,
-        preset=args.preset,
+        preset=getattr(args, "preset_used", None) or args.preset,  # the one it printed
     )
+
+
+def check_budget(args: argparse.Namespace, resolved: TrainConfig) -> None:
+    """--fa-per-min budgets the alarm policy: refused where the preset's alarms use per-tick
+    thresholds instead (JIGSAWS has no fault-free trials to budget on), not ignored."""
+    if args.fa_per_min is not None and resolved.threshold_mode != "policy":
+        raise InputError(
+            f"--fa-per-min: the {resolved.preset} preset's alarms use per-tick "
+            f"{resolved.threshold_mode} thresholds, not a false-alarm budget "
+            "(--threshold-mode policy, an advanced option, budgets them)"
+        )
 
 
 def positive_float(text: str) -> float:
