@@ -1,6 +1,7 @@
 """Shared fixtures: the simulated Raven II demonstrations and MCAP logs several test modules
-replay (a grasper fault in G5 and fault-free demos, 100 Hz, 12 s), and the perfect-boundaries
-envelope monitor learned on the clean demos."""
+replay (a grasper fault in G5 and fault-free demos, 100 Hz, 12 s), a small campaign folder of
+such demos and their faulty runs, and the perfect-boundaries envelope monitor learned on the
+clean demos."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from monitors.monitor import Monitor, MonitorConfig
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
 from scenarios.faults import inject
-from scenarios.schema import load_scenario
+from scenarios.schema import load_scenario, parse_scenario
 from twin.logs import write_trajectory
 from twin.types import Trajectory
 
@@ -39,6 +40,35 @@ def sim_logs(tmp_path_factory) -> dict:
     write_trajectory(d / "faulty.mcap", faulty)
     write_trajectory(d / "clean.mcap", clean[0])
     return {"dir": d, "faulty": d / "faulty.mcap", "clean": clean, "traj": faulty}
+
+
+# A grasper that creeps open 300 ms into G5 for 2 s: the fault of the small campaign.
+GRASPER_G5 = {
+    "id": "grasper_g5",
+    "faults": [
+        {"id": "grasper", "target": "grasper_angle", "arm": "transfer",
+         "window": {"at": "G5", "offset_ms": 300, "duration_ms": 2000},
+         "value": {"ramp": [1.2, 1.3], "theta": 0.001}},
+    ],
+}  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def small_campaign(tmp_path_factory) -> tuple[Path, dict[str, Trajectory]]:
+    """A campaign folder: 4 fault-free demos (2 subjects x 2 trials) in demos/ and each with
+    the GRASPER_G5 fault in runs/; returns (folder, {run name: faulty trajectory})."""
+    root = tmp_path_factory.mktemp("small_campaign")
+    (root / "demos").mkdir()
+    (root / "runs").mkdir()
+    scn = parse_scenario(GRASPER_G5, "test")
+    trajs = {}
+    for s, k in ((1, 1), (2, 1), (1, 2), (2, 2)):
+        demo = sim_demo(s, k)
+        faulty = label(inject(demo, scn, np.random.default_rng(k)))
+        write_trajectory(root / "demos" / f"S{s}_T{k}.mcap", label(demo))
+        write_trajectory(root / "runs" / f"S{s}_T{k}_fault.mcap", faulty)
+        trajs[f"S{s}_T{k}_fault"] = faulty
+    return root, trajs
 
 
 def envelope_monitor(clean: list[Trajectory], rate: float = SIM_RATE) -> Monitor:

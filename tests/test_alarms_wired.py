@@ -18,43 +18,13 @@ from monitors.learn.recording import from_log
 from monitors.learn.train import TrainConfig, _fit_detectors, at_model_ticks, train
 from monitors.monitor import Monitor, Sample
 from robots.errors import InputError
-from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label
-from scenarios.faults import inject
-from scenarios.schema import parse_scenario
 from twin.cli import main
-from twin.logs.trajectory import write_trajectory
-
-RATE = 100.0
-FAULT = {
-    "id": "grasper_g5",
-    "faults": [
-        {
-            "id": "grasper",
-            "target": "grasper_angle",
-            "arm": "transfer",
-            "window": {"at": "G5", "offset_ms": 300, "duration_ms": 2000},
-            "value": {"ramp": [1.2, 1.3], "theta": 0.001},
-        }
-    ],
-}
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory):
+def campaign(small_campaign):
     """A small campaign folder on disk: 4 fault-free demos (demos/) and their faulty runs."""
-    root = tmp_path_factory.mktemp("camp")
-    (root / "demos").mkdir()
-    (root / "runs").mkdir()
-    scn = parse_scenario(FAULT, "test")
-    trajs = {}
-    for s, k in ((1, 1), (2, 1), (1, 2), (2, 2)):
-        demo = simulate_demo("raven2", s, k, demo_rng(0, s, k), rate_hz=RATE, duration_s=12, seed=0)
-        faulty = label(inject(demo, scn, np.random.default_rng(k)))
-        write_trajectory(root / "demos" / f"S{s}_T{k}.mcap", label(demo))
-        write_trajectory(root / "runs" / f"S{s}_T{k}_fault.mcap", faulty)
-        trajs[f"S{s}_T{k}_fault"] = faulty
-    return root, trajs
+    return small_campaign
 
 
 def test_causal_labels_survive_the_mcap_round_trip(campaign):

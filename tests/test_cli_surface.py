@@ -31,24 +31,11 @@ from monitors.alarms.fusion import SETUPS
 from monitors.evaluation import evaluate as E
 from monitors.learn.model_folder import load_bundle, save_bundle
 from monitors.learn.splits import validation_split
-from scenarios.block_transfer import demo_rng, simulate_demo
-from scenarios.consequence import label
-from scenarios.faults import inject
-from scenarios.schema import parse_scenario
 from twin.cli import build_parser, main
 from twin.cli.args import apply_common
 from twin.cluster import parse_cluster
-from twin.logs.trajectory import write_trajectory
 from twin.progress import plain_mode, set_plain
 
-FAULT = {
-    "id": "grasper_g5",
-    "faults": [
-        {"id": "grasper", "target": "grasper_angle", "arm": "transfer",
-         "window": {"at": "G5", "offset_ms": 300, "duration_ms": 2000},
-         "value": {"ramp": [1.2, 1.3], "theta": 0.001}},
-    ],
-}  # fmt: skip
 # Given to both runs of every training comparison (it is not the option under test): one
 # gesture-classifier epoch keeps each training to seconds.
 FAST = ["--context-epochs", "1"]
@@ -94,21 +81,10 @@ MAX_OPTIONS = 20
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
+def data(small_campaign) -> Path:
     """A tiny campaign: 4 fault-free Raven II demos (2 subjects x 2 trials, 100 Hz, 12 s) and
     a grasper fault injected into each: the raven-1khz preset's kind of data."""
-    root = tmp_path_factory.mktemp("surface_camp")
-    (root / "demos").mkdir()
-    (root / "runs").mkdir()
-    scn = parse_scenario(FAULT, "test")
-    for s, k in ((1, 1), (2, 1), (1, 2), (2, 2)):
-        demo = simulate_demo(
-            "raven2", s, k, demo_rng(0, s, k), rate_hz=100.0, duration_s=12, seed=0
-        )
-        write_trajectory(root / "demos" / f"S{s}_T{k}.mcap", label(demo))
-        faulty = label(inject(demo, scn, np.random.default_rng(k)))
-        write_trajectory(root / "runs" / f"S{s}_T{k}_fault.mcap", faulty)
-    return root
+    return small_campaign[0]
 
 
 @pytest.fixture(scope="module")
