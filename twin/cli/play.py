@@ -188,8 +188,7 @@ def _replay(log, models, setup, backend, out, pose_rate, speed, fast, port, ling
         writer = ReplayWriter(out, source, monitor, pose_rate) if out else None
         if fox is not None:
             writer = _foxglove_writer(fox, port, source, monitor, pose_rate, writer)
-        status = StatusLine()
-        status.tty = status.tty and not quiet  # --quiet: alarm lines stay, no redrawn status
+        status = StatusLine(redraw=not quiet)  # --quiet: alarm lines stay, no redrawn status
         replay = Replay(
             source, monitor, speed=speed, fast=fast, writer=writer, status=status, view=view
         )

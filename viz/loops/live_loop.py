@@ -109,13 +109,12 @@ class LiveMonitor:
         out: str | Path | None = None,
         pose_rate_hz: float | None = 100.0,
         view=None,
-        print_events: bool = True,
         stall_periods: float = STALL_PERIODS,
     ) -> None:
         self.monitor, self.sub, self.source = monitor, subscriber, source
         self.alarm_pub, self.status_pub = alarm_pub, status_pub
         self.out, self.pose_rate_hz, self.view = out, pose_rate_hz, view
-        self.print_events, self.stall_periods = print_events, stall_periods
+        self.stall_periods = stall_periods
         self.pairer = Pairer(source.arms, subscriber.live)
         self.stream = monitor.stream()
         self.stats = LiveStats()
@@ -217,9 +216,8 @@ class LiveMonitor:
         self.stats.alarms.append(d)
         if self.writer is not None:
             self.writer.alarm(max(t, self.writer.last_t), a, "", event)
-        if self.print_events:
-            what = "ALARM" if event == "start" else "end  "
-            print(f"{t:8.3f} s  {what} {describe_alarm(a)}", flush=True)
+        what = "ALARM" if event == "start" else "end  "
+        print(f"{t:8.3f} s  {what} {describe_alarm(a)}", flush=True)
 
     def status(self) -> dict:
         """The heartbeat's content (also the end of the summary)."""

@@ -186,10 +186,14 @@ class StatusLine:
     """A one-line status, rewritten in place (\\r) on a terminal at <= 10 Hz; on anything
     else only the alarm events are printed, one line each."""
 
-    def __init__(self, stream: TextIO | None = None, enabled: bool = True) -> None:
+    def __init__(
+        self, stream: TextIO | None = None, enabled: bool = True, redraw: bool = True
+    ) -> None:
+        """`enabled` False: nothing at all; `redraw` False: the alarm lines only (--quiet)."""
         self.stream = stream or sys.stderr
         self.enabled = enabled
-        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.tty = enabled and redraw and tty
         self._next = 0.0
         self._width = 0
 
