@@ -1,7 +1,7 @@
 """Throughput of `twin import-rosbag` (read, convert, check the robot, write the log).
 
 Bags are written first with the test suite's writers (tests/test_rosbag.py): a Raven II
-ROS 1 bag at 1 kHz (both arms, uw raven_state) and a dVRK PSM ROS 1 bag at ~100 Hz (joints,
+ROS 1 bag at 1 kHz (both arms, uw_kinetic raven_state) and a dVRK PSM ROS 1 bag at ~100 Hz (joints,
 jaw, setpoints, measured_cp). Rates are samples per CPU-second of this process
 (`time.process_time`), best of --repeat runs; wall-clock alongside.
 
@@ -32,7 +32,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         bags = {
-            "raven2 ros1 1 kHz": T.raven_bag(d / "raven", "ros1", "uw", seconds=args.raven_s)[0],
+            "raven2 ros1 1 kHz": T.raven_bag(
+                d / "raven", "ros1", "uw_kinetic", seconds=args.raven_s
+            )[0],
             "dvrk_psm ros1 100 Hz": T.dvrk_bag(d / "psm", "ros1", seconds=args.psm_s, jaw=True)[0],
         }
         for name, bag in bags.items():

@@ -63,7 +63,7 @@ def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
 class Bag:
     """Write one bag: ROS 1 (.bag), ROS 2 sqlite3 or ROS 2 mcap, with the shipped types."""
 
-    def __init__(self, path: Path, kind: str, raven_variant: str = "uw") -> None:
+    def __init__(self, path: Path, kind: str, raven_variant: str = M.RAVEN_VARIANTS[0]) -> None:
         self.kind = kind
         self.ros = 1 if kind == "ros1" else 2
         self.store = M.typestore(self.ros, raven_variant)
@@ -344,7 +344,7 @@ def test_dvrk_1x_names_through_the_alias_table(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("kind", "variant"), [("ros1", "uw"), ("mcap", "sim"), ("sqlite3", "base")]
+    ("kind", "variant"), [("ros1", "uw_kinetic"), ("mcap", "uva"), ("sqlite3", "uw_initial")]
 )
 def test_raven_bag_converts_degrees_and_micrometres(tmp_path, kind, variant):
     path, truth = raven_bag(tmp_path / "raven", kind, variant)
@@ -361,33 +361,6 @@ def test_raven_bag_converts_degrees_and_micrometres(tmp_path, kind, variant):
         pc = result["arms"][arm]["pose_check"]
         assert pc["max_mm"] < 0.01 and pc["max_deg"] < 1e-3  # micrometre rounding, float32
         np.testing.assert_allclose(np.array(pc["base_transform"]), _base(), atol=1e-5)
-
-
-def _strip_definitions(path: Path) -> None:
-    """Make a ROS 2 sqlite3 bag look like one recorded without message definitions."""
-    import re
-    import sqlite3
-
-    db = sqlite3.connect(next(path.glob("*.db3")))
-    db.execute("DELETE FROM message_definitions")
-    db.execute("UPDATE topics SET type_description_hash = ''")
-    db.commit()
-    db.close()
-    meta = path / "metadata.yaml"
-    text = re.sub(
-        r"type_description_hash: RIHS01_\w+", "type_description_hash: ''", meta.read_text()
-    )
-    meta.write_text(text)
-
-
-@pytest.mark.parametrize("variant", ["sim", "sim_nodac", "base"])
-def test_raven_variant_is_found_when_the_bag_has_no_definitions(tmp_path, variant):
-    path, truth = raven_bag(tmp_path / "raven", "sqlite3", variant, seconds=0.05)
-    _strip_definitions(path)
-    rec = read_bag(path)
-    np.testing.assert_allclose(rec.trajectory.arms["left"].q, truth[0][0], atol=1e-6)
-    # jpos_d sits after the variant-specific fields: only the right layout reads it back
-    np.testing.assert_allclose(rec.arms["right"].setpoint_q, truth[1][0], atol=1e-6)
 
 
 # ---------------------------------------------------------------- rules, pure

@@ -100,7 +100,11 @@ class Bag:
             raise BagError(f"{self.path}: topic {topic} message {i}: {why} ({_why(exc)})") from exc
 
     def _raven_variant(self, topic: str, raw: bytes, i: int) -> Any:
-        """Bags without definitions: the raven_state variant whose layout fits the bytes."""
+        """Bags without definitions: the raven_state variant whose layout fits the bytes.
+
+        The shipped layouts all differ in size (tests/test_raven_state.py), so one that only
+        appends fields to another is not taken for it; the size is compared exactly (rosbags'
+        decoder alone tolerates 3 bytes of trailing padding)."""
         order = [v for v in (self._raven, *M.RAVEN_VARIANTS) if v]
         for variant in order:
             store = M.typestore(2, variant)

@@ -1,10 +1,11 @@
 """ROS message definitions and topic names the ROS-bag importer knows (no ROS install needed).
 
 The project ships the .msg texts of the types that are not in the standard ROS type stores
-(twin/ros/msgs/): crtk_msgs' OperatingState (and its older name operating_state) and the four
-variants of Raven II's raven_2/raven_state. They are registered into rosbags type stores for
-bags that do not embed their definitions (ROS 2 bags recorded without them); ROS 1 bags
-always embed theirs. The alias table maps dVRK 1.x topic names onto the CRTK (dVRK 2.x) ones.
+(twin/ros/msgs/): crtk_msgs' OperatingState (and its older name operating_state) and every
+published version of Raven II's raven_2/raven_state (one file per distinct layout, named after
+its repository and era, citing repository and commit). They are registered into rosbags type
+stores for bags that do not embed their definitions (ROS 2 bags recorded without them); ROS 1
+bags always embed theirs. The alias table maps dVRK 1.x topic names onto the CRTK (dVRK 2.x) ones.
 """
 
 from __future__ import annotations
@@ -30,7 +31,18 @@ DVRK_ALIASES: dict[str, tuple[str, ...]] = {
 DVRK_TEXT_TOPICS = ("error", "warning", "status")
 RAVEN_TOPIC = "ravenstate"
 RAVEN_TYPE = "raven_2/msg/raven_state"
-RAVEN_VARIANTS = ("uw", "sim", "sim_nodac", "base")  # tried in this order without definitions
+# twin/ros/msgs/raven_2/raven_state_<variant>.msg; each layout has its own size, so a bag
+# without definitions decodes with the one variant whose size fits (tried in this order).
+RAVEN_VARIANTS = (
+    "uw_kinetic",  # uw-biorobotics/raven2, Kinetic branch (HEAD)
+    "uva",  # UVA-DSA/raven2_sim
+    "csl_2015_12_01",  # CSLDepend/raven2_sim versions, newest first
+    "csl_2015_11_18",
+    "csl_2015_11_10",
+    "csl_2015_10_22",
+    "csl_2015_10_07",
+    "uw_initial",  # uw-biorobotics/raven2's first; CSLDepend/raven2_sim before 2015-10
+)
 CRTK_TYPES = {
     "crtk_msgs/msg/OperatingState": "OperatingState.msg",
     "crtk_msgs/msg/operating_state": "operating_state.msg",

@@ -1,5 +1,6 @@
-# raven_2/raven_state, Raven simulator (UVA-DSA/raven2_sim): mvel_d, current_cmd, err_msg, sim_*, seg_label
-std_msgs/Header hdr
+# raven_2/raven_state (msg/raven_state.msg) as published in uw-biorobotics/raven2 @e6bcd26 (Kinetic branch, HEAD).
+# Fields and types in the published order (spacing normalised).
+Header hdr
 int32 runlevel
 int32 sublevel
 int32 last_seq
@@ -15,15 +16,10 @@ float32[16] tau
 float32[16] mpos
 float32[16] jpos
 float32[16] mvel
-float32[16] mvel_d
 float32[16] jvel
 float32[16] mpos_d
 float32[16] jpos_d
 float32[2] grasp_d
 float32[16] encoffsets
-int32[16] current_cmd
-char[1024] err_msg
-float32[3] sim_mpos
-float32[3] sim_mvel
-float32[3] sim_jpos
-int32 seg_label
+float32[12] jac_vel
+float32[12] jac_f

@@ -1,5 +1,6 @@
-# raven_2/raven_state, UW original (uw-biorobotics/raven2): ends with jac_vel, jac_f
-std_msgs/Header hdr
+# raven_2/raven_state (msg/raven_state.msg) as published in CSLDepend/raven2_sim @552d366 (2015-10-07).
+# Fields and types in the published order (spacing normalised).
+Header hdr
 int32 runlevel
 int32 sublevel
 int32 last_seq
@@ -10,7 +11,6 @@ float32[18] ori_d
 int32[6] pos_d
 duration dt
 int32[16] encVals
-int32[16] dac_val
 float32[16] tau
 float32[16] mpos
 float32[16] jpos
@@ -20,5 +20,4 @@ float32[16] mpos_d
 float32[16] jpos_d
 float32[2] grasp_d
 float32[16] encoffsets
-float32[12] jac_vel
-float32[12] jac_f
+int32[16] current_cmd

@@ -1,5 +1,6 @@
-# raven_2/raven_state, oldest variant: ends at encoffsets
-std_msgs/Header hdr
+# raven_2/raven_state (msg/raven_state.msg) as published in UVA-DSA/raven2_sim @417437e.
+# Fields and types in the published order (spacing normalised).
+Header hdr
 int32 runlevel
 int32 sublevel
 int32 last_seq
@@ -15,8 +16,15 @@ float32[16] tau
 float32[16] mpos
 float32[16] jpos
 float32[16] mvel
+float32[16] mvel_d
 float32[16] jvel
 float32[16] mpos_d
 float32[16] jpos_d
 float32[2] grasp_d
 float32[16] encoffsets
+int32[16] current_cmd
+char[1024] err_msg
+float32[3] sim_mpos
+float32[3] sim_mvel
+float32[3] sim_jpos
+int32 seg_label

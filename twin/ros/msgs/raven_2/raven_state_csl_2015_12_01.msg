@@ -1,5 +1,6 @@
-# raven_2/raven_state, simulator fork without dac_val and seg_label
-std_msgs/Header hdr
+# raven_2/raven_state (msg/raven_state.msg) as published in CSLDepend/raven2_sim @4feb601 (2015-12-01, HEAD).
+# Fields and types in the published order (spacing normalised).
+Header hdr
 int32 runlevel
 int32 sublevel
 int32 last_seq
