@@ -59,12 +59,13 @@ fuzz = sys.modules.get("fuzz") or _load("fuzz", Path(__file__).with_name("fuzz.p
 
 
 def scenario_inputs(folder: Path) -> list[Path]:
-    campaigns = {"demo_campaign", "fault_free", "generalisation", "paper_grid"}
+    campaigns = {"demo_campaign", "fault_free", "generalisation", "paper_grid", "subtle"}
     return [p for p in sorted(LIBRARY.glob("*.yaml")) if p.stem not in campaigns]
 
 
 def campaign_inputs(folder: Path) -> list[Path]:
-    return [LIBRARY / f"{n}.yaml" for n in ("demo_campaign", "fault_free", "generalisation")]
+    names = ("demo_campaign", "fault_free", "generalisation", "subtle")
+    return [LIBRARY / f"{n}.yaml" for n in names]
 
 
 def jigsaws_inputs(folder: Path) -> list[Path]:

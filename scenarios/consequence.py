@@ -14,7 +14,14 @@ and its jaw opening:
    failure", even if the block falls out later elsewhere (e.g. when a fault ends); its time is
    the planned start of the release (meta["release_time"][0], else the G11 onset). A release
    with the tip farther than the receptacle radius (+ `place_margin`) from the receptacle axis
-   (horizontal distance; world z is up) -> "wrong-place drop" at the release time.
+   (horizontal distance; world z is up) -> "wrong-place drop" at the release time;
+4. collisions, where the work cell's geometry says a drift ends: the tool tip more than
+   `table_margin` below the table top (z = 0), or, while the block is carried (from lift-off,
+   the tip `lift_height` above where it grasped, until it leaves the grasper), the block's
+   bottom (tip z - block size / 2) that far below it -> "table collision"; the two tool tips
+   closer than `arm_clearance` -> "arm collision". Whichever comes first of a collision and
+   the block leaving the grasper is the error (a drift into the table during the carry is a
+   collision, not a drop).
 
 Thresholds vary per demonstration (a grip differs from grasp to grasp): the drop threshold is
 uniform in drop_threshold ± drop_spread, the release threshold is the drop threshold +
@@ -44,7 +51,14 @@ from scenarios.block_transfer import world_tool_positions
 from twin.labels import fault_active_from, unsafe_labels
 from twin.types import Trajectory
 
-ERROR_TYPES = ("block-drop", "dropoff failure", "wrong-place drop", "grasp failure")
+ERROR_TYPES = (
+    "block-drop",
+    "dropoff failure",
+    "wrong-place drop",
+    "grasp failure",
+    "table collision",
+    "arm collision",
+)
 
 
 @dataclass(frozen=True)
@@ -58,6 +72,9 @@ class ConsequenceParams:
     reach: float = 0.012
     place_margin: float = 0.0
     release_phase_s: float = 2.0
+    table_margin: float = 0.002  # how far into the table (tissue compliance) is a collision
+    lift_height: float = 0.01  # the carry begins this far above the grasp height
+    arm_clearance: float = 0.005  # tool tips closer than this touch (jaws ~5 mm wide)
 
 
 @dataclass(frozen=True)
@@ -147,8 +164,8 @@ def consequences(traj: Trajectory, params: ConsequenceParams | None = None) -> O
     drop, release = thresholds(meta, p)
     gestures = gesture_labels(traj)
     jaw = traj.arms[arm].jaw
-    one_arm = Trajectory(traj.t, {arm: traj.arms[arm]}, meta=traj.meta)  # FK of this arm only
-    tip = world_tool_positions(one_arm)[arm]
+    tips = world_tool_positions(traj)
+    tip = tips[arm]
     block = np.asarray(meta["block"]["position"], dtype=float)
     receptacle = meta["receptacle"]
     in_release = gestures == "G11"
@@ -178,11 +195,16 @@ def consequences(traj: Trajectory, params: ConsequenceParams | None = None) -> O
     g11 = np.flatnonzero(in_release)
     t_phase_end = float(traj.t[g11[0]]) + p.release_phase_s if len(g11) else None
     due = _release_due(traj, g11)
-    if not len(out):
-        i = int(g11[0]) if len(g11) else len(traj) - 1
-        error("dropoff failure", i, _segment(gestures, i), due=due)
+    i = int(out[0]) if len(out) else len(traj)
+    hit = _collision(tips, arm, g, i, float(meta["block"].get("size", 0.0)), p)
+    if hit is not None:
+        kind, c, detail = hit
+        error(kind, c, _segment(gestures, c), **detail)
         return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, None)
-    i = int(out[0])
+    if not len(out):
+        k = int(g11[0]) if len(g11) else len(traj) - 1
+        error("dropoff failure", k, _segment(gestures, k), due=due)
+        return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, None)
     if not in_release[i]:
         error("block-drop", i, _segment(gestures, i), opening=float(jaw[i]))
         return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, None)
@@ -195,6 +217,31 @@ def consequences(traj: Trajectory, params: ConsequenceParams | None = None) -> O
     if miss > float(receptacle["radius"]) + p.place_margin:
         error("wrong-place drop", i, _segment(gestures, i), distance=miss)
     return Outcome(tuple(events), erroneous, onset, drop, release, grasp_t, float(traj.t[i]))
+
+
+def _collision(
+    tips: dict[str, np.ndarray], arm: str, grasp: int, leave: int, size: float, p
+) -> tuple[str, int, dict[str, float]] | None:
+    """(kind, sample, detail) of the first collision before the block leaves the grasper
+    (sample `leave`), None without one."""
+    tip = tips[arm]
+    z_tip = tip[:, 2].copy()
+    carried = np.zeros(len(tip), dtype=bool)
+    lifted = np.flatnonzero(z_tip[grasp:leave] > z_tip[grasp] + p.lift_height)
+    if len(lifted):
+        carried[grasp + int(lifted[0]) : leave] = True
+    lowest = np.where(carried, z_tip - size / 2.0, z_tip)  # the block hangs below the tip
+    table = np.flatnonzero(lowest[:leave] < -p.table_margin)
+    others = [tips[a] for a in tips if a != arm]
+    gap = np.min([np.linalg.norm(tip - o, axis=1) for o in others], axis=0) if others else None
+    near = np.flatnonzero(gap[:leave] < p.arm_clearance) if gap is not None else np.zeros(0, int)
+    first = [("table collision", int(table[0]))] if len(table) else []
+    first += [("arm collision", int(near[0]))] if len(near) else []
+    if not first:
+        return None
+    kind, c = min(first, key=lambda x: x[1])
+    detail = {"height": float(lowest[c])} if kind == "table collision" else {"gap": float(gap[c])}
+    return kind, c, detail
 
 
 def fault_active_labels(traj: Trajectory) -> np.ndarray:

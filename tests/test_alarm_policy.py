@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from monitors.alarms.policy import AlarmPolicy, sustained_level, upper_quantile
+from monitors.alarms.policy import LEVEL_FLOOR, AlarmPolicy, sustained_level, upper_quantile
 
 RATE = 10.0  # Hz
 
@@ -94,7 +94,10 @@ def test_one_event_per_episode_and_a_new_episode_resets():
     np.testing.assert_array_equal(np.flatnonzero(event), [0, 4])
 
 
-def test_joint_tuning_lets_envelope_episodes_spend_the_budget_first():
+def test_the_budget_is_split_between_the_sources_so_the_total_holds():
+    """The hybrid's two sources raise their own events (the fusion runs the envelope's policy
+    and the learned one side by side): the envelope's validation events are spent first and
+    the learned level gets the rest, so envelope + learned events meet the budget."""
     rng = np.random.default_rng(3)
     s, g, t, rid = _episodes(rng, 100, 10, 40, gestures=("G5",))
     env = np.zeros(len(s), bool)
@@ -104,9 +107,14 @@ def test_joint_tuning_lets_envelope_episodes_spend_the_budget_first():
     env[starts + 5] = True
     joint = AlarmPolicy(fa_per_min=1.0, min_duration_s=0.0).fit(s, g, t, rid, env)
     assert joint.thresholds_["G5"] > alone.thresholds_["G5"]
-    _, event = joint.run(t, g, s, env, rid)
+    _, env_event = joint.envelope_policy().run(t, g, None, env, rid)
+    _, learned_event = joint.run(t, g, s, None, rid)
     minutes = len(t) / RATE / 60
-    assert abs(event.sum() / minutes - 1.0) < 0.15  # both sources together meet the budget
+    fired = len(set(rid[starts]))  # one gesture per recording: one episode each
+    assert env_event.sum() == fired  # one envelope event per episode where a rule held
+    total = (env_event.sum() + learned_event.sum()) / minutes
+    assert abs(total - 1.0) < 0.15  # both sources together meet the budget
+    assert joint.report_["G5"]["envelope_events"] == fired
     # an envelope that alone exceeds the budget leaves nothing for the score
     env[::40] = True
     spent = AlarmPolicy(fa_per_min=1.0, min_duration_s=0.0).fit(s, g, t, rid, env)
@@ -155,3 +163,68 @@ def test_quantile_edges_and_serialisation():
     assert q.thresholds_ == p.thresholds_ and (q.fa_per_min, q.off_ratio) == (0.3, 0.6)
     with pytest.raises(ValueError, match="off_ratio"):
         AlarmPolicy(off_ratio=1.5)
+
+
+def test_levels_stay_above_the_fault_free_range_and_the_noise_floor():
+    """Where the budget allows less than one validation event the level is above every
+    fault-free episode (the rate below it is extrapolated, not measured), and no level sits
+    on a score's noise floor (a detector that saw no error scores ~0 everywhere)."""
+    rng = np.random.default_rng(11)
+    s, g, t, rid = _episodes(rng, 5, 4, 40)  # 10 episodes per gesture, 4 s each
+    s[g == "G11"] *= 0.002  # the noise floor of a score that never learned G11
+    policy = AlarmPolicy(fa_per_min=0.2, min_duration_s=0.0).fit(s, g, t, rid)
+    for gesture in ("G5", "G11"):
+        top = s[g == gesture].max()  # min_duration 0: an episode's level is its maximum
+        assert policy.thresholds_[gesture] > top
+        assert policy.report_[gesture]["validation_events"] == 0
+    assert policy.thresholds_["G11"] >= LEVEL_FLOOR
+    # a budget that allows several validation events is measured, not floored at the top
+    loose = AlarmPolicy(fa_per_min=60.0, min_duration_s=0.0).fit(s, g, t, rid)
+    assert loose.thresholds_["G5"] < s[g == "G5"].max()
+    assert loose.report_["G5"]["validation_events"] > 1
+
+
+def test_only_the_learned_gestures_raise_learned_alarms():
+    rng = np.random.default_rng(12)
+    s, g, t, rid = _episodes(rng, 20, 4, 40)
+    policy = AlarmPolicy(fa_per_min=5.0, min_duration_s=0.0)
+    policy.fit(s, g, t, rid, learned_gestures={"G5"})
+    assert math.isfinite(policy.threshold("G5"))
+    assert policy.threshold("G11") == math.inf  # never erred in training
+    assert policy.threshold("G3") == math.inf  # absent from validation: not the pooled level
+    _, event = policy.run(t, g, s, None, rid)
+    assert event.any() and not event[g == "G11"].any()
+    again = AlarmPolicy.from_dict(policy.to_dict())
+    assert again.learned_gestures_ == {"G5"} and again.threshold("G11") == math.inf
+    # an older model folder (no list): every gesture with a level may raise one
+    old = {"fa_per_min": 0.2, "off_ratio": 0.8, "min_duration_s": 0.1, "thresholds": {"G11": 0.5}}
+    assert AlarmPolicy.from_dict(old).threshold("G11") == 0.5
+
+
+def test_an_extrapolated_level_is_exceeded_by_new_episodes_at_the_budgets_rate():
+    """Three fault-free episodes per gesture say little about where a fourth may reach: with
+    logit-normal episode levels (a spread shared by the gestures) the fitted levels are
+    exceeded by fresh episodes at about the budget's per-episode rate, not at the ~25 %
+    that the largest of three levels would give."""
+    rng = np.random.default_rng(13)
+    sigma, n_g, per = 0.8, 30, 3
+    means = rng.normal(-1.0, 1.5, n_g)
+    names = [f"G{k}" for k in range(n_g)]
+
+    def draw(n_rec: int):
+        z = means[None, :] + sigma * rng.standard_normal((n_rec, n_g))
+        s = np.repeat(1 / (1 + np.exp(-z.ravel())), 10)  # constant 1 s episodes at 10 Hz
+        g = np.tile(np.repeat(names, 10), n_rec)
+        t = np.tile(np.arange(10 * n_g) / RATE, n_rec)
+        return s, g, t, np.repeat(np.arange(n_rec), 10 * n_g)
+
+    policy = AlarmPolicy(fa_per_min=0.6, min_duration_s=0.0).fit(*draw(per))
+    p = 0.6 / 60  # per 1 s episode
+    s, g, t, rid = draw(2000)
+    _, event = policy.run(t, g, s, None, rid)
+    rate = event.sum() / (2000 * n_g)
+    assert 0.3 * p < rate < 3 * p
+    s3, g3, t3, r3 = draw(per)  # the largest of three levels alone, for comparison
+    tops = {name: s3[g3 == name].max() for name in names}
+    top_rate = np.mean([np.mean(s[g == name][::10] > tops[name]) for name in names])
+    assert top_rate > 10 * p

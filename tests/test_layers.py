@@ -98,8 +98,9 @@ RUNTIME = ("monitor", "trace", "types")
 ADAPTERS = ("logs", "jigsaws", "ros")
 # Imports across roles that are part of the design, each with its reason.
 ALLOWED = {
-    # pure functions on arrays (the method's metrics): usable by any part
+    # pure functions on arrays (the method's metrics): usable by any part, and by training
     ("monitors.detect", "monitors.evaluation.metrics"),
+    ("monitors.learn", "monitors.evaluation.metrics"),
     # the runtime traces a Recording (the data type), and Monitor.load reads a model folder
     ("monitors.runtime", "monitors.learn.recording"),
     ("monitors.runtime", "monitors.learn.model_folder"),

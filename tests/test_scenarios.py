@@ -10,6 +10,7 @@ import pytest
 from conftest import TINY_CAMPAIGN
 
 import robots
+from scenarios.block_transfer import world_tool_positions
 from scenarios.campaign import load_campaign
 from scenarios.consequence import ConsequenceParams, consequences, label, thresholds
 from scenarios.faults import inject
@@ -34,6 +35,12 @@ def synthetic(rate: float = 100.0, T: float = 30.0) -> Trajectory:
     jaw = np.interp(f, knots, [0.4, 0.8, 0.8, 0.2, 0.2, 1.2, 1.2])
     gesture = np.select([f < 0.2, f < 0.45, f < 0.5, f < 0.72], ["G12", "G2", "G6", "G5"], "G11")
     P = batch_poses(r, np.stack([QA, QB]))[:, :3, 3]
+    # world placements: the left tip 30 mm above the table at the grasp, the idle right arm's
+    # base 100 mm to the side of the left one (the consequence model checks collisions)
+    lift = np.array([0.0, 0.0, 0.03 - P[0, 2]])
+    left, right = np.eye(4), np.eye(4)
+    left[:3, 3], right[:3, 3] = lift, lift + [0.1, 0.0, 0.0]
+    P = P + lift
     meta = {
         "robot": "raven2",
         "task": "block_transfer",
@@ -42,7 +49,7 @@ def synthetic(rate: float = 100.0, T: float = 30.0) -> Trajectory:
         "rate_hz": rate,
         "seed": 0,
         "transfer_arm": "left",
-        "bases": {"left": np.eye(4).tolist(), "right": np.eye(4).tolist()},
+        "bases": {"left": left.tolist(), "right": right.tolist()},
         "block": {"position": P[0].tolist(), "size": 0.01},
         "receptacle": {"position": P[1].tolist(), "radius": 0.015},
     }
@@ -161,7 +168,13 @@ def test_missing_top_level_key_and_bad_yaml(tmp_path):
         load_scenario(p)
 
 
-CAMPAIGNS = ("paper_grid.yaml", "demo_campaign.yaml", "generalisation.yaml", "fault_free.yaml")
+CAMPAIGNS = (
+    "paper_grid.yaml",
+    "demo_campaign.yaml",
+    "generalisation.yaml",
+    "subtle.yaml",
+    "fault_free.yaml",
+)
 
 
 def test_library_scenarios_load():
@@ -169,8 +182,8 @@ def test_library_scenarios_load():
     assert len(files) >= 8
     targets = {f.target for p in files if p.name not in CAMPAIGNS for f in load_scenario(p).faults}
     assert targets == {"grasper_angle", "cartesian", "joint", "drop", "delay", "freeze", "noise"}
-    for name in CAMPAIGNS[:2]:
-        assert load_campaign(LIBRARY / name).runs > 0
+    for name in CAMPAIGNS[:4]:
+        assert load_campaign(LIBRARY / name).blocks
 
 
 def test_cli_bad_scenario_exits_2(tmp_path, capsys):
@@ -379,6 +392,39 @@ def test_consequences_normal_drop_dropoff_wrong_place():
     assert wrong.events[0].detail["distance"] == pytest.approx(0.04, abs=0.002)
 
 
+def _world_drift(direction: list[float], a: float, b: float, metres: float) -> object:
+    return scenario(
+        {
+            "target": "cartesian",
+            "arm": "left",
+            "window": window(a, b),
+            "value": {"offset": metres},
+            "direction": direction,
+            "frame": "world",
+        }
+    )
+
+
+def test_consequences_table_and_arm_collisions():
+    tr, rng = synthetic(), np.random.default_rng(0)
+    # the carry runs 30 -> 14 mm above the table: 40 mm down drives the tool into it
+    table = consequences(inject(tr, _world_drift([0, 0, -1], 0.55, 0.70, 0.04), rng))
+    assert [(e.type, e.gesture) for e in table.events] == [("table collision", "G5")]
+    assert table.events[0].detail["height"] < -ConsequenceParams().table_margin
+    assert consequences(inject(tr, _world_drift([0, 0, -1], 0.55, 0.70, 0.01), rng)).events == ()
+    # the idle right arm's tip 20 mm beside the left one at the grasp: a 20 mm drift touches it
+    tips = world_tool_positions(tr)
+    right = np.array(tr.meta["bases"]["right"])
+    right[:3, 3] += tips["left"][0] + [0.02, 0.0, 0.0] - tips["right"][0]
+    tr.meta["bases"]["right"] = right.tolist()
+    assert consequences(tr).events == ()
+    near = consequences(inject(tr, _world_drift([1, 0, 0], 0.25, 0.40, 0.01), rng))
+    assert near.events == ()
+    hit = consequences(inject(tr, _world_drift([1, 0, 0], 0.25, 0.40, 0.02), rng))
+    assert [(e.type, e.gesture) for e in hit.events] == [("arm collision", "G2")]
+    assert hit.events[0].detail["gap"] < ConsequenceParams().arm_clearance
+
+
 def test_thresholds_vary_per_demo_deterministically():
     tr = synthetic()
     p = ConsequenceParams()
@@ -426,6 +472,8 @@ def test_campaign_cli_end_to_end(tmp_path, capsys):
         "dropoff failure": 2,
         "wrong-place drop": 0,
         "grasp failure": 0,
+        "table collision": 0,
+        "arm collision": 0,
     }
     log = read_log(tmp_path / "a" / res["runs"][0]["log"])
     assert log.erroneous.any() and log.faults and log.meta["scenario"]["id"] == "drop"

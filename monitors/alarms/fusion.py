@@ -17,11 +17,13 @@ per-stream `FusionStream` (debouncers, open alarms, events) and `Fusion.run` the
 
 With an `AlarmPolicy` (monitors/alarms/policy.py, what `monitors.learn.train` fits now: per-gesture
 levels for a false-alarm budget, hysteresis, a minimum alarm duration, one event per episode)
-the policy replaces the thresholds and the debouncers: its effective score is p_unsafe for
-setups that use the learned detector, +inf while an envelope rule is violated (setups that
-use the envelope), and each policy event is one `Alarm` (source "envelope" when a rule was
-violated at its start, else "learned"), ended where the flag first falls. Models without a
-policy (older folders) keep the debounced thresholds.
+the policy replaces the thresholds and the debouncers, and each source keeps its own evidence:
+the envelope source raises while a rule has been violated for the minimum duration, the
+learned source while p_unsafe holds the gesture's level, each with its own one event per
+episode, so an open learned alarm never swallows a later envelope violation (the hybrid
+detects every run the envelope alone detects, at least as early). The fused flag is their
+OR; each `Alarm` names its source. Models without a policy (older folders) keep the debounced
+thresholds.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ SETUP_TITLES = {
 USES_ENVELOPE = {"envelope", "hybrid", "perfect-boundaries"}
 USES_LEARNED = {"learned", "hybrid", "non-context", "perfect-boundaries"}
 USES_TRUTH = {"perfect-boundaries"}  # setups that act on the true gestures
+SOURCES = ("envelope", "learned")  # where an alarm comes from (`Alarm.source`)
 
 
 class SetupError(InputError):
@@ -233,33 +236,44 @@ class Fusion:
         events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
         return FusedRun(env_on | learned_on, events)
 
-    def policy_inputs(self, p_unsafe, violation) -> tuple:
-        """(scores or None, envelope violated flags or None) the policy sees for this setup."""
-        scores = np.asarray(p_unsafe, float) if self.setup in USES_LEARNED else None
-        env = None
+    def policy_sources(self) -> list[tuple[str, AlarmPolicy]]:
+        """(source, its policy) of every source this setup uses under the policy: the
+        envelope's has no level (a violated rule is an infinite score), the learned one the
+        fitted per-gesture levels."""
+        assert self.policy is not None
+        out = []
         if self.setup in USES_ENVELOPE:
-            env = violated_flags(violation)
-        return scores, env
+            out.append(("envelope", self.policy.envelope_policy()))
+        if self.setup in USES_LEARNED:
+            out.append(("learned", self.policy))
+        return out
 
     def _run_policy(self, t, gesture, p_unsafe, violation, arm) -> FusedRun:
-        scores, env = self.policy_inputs(p_unsafe, violation)
-        alarm, event = self.policy.run(t, gesture, scores, env)
-        events = []
-        starts = np.flatnonzero(event)
-        for k, i in enumerate(starts):
-            who = arm if isinstance(arm, str) else arm[i]  # one arm, or one per sample
-            a = self._policy_alarm(t[i], str(gesture[i]), p_unsafe[i], violation[i], who)
-            off = np.flatnonzero(~alarm[i:])  # it ends where the flag falls or the next begins
-            ends = [i + int(off[0])] if len(off) else []
-            ends += [int(starts[k + 1])] if k + 1 < len(starts) else []
-            a.end = float(t[min(ends)]) if ends else None
-            events.append(a)
+        alarm = np.zeros(len(t), dtype=bool)
+        opened = []
+        for order, (source, pol) in enumerate(self.policy_sources()):
+            scores = np.asarray(p_unsafe, float) if source == "learned" else None
+            env = violated_flags(violation) if source == "envelope" else None
+            on, event = pol.run(t, gesture, scores, env)
+            alarm |= on
+            starts = np.flatnonzero(event)
+            for k, i in enumerate(starts):
+                who = arm if isinstance(arm, str) else arm[i]  # one arm, or one per sample
+                a = self._policy_alarm(
+                    source, t[i], str(gesture[i]), p_unsafe[i], violation[i], who
+                )
+                off = np.flatnonzero(~on[i:])  # it ends where its flag falls or its next begins
+                ends = [i + int(off[0])] if len(off) else []
+                ends += [int(starts[k + 1])] if k + 1 < len(starts) else []
+                a.end = float(t[min(ends)]) if ends else None
+                opened.append((i, order, a))
+        events = [a for _, _, a in sorted(opened, key=lambda x: (x[0], x[1]))]
         return FusedRun(alarm, events)
 
-    def _policy_alarm(self, t, gesture, p, violation, arm) -> Alarm:
-        """The Alarm of a policy event at one sample (source and reason from that sample)."""
-        if violation is not None and self.setup in USES_ENVELOPE:
-            return Alarm(float(t), gesture, "envelope", violation, 1.0, arm)
+    def _policy_alarm(self, source, t, gesture, p, violation, arm) -> Alarm:
+        """The Alarm of a policy event of `source` at one sample."""
+        if source == "envelope":
+            return Alarm(float(t), gesture, "envelope", violation or "", 1.0, arm)
         on = self.policy.threshold(gesture)
         held = self.policy.min_duration_s
         reason = f"p_unsafe {p:.2f} >= level {on:.2f} in {gesture} (held {held:g} s)"
@@ -282,8 +296,9 @@ class FusionStream:
         self._env_on = self._learned_on = False
         self._open: dict[str, Alarm] = {}
         self.events: list[Alarm] = []
-        self._policy = self.fusion.policy.stream() if self.fusion.policy is not None else None
-        self._policy_open: Alarm | None = None
+        sources = self.fusion.policy_sources() if self.fusion.policy is not None else []
+        self._policy = [(source, pol.stream()) for source, pol in sources]
+        self._policy_open: dict[str, Alarm] = {}
 
     def step(
         self,
@@ -296,7 +311,7 @@ class FusionStream:
     ) -> bool:
         """One input sample. `violation` is the first violated rule's explanation (or None);
         `tick` says whether the learned model produced a new output at this sample."""
-        if self._policy is not None:
+        if self._policy:
             return self._step_policy(t, gesture, p_unsafe, violation, arm)
         if self._use_env:
             self._env_on = self._env.step(violation is not None)
@@ -309,18 +324,22 @@ class FusionStream:
         return self._env_on or self._learned_on
 
     def _step_policy(self, t, gesture, p_unsafe, violation, arm) -> bool:
-        score = float(p_unsafe) if self._use_learned else None
-        env = self._use_env and violation is not None
-        on, new = self._policy.step(t, gesture, score, env)
-        if self._policy_open is not None and not on:
-            self._policy_open.end, self._policy_open = float(t), None
-        if new:
-            if self._policy_open is not None:
-                self._policy_open.end = float(t)
-            alarm = self.fusion._policy_alarm(t, gesture, p_unsafe, violation, arm)
-            self.events.append(alarm)
-            self._policy_open = alarm
-        return on
+        fused = False
+        for source, stream in self._policy:
+            if source == "learned":
+                on, new = stream.step(t, gesture, float(p_unsafe), False)
+            else:
+                on, new = stream.step(t, gesture, None, violation is not None)
+            open_ = self._policy_open.get(source)
+            if open_ is not None and (new or not on):
+                open_.end = float(t)
+                del self._policy_open[source]
+            if new:
+                alarm = self.fusion._policy_alarm(source, t, gesture, p_unsafe, violation, arm)
+                self.events.append(alarm)
+                self._policy_open[source] = alarm
+            fused |= on
+        return fused
 
     def _edge(self, source, on, t, gesture, reason, score, arm) -> None:
         if on and source not in self._open:

@@ -17,14 +17,24 @@ effective score stays at or above for min_duration_s — reaches `on`, so for ge
 n_g fault-free episodes lasting M_g minutes in total, the expected events per minute are
 P(level >= on_g) n_g / M_g. Setting on_g to the (1 - p_g) quantile of its episode levels with
 p_g = fa_per_min * M_g / n_g gives fa_per_min for every gesture, hence fa_per_min overall
-(sum_g p_g n_g / sum_g M_g). The quantile is linear between order statistics; when p_g < 1 /
-n_g it lies between the two largest levels, and the rate is extrapolated, not measured. A
-level that lands on tied episode levels (a gesture without a detector scores a constant)
-moves just above them when they would exceed the budget.
-Joint tuning (the hybrid): episodes where the envelope alone would alarm have an infinite
-level, so they spend the gesture's budget first and the learned level only gets what is left
-(infinite when the envelope already exceeds the budget). Gestures absent from validation use
-the level fitted on all episodes pooled ("*"). `run` is the batch twin of `stream().step`.
+(sum_g p_g n_g / sum_g M_g). The quantile is linear between order statistics. When p_g < 1 /
+n_g (a budget that allows less than one validation event: the usual case, a few fault-free
+episodes per gesture) the rate is extrapolated, not measured, so the level stays above the
+fault-free range: above the largest episode level, and above the (1 - p_g) quantile of a
+logit-normal fitted to the gesture's levels (their mean, the spread of levels within a gesture
+pooled over gestures, `episode_spread`; `beyond_range`), so that one validation episode does
+not decide where a new one may reach. No level is below LEVEL_FLOOR (a detector that never saw
+an error of a gesture scores ~0 there, and a level on that noise floor turns any flicker into
+an alarm), and gestures outside `learned_gestures` (those the detector learned no error of,
+monitors/learn/operating_points.py) get no learned level at all. A level that lands on tied
+episode levels (a gesture without a detector scores a constant) moves just above them when
+they would exceed the budget.
+Joint tuning (the hybrid): the envelope and the learned detector raise their own events
+(monitors/alarms/fusion.py), so the budget is split between them: per gesture the envelope's
+events on the fault-free validation episodes are spent first, and the learned level gets what
+is left, fa_per_min x M_g - e_g events (infinite when the envelope alone already spends the
+budget), so the total holds. Gestures absent from validation use the level fitted on all
+episodes pooled ("*"). `run` is the batch twin of `stream().step`.
 """
 
 from __future__ import annotations
@@ -33,10 +43,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import norm
 
 from twin.types import runs
 
 POOLED = "*"
+LOGIT_CLIP = 1e-6  # probabilities are clipped to [LOGIT_CLIP, 1 - LOGIT_CLIP] before the logit
+LEVEL_FLOOR = 0.05  # no learned level below this P(unsafe): below it a score is noise
 TIE_MARGIN = 1e-6  # how far a level that lands on tied episode levels moves above them
 TIME_EPS_S = 1e-9  # durations are compared with this slack: float timestamps (0.6 - 0.4 < 0.2)
 
@@ -49,6 +62,8 @@ class AlarmPolicy:
     off_ratio: float = 0.8
     min_duration_s: float = 0.1
     thresholds_: dict[str, float] = field(default_factory=dict, init=False)  # learned by fit
+    # the gestures whose learned score may raise an alarm (None: every gesture)
+    learned_gestures_: frozenset[str] | None = field(default=None, init=False)
     report_: dict[str, dict] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
@@ -68,41 +83,79 @@ class AlarmPolicy:
         t: np.ndarray,
         recording_ids: np.ndarray,
         envelope_violated: np.ndarray | None = None,
+        learned_gestures: set[str] | frozenset[str] | None = None,
     ) -> AlarmPolicy:
         """Choose the per-gesture `on` levels on fault-free validation samples (all recordings
-        concatenated; `recording_ids` says which sample belongs to which)."""
+        concatenated; `recording_ids` says which sample belongs to which). With
+        `learned_gestures`, every other gesture's learned level is infinite."""
         t = np.asarray(t, dtype=float)
-        s = effective_score(scores, envelope_violated, len(t))
+        s = effective_score(scores, None, len(t))
+        env = (
+            None if envelope_violated is None else effective_score(None, envelope_violated, len(t))
+        )
         gestures = np.asarray(gestures).astype(str)
         dt = _sample_minutes(t, np.asarray(recording_ids))
-        by_gesture: dict[str, list[tuple[float, float]]] = {}
+        by_gesture: dict[str, list[tuple[float, float, bool]]] = {}
         for a, b in episodes(gestures, recording_ids):
             level = sustained_level(t[a:b], s[a:b], self.min_duration_s)
-            by_gesture.setdefault(str(gestures[a]), []).append((level, float(dt[a:b].sum())))
+            fired = env is not None and sustained_level(t[a:b], env[a:b], self.min_duration_s) > 0
+            item = (level, float(dt[a:b].sum()), bool(fired))
+            by_gesture.setdefault(str(gestures[a]), []).append(item)
         pooled = [x for v in by_gesture.values() for x in v]
+        spread = episode_spread(by_gesture)
         self.thresholds_, self.report_ = {}, {}
+        self.learned_gestures_ = None if learned_gestures is None else frozenset(learned_gestures)
         for g, items in [*sorted(by_gesture.items()), (POOLED, pooled)]:
-            levels = np.array([x[0] for x in items])
-            minutes = sum(x[1] for x in items)
-            p = self.fa_per_min * minutes / len(levels) if len(levels) else 0.0
-            on = upper_quantile(levels, p)
-            if np.any(levels == on) and np.sum(levels >= on) > p * len(levels):
-                # ties (e.g. a constant score): above them by more than the ~1e-7 the float32
-                # batch and float64 streaming scores may differ, so both paths agree
-                on = float(on + TIE_MARGIN * max(1.0, abs(on)))
-            self.thresholds_[g] = on
-            self.report_[g] = {
-                "episodes": len(levels),
-                "minutes": minutes,
-                "allowed_events": self.fa_per_min * minutes,
-                "validation_events": int(np.sum(levels >= on)) if math.isfinite(on) else 0,
-                "threshold": on,
-            }
+            allowed = g == POOLED or self.learned_gestures_ is None or g in self.learned_gestures_
+            self.thresholds_[g], self.report_[g] = self._level(items, allowed, spread)
         return self
 
     def threshold(self, gesture: str) -> float:
-        """The gesture's `on` level, else the pooled one, else +inf (never on the score)."""
+        """The gesture's `on` level, else the pooled one, else +inf (never on the score);
+        +inf for a gesture outside `learned_gestures_`."""
+        if self.learned_gestures_ is not None and gesture not in self.learned_gestures_:
+            return math.inf
         return self.thresholds_.get(gesture, self.thresholds_.get(POOLED, math.inf))
+
+    def _level(
+        self, items: list[tuple[float, float, bool]], allowed: bool, spread: float
+    ) -> tuple[float, dict]:
+        """The learned `on` level of one gesture's episodes (sustained level, minutes,
+        whether the envelope raised an event there) and its report row; infinite where the
+        learned score may not raise an alarm (`allowed` False)."""
+        levels = np.array([x[0] for x in items])
+        minutes = sum(x[1] for x in items)
+        envelope_events = sum(x[2] for x in items)
+        left = self.fa_per_min * minutes - envelope_events  # what the envelope left
+        p = max(left, 0.0) / len(levels) if len(levels) else 0.0
+        on = upper_quantile(levels, p) if p > 0 and allowed else math.inf
+        finite = levels[np.isfinite(levels)]
+        if math.isfinite(on) and len(finite) and p * len(levels) < 1:
+            # the budget allows less than one validation event: the rate below the top level
+            # is extrapolated, not measured, so the level stays above the fault-free range,
+            # by as much as the levels' spread says a new episode may reach
+            on = max(on, float(finite.max()), beyond_range(finite, p, spread))
+        if math.isfinite(on):
+            on = max(on, LEVEL_FLOOR)
+        if np.any(levels == on) and np.sum(levels >= on) > p * len(levels):
+            # ties (e.g. a constant score, or the top level): above them by more than the
+            # ~1e-7 the float32 batch and float64 streaming scores may differ, so both agree
+            on = float(on + TIE_MARGIN * max(1.0, abs(on)))
+        report = {
+            "episodes": len(levels),
+            "minutes": minutes,
+            "allowed_events": self.fa_per_min * minutes,
+            "envelope_events": int(envelope_events),
+            "learned": allowed,
+            "validation_events": int(np.sum(levels >= on)) if math.isfinite(on) else 0,
+            "threshold": on,
+        }
+        return on, report
+
+    def envelope_policy(self) -> AlarmPolicy:
+        """The same rules (minimum duration, hysteresis) with no learned level: what the
+        envelope source of a setup runs (a violated rule is an infinite score)."""
+        return AlarmPolicy(self.fa_per_min, self.off_ratio, self.min_duration_s)
 
     def off_level(self, on: float) -> float:
         """Hysteresis: the level below which a raised alarm clears."""
@@ -169,6 +222,9 @@ class AlarmPolicy:
             "thresholds": {
                 g: (v if math.isfinite(v) else None) for g, v in self.thresholds_.items()
             },
+            "learned_gestures": (
+                None if self.learned_gestures_ is None else sorted(self.learned_gestures_)
+            ),
         }
 
     @classmethod
@@ -177,6 +233,8 @@ class AlarmPolicy:
         p.thresholds_ = {
             str(g): (math.inf if v is None else float(v)) for g, v in d["thresholds"].items()
         }
+        learned = d.get("learned_gestures")  # (older model folders: every gesture)
+        p.learned_gestures_ = None if learned is None else frozenset(map(str, learned))
         return p
 
 
@@ -229,6 +287,40 @@ def effective_score(
     if envelope_violated is not None:
         s[np.asarray(envelope_violated, dtype=bool)] = np.inf
     return s
+
+
+def _logit(x: np.ndarray) -> np.ndarray:
+    x = np.clip(np.asarray(x, float), LOGIT_CLIP, 1.0 - LOGIT_CLIP)
+    return np.log(x / (1.0 - x))
+
+
+def _probabilities(x: np.ndarray) -> bool:
+    return bool(len(x)) and bool(np.all((x >= 0.0) & (x <= 1.0)))
+
+
+def episode_spread(by_gesture: dict[str, list[tuple[float, float, bool]]]) -> float:
+    """The pooled within-gesture standard deviation of the episodes' logit levels (scores
+    that are probabilities); 0 where no gesture has two finite levels."""
+    ss, dof = 0.0, 0
+    for items in by_gesture.values():
+        lv = np.array([x[0] for x in items])
+        lv = lv[np.isfinite(lv)]
+        if len(lv) >= 2 and _probabilities(lv):
+            z = _logit(lv)
+            ss, dof = ss + float(np.sum((z - z.mean()) ** 2)), dof + len(z) - 1
+    return math.sqrt(ss / dof) if dof else 0.0
+
+
+def beyond_range(levels: np.ndarray, p: float, spread: float) -> float:
+    """The level a new fault-free episode exceeds with probability p, from a logit-normal
+    fitted to a gesture's finite episode levels (their mean, the pooled `spread`, the
+    prediction interval of a new draw); -inf where it cannot be fitted (no spread, or
+    scores that are not probabilities)."""
+    if spread <= 0 or not _probabilities(levels) or not 0 < p < 1:
+        return -math.inf
+    z = _logit(levels)
+    q = float(z.mean()) + float(norm.ppf(1.0 - p)) * spread * math.sqrt(1.0 + 1.0 / len(z))
+    return 1.0 / (1.0 + math.exp(-q))
 
 
 def episodes(gestures: np.ndarray, recording_ids: np.ndarray) -> list[tuple[int, int]]:

@@ -35,6 +35,7 @@ from monitors.detect.detector_inputs import (
     gesture_features,
 )
 from monitors.detect.shared_detector import SharedDetector, SharedDetectorError
+from monitors.detect.targets import MODES, TARGET_MODES, training_weights
 from monitors.evaluation.metrics import roc_auc
 
 # The most telling "since the gesture began" columns (chosen by the nested selection of
@@ -234,61 +235,134 @@ def fit_gesture_detector(
     rate_hz: float,
     seed: int = 0,
     grid: Mapping[str, Mapping[str, Any]] | None = None,
+    unsafe: Sequence[np.ndarray] | None = None,
+    target_mode: str = "auto",
 ) -> tuple[GestureDetector, dict[str, Any]]:
     """Choose, fit and calibrate the shared detector on recordings at their model ticks.
 
     arms[i]: {arm: [n_i, 19]} kinematics at the ticks of recording i; gestures[i] the true
-    gestures there; erroneous[i] the labels. Returns the detector and what was chosen."""
+    gestures there; erroneous[i] the method's labels and unsafe[i] the causal ones (default:
+    the erroneous ones). `target_mode` is one of `monitors.detect.targets.MODES` or "auto":
+    "unsafe" and "masked" are both tried in the inner folds and the one whose out-of-fold
+    scores best separate the unsafe samples from all others is kept (with no fault-free
+    prefix in the data the two are the same and nothing is tried twice). Returns the
+    detector and what was chosen."""
     grid = grid or GRID
-    cfg = GestureFeatureConfig(rate_hz=float(rate_hz))
-    names_all = feature_names(cfg)
-    stride = max(1, round(rate_hz / TRAIN_HZ))
-    xs, gs, ys = [], [], []
-    for a, g, y in zip(arms, gestures, erroneous, strict=True):
-        g = np.asarray(g).astype(str)
-        keep = np.zeros(len(g), dtype=bool)
-        keep[::stride] = True
-        keep &= g != ""  # only samples inside a gesture teach the model
-        xs.append(gesture_features(a, g, cfg)[keep])
-        gs.append(g[keep])
-        ys.append(np.asarray(y, dtype=bool)[keep])
+    data = _TickData.build(arms, gestures, erroneous, unsafe, rate_hz)
+    modes = _target_modes(target_mode, data)
     groups = _group_keys(names)
     folds = sorted(set(groups.tolist()))
-    y_all, g_all = np.concatenate(ys), np.concatenate(gs)
-
-    def stack(sel: Sequence[int], cols: list[str] | None):
-        idx = [names_all.index(c) for c in cols] if cols else slice(None)
-        return (np.concatenate([xs[i][:, idx] for i in sel]), np.concatenate([gs[i] for i in sel]),
-                np.concatenate([ys[i] for i in sel]))  # fmt: skip
-
-    def oof(params) -> np.ndarray:
-        out = [np.zeros(0)] * len(xs)
-        for k in folds:
-            fit = [i for i in range(len(xs)) if groups[i] != k]
-            cols, m = _model(params, seed)
-            xf, gf, yf = stack(fit, cols)
-            m.fit(xf, gf, yf)
-            for i in np.flatnonzero(groups == k):
-                idx = [names_all.index(c) for c in cols] if cols else slice(None)
-                out[i] = m.decision_function(xs[i][:, idx], gs[i])
-        return np.concatenate(out)
-
     scores: dict[str, float] = {}
     logits: dict[str, np.ndarray] = {}
     if len(folds) >= 2:
-        for name, params in grid.items():
-            logits[name] = oof(params)
-            scores[name] = selection_score(y_all, logits[name], g_all)
+        for mode in modes:
+            for name, params in grid.items():
+                key = _key(name, mode, len(modes))
+                logits[key] = data.out_of_fold(params, mode, groups, folds, seed)
+                scores[key] = selection_score(data.y_eval(mode), logits[key], data.g_all)
         best = max(scores, key=lambda k: scores[k])
     else:  # one group: nothing to choose on; the most often chosen model, self-calibrated
-        best = "logistic-all" if "logistic-all" in grid else next(iter(grid))
-    cols, model = _model(grid[best], seed)
-    model.fit(*stack(range(len(xs)), cols))
+        best = _key("logistic-all" if "logistic-all" in grid else next(iter(grid)),
+                    modes[0], len(modes))  # fmt: skip
+    name, mode = _split_key(best, modes[0])
+    cols, model = _model(grid[name], seed)
+    x, g, y = data.stack(range(data.n), cols, mode)
+    model.fit(x, g, y)
     z = logits.get(best)
     if z is None:
-        z = model.decision_function(*stack(range(len(xs)), cols)[:2])
-    model.calibrate(z, g_all, y_all)
+        z = model.decision_function(*data.stack(range(data.n), cols, None)[:2])
+    keep = data.weight(mode) > 0  # calibrated on the samples its target speaks for
+    model.calibrate(z[keep], data.g_all[keep], data.target(mode)[keep])
     det = GestureDetector(model, cols, rate_hz)
-    info = {"chosen": best, "inner_scores": scores, "inner_folds": len(folds),
-            "train_samples": int(len(y_all))}  # fmt: skip
+    info = {"chosen": name, "target_mode": mode, "inner_scores": scores,
+            "inner_folds": len(folds), "train_samples": int(keep.sum())}  # fmt: skip
     return det, info
+
+
+def _key(name: str, mode: str, n_modes: int) -> str:
+    return f"{name}/{mode}" if n_modes > 1 else name
+
+
+def _split_key(key: str, default_mode: str) -> tuple[str, str]:
+    name, _, mode = key.partition("/")
+    return name, mode or default_mode
+
+
+def _target_modes(target_mode: str, data: _TickData) -> list[str]:
+    """The target modes to try: "auto" is "unsafe" and "masked" where they differ."""
+    if target_mode != "auto":
+        if target_mode not in MODES:
+            raise ValueError(f"unknown target mode {target_mode!r} ({', '.join(TARGET_MODES)})")
+        return [target_mode]
+    return ["unsafe", "masked"] if data.has_prefix else ["unsafe"]
+
+
+class _TickData:
+    """The training samples (5 per second of motion, inside gestures) of every recording:
+    features, gestures and both label sets, per recording and pooled."""
+
+    def __init__(self, xs, gs, errs, uns, names_all):
+        self.xs, self.gs, self.errs, self.uns = xs, gs, errs, uns
+        self.names_all = names_all
+        self.n = len(xs)
+        self.g_all = np.concatenate(gs)
+        self.err_all, self.uns_all = np.concatenate(errs), np.concatenate(uns)
+        self.has_prefix = bool(np.any(self.err_all & ~self.uns_all))
+
+    @classmethod
+    def build(cls, arms, gestures, erroneous, unsafe, rate_hz) -> _TickData:
+        cfg = GestureFeatureConfig(rate_hz=float(rate_hz))
+        stride = max(1, round(rate_hz / TRAIN_HZ))
+        unsafe = erroneous if unsafe is None else unsafe
+        xs, gs, errs, uns = [], [], [], []
+        for a, g, e, u in zip(arms, gestures, erroneous, unsafe, strict=True):
+            g = np.asarray(g).astype(str)
+            keep = np.zeros(len(g), dtype=bool)
+            keep[::stride] = True
+            keep &= g != ""  # only samples inside a gesture teach the model
+            xs.append(gesture_features(a, g, cfg)[keep])
+            gs.append(g[keep])
+            errs.append(np.asarray(e, dtype=bool)[keep])
+            uns.append(np.asarray(u, dtype=bool)[keep])
+        return cls(xs, gs, errs, uns, feature_names(cfg))
+
+    def target(self, mode: str) -> np.ndarray:
+        return training_weights(self.err_all, self.uns_all, mode)[0]
+
+    def weight(self, mode: str) -> np.ndarray:
+        return training_weights(self.err_all, self.uns_all, mode)[1]
+
+    def y_eval(self, mode: str) -> np.ndarray:
+        """What the inner selection scores against: the causal truth for the causal targets,
+        the method's labels for the method's."""
+        return self.err_all if mode == "method" else self.uns_all
+
+    def stack(self, sel: Sequence[int], cols: list[str] | None, mode: str | None):
+        """(x, gestures, targets) of recordings `sel`: only the samples `mode` trains on
+        (every sample, and the method's labels, for mode None)."""
+        idx = [self.names_all.index(c) for c in cols] if cols else slice(None)
+        xs, gs, ys = [], [], []
+        for i in sel:
+            rows, y = self._rows(i, mode)
+            xs.append(self.xs[i][rows][:, idx])
+            gs.append(self.gs[i][rows])
+            ys.append(y)
+        return np.concatenate(xs), np.concatenate(gs), np.concatenate(ys)
+
+    def _rows(self, i: int, mode: str | None) -> tuple[np.ndarray, np.ndarray]:
+        if mode is None:
+            return np.ones(len(self.gs[i]), dtype=bool), self.errs[i]
+        y, w = training_weights(self.errs[i], self.uns[i], mode)
+        return w > 0, y[w > 0]
+
+    def out_of_fold(self, params, mode, groups, folds, seed) -> np.ndarray:
+        """Out-of-fold logits on every sample (each fold's model trained without it)."""
+        out = [np.zeros(0)] * self.n
+        for k in folds:
+            fit = [i for i in range(self.n) if groups[i] != k]
+            cols, m = _model(params, seed)
+            m.fit(*self.stack(fit, cols, mode))
+            idx = [self.names_all.index(c) for c in cols] if cols else slice(None)
+            for i in np.flatnonzero(groups == k):
+                out[i] = m.decision_function(self.xs[i][:, idx], self.gs[i])
+        return np.concatenate(out)

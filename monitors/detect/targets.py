@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 MODES = ("unsafe", "masked", "method")
+# what a training may ask for: a mode, or "auto" (chosen on held-apart data, where it differs)
+TARGET_MODES = ("auto", *MODES)
 
 
 def training_weights(

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from monitors.alarms.fusion import SETUP_TITLES, SETUPS
+from monitors.alarms.fusion import SETUP_TITLES, SETUPS, SOURCES
 from monitors.envelope.envelope import EnvelopeResult
 from monitors.evaluation import metrics as M
 from monitors.evaluation import safety_report as SR
@@ -112,7 +112,7 @@ class Output:
     alarm: np.ndarray
     identity: np.ndarray  # identity baseline with the acted-on gesture
     compute_s: float
-    events: np.ndarray | None = None  # True where an alarm event starts (the safety view)
+    spans: np.ndarray | None = None  # alarm events [k, 3]: start, end (exclusive), source code
 
 
 @dataclass
@@ -215,7 +215,7 @@ def evaluate_fold(
                     run.alarm.copy(),
                     identity,
                     run.compute_s,
-                    _event_flags(run.t, run.alarms),
+                    event_spans(run.t, run.alarms),
                 )
             )
         ev.truths.append(
@@ -237,12 +237,15 @@ def evaluate_fold(
         del rec, tr  # one whole recording in memory at a time
 
 
-def _event_flags(t: np.ndarray, events) -> np.ndarray:
-    """True at the sample where each alarm event starts."""
-    out = np.zeros(len(t), dtype=bool)
-    idx = np.searchsorted(t, [a.start for a in events])
-    out[idx[idx < len(t)]] = True
-    return out
+def event_spans(t: np.ndarray, events) -> np.ndarray:
+    """[k, 3] int64 per alarm event: its first sample, the sample after its last (the end of
+    the recording while still open) and its source's index in `SOURCES`."""
+    out = np.zeros((len(events), 3), dtype=np.int64)
+    for i, a in enumerate(events):
+        start = int(np.searchsorted(t, a.start))
+        end = len(t) if a.end is None else int(np.searchsorted(t, a.end))
+        out[i] = (start, max(end, start + 1), SOURCES.index(a.source))
+    return out[out[:, 0] < len(t)]
 
 
 def run_protocol(

@@ -6,13 +6,17 @@ error followed, *fault-free* otherwise. Definitions (docs/alarms.md):
 
 - fault onset of a faulty run: its first fault-active sample; the *causal* onset of an
   erroneous run: its first `unsafe` sample (the onset of the fault that led to the error).
-- an alarm is a rising edge of the alarm flag (a flag on at the first sample is one), or,
-  when the caller passes `events` (the alarm policy's one-per-episode events), those.
-- detected: an alarm interval raised at or after the first fault onset that overlaps the
-  unsafe span (causal onset .. end of the error's gesture); an alarm raised before the first
-  fault never counts, even if still on. lead = error time - its start (positive = before the
-  error manifests); latency = its start - causal onset (negative when an earlier fault of the
-  same run raised it). early = detected with lead > 0.
+- an alarm is a rising edge of the alarm flag (a flag on at the first sample is one) and
+  lasts while the flag is on, or, when the caller passes `spans` (the fusion's alarm events,
+  each with its source), those events: then an open learned alarm does not hide a later
+  envelope event, each is an alarm of its own.
+- detected: an alarm raised at or after the first fault onset that overlaps the unsafe span
+  (causal onset .. end of the error's gesture); an alarm raised before the first fault never
+  counts, even if still on. `detected_by` names the sources of the alarms that detect it, and
+  `only_envelope` / `only_learned` count the erroneous runs that one source alone detected.
+  lead = error time - its start (positive = before the error manifests); latency = its
+  start - causal onset (negative when an earlier fault of the same run raised it).
+  early = detected with lead > 0.
 - alarms before the fault onset are false alarms: `alarms_before_fault_rate` is the share of
   faulty runs (erroneous or benign) with an alarm before the fault onset.
 - `false_alarms_per_min`: alarms on fault-free runs / their minutes (N x median step each),
@@ -35,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from monitors.alarms.fusion import SOURCES
 from monitors.evaluation.metrics import reaction_times, roc_auc
 
 SAFETY_KEYS = (
@@ -46,6 +51,8 @@ SAFETY_KEYS = (
     "false_alarms_per_min_ub95",
     "alarms_before_fault_rate",
     "benign_fault_alarm_rate",
+    "only_envelope",
+    "only_learned",
     "f1_weighted_trial",
     "auc_trial_mean",
 )
@@ -63,7 +70,7 @@ class RunView:
     error_onset: np.ndarray | None = None
     score: np.ndarray | None = None
     gesture: np.ndarray | None = None
-    events: np.ndarray | None = None  # alarm-event starts; None = rising edges of `alarm`
+    spans: np.ndarray | None = None  # alarm events [k, 3]: start, end excl., source index
 
     @property
     def kind(self) -> str:
@@ -89,6 +96,7 @@ class RunResult:
     alarms: int  # alarm events in the run
     alarms_before_fault: int
     alarm_after_fault: bool  # some rising edge at or after the fault onset
+    detected_by: frozenset[str] = frozenset()  # sources of the detecting alarms
 
     @property
     def detected(self) -> bool:
@@ -132,24 +140,37 @@ def _error_time(run: RunView) -> float | None:
     return _first_time(run.t, err)
 
 
+def _alarm_spans(run: RunView) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(starts, ends exclusive, source names) of the run's alarms: its events, else the
+    flag's on-intervals (source unknown: "")."""
+    if run.spans is None:
+        starts, ends = _intervals(run.alarm)
+        return starts, ends, [""] * len(starts)
+    sp = np.asarray(run.spans, dtype=np.int64).reshape(-1, 3)
+    return sp[:, 0], sp[:, 1], [SOURCES[k] for k in sp[:, 2]]
+
+
 def run_result(run: RunView) -> RunResult:
     """Detection, lead, latency and the false alarms of one run."""
     t = np.asarray(run.t, float)
     edges = t[rising_edges(run.alarm)]
-    events = edges if run.events is None else t[np.flatnonzero(np.asarray(run.events, bool))]
+    starts, ends, sources = _alarm_spans(run)
+    events = edges if run.spans is None else t[starts]
     onset = _first_time(t, np.asarray(run.fault_active, bool))
     unsafe = np.flatnonzero(np.asarray(run.unsafe, bool))
     causal = float(t[unsafe[0]]) if len(unsafe) else None
     before_ref = onset if onset is not None else causal
-    first = None
+    first, by = None, frozenset()
     if len(unsafe) and run.kind == "erroneous":
-        # alarm intervals raised at or after the first fault onset that overlap the unsafe span
-        starts, ends = _intervals(run.alarm)
+        # alarms raised at or after the first fault onset that overlap the unsafe span
         ok = (t[starts] >= before_ref) & (starts <= unsafe[-1]) & (ends > unsafe[0])
-        first = float(t[starts[ok][0]]) if ok.any() else None
+        if ok.any():
+            first = float(np.min(t[starts[ok]]))
+            by = frozenset(sources[i] for i in np.flatnonzero(ok))
     before = 0 if before_ref is None else int(np.sum(events < before_ref))
     after = onset is not None and bool(np.any(edges >= onset))
-    return RunResult(run.kind, onset, causal, _error_time(run), first, len(events), before, after)
+    return RunResult(run.kind, onset, causal, _error_time(run), first, len(events), before,
+                     after, by)  # fmt: skip
 
 
 def _rate(num: int, den: int) -> float | None:
@@ -215,10 +236,17 @@ def safety_summary(runs: Sequence[RunView]) -> dict[str, float | None]:
             sum(x.alarms_before_fault > 0 for x in faulty), len(faulty)
         ),
         "benign_fault_alarm_rate": _rate(sum(x.alarm_after_fault for x in benign), len(benign)),
+        "only_envelope": _only(hits, "envelope") if err else None,
+        "only_learned": _only(hits, "learned") if err else None,
         "f1_weighted_trial": f1,
         "auc_trial_mean": auc,
     }
     return {key: _clean(v) for key, v in out.items()}
+
+
+def _only(hits: Sequence[RunResult], source: str) -> int:
+    """How many detected runs one source alone detected."""
+    return sum(x.detected_by == {source} for x in hits)
 
 
 def _clean(v: float | None) -> float | None:

@@ -4,6 +4,7 @@ recording.py     Recording: what the monitor trains and is judged on, from any s
 splits.py        LOSO / LOUO / k-fold splits by source demonstration
 presets.py       the best measured settings per kind of data, chosen from the data
 train.py         train(fit, val, config) -> MonitorBundle
+operating_points.py  the alarm levels per setup, chosen on validation recordings
 model_folder.py  model folders: monitor.json plus weights, never unpickled
 model_fit.py     does a model fit the data, and which recordings has it seen
 """

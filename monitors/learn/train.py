@@ -11,8 +11,10 @@
    validation recordings (`fit_setup_policies`); the older per-tick thresholds
    (`threshold_mode` f1 / tpr / segment) remain for comparison.
 
-Detectors are taught with `monitors.detect.targets.training_weights` (`target_mode`): a fault-free
-prefix of an erroneous gesture is never a training positive (docs/alarms.md).
+Detectors are taught with `monitors.detect.targets.training_weights` (`target_mode`, default
+"auto": the shared detector chooses between the causal "unsafe" and "masked" targets in its
+inner folds): a fault-free prefix of an erroneous gesture is never a training positive
+(docs/alarms.md).
 
 The result is a `MonitorBundle`: all parts, from which a Monitor of each setup it was trained
 for is made (`bundle.monitor(setup)`), so one training serves every setup of an evaluation.
@@ -32,11 +34,8 @@ import torch
 
 from monitors.alarms.fusion import (
     SETUPS,
-    USES_ENVELOPE,
-    USES_LEARNED,
     Fusion,
     check_setup,
-    choose_thresholds,
 )
 from monitors.alarms.policy import AlarmPolicy
 from monitors.context.classifier import LSTMGestureClassifier, TCNGestureClassifier
@@ -45,12 +44,17 @@ from monitors.context.ensemble import GestureEnsemble
 from monitors.context.priors import DEFAULT_PRIOR, PriorModel, fit_prior
 from monitors.detect.baseline_cnn import ErrorDetectors, select_features
 from monitors.detect.shared_training import fit_gesture_detector, has_gesture_arms
-from monitors.detect.targets import MODES, training_weights
+from monitors.detect.targets import TARGET_MODES, training_weights
 from monitors.envelope.envelope import Envelope
+from monitors.learn.operating_points import (
+    THRESHOLD_MODES,
+    choose_setup_thresholds,
+    fit_setup_policies,
+)
 from monitors.learn.presets import choose, recordings_kind, resolve
 from monitors.learn.recording import Recording, full_recording, iter_progress
 from monitors.monitor import Monitor, MonitorConfig, tick_mask
-from monitors.trace import Trace, detector_key, gesture_source, trace
+from monitors.trace import Trace, trace
 from robots.errors import InputError
 from twin.types import gesture_key
 
@@ -106,7 +110,9 @@ class TrainConfig:
     fa_per_min: float = 0.2  # the policy's false-alarm budget on fault-free recordings
     min_alarm_s: float = 0.1  # the policy's minimum alarm duration
     off_ratio: float = 0.8  # the policy's hysteresis: off level = off_ratio * on level
-    target_mode: str = "masked"  # library detector targets: "masked", "unsafe" or "method"
+    # detector targets (monitors/detect/targets.py): "auto" (the shared detector tries "unsafe"
+    # and "masked" in its inner folds; the library takes "masked"), or one of TARGET_MODES
+    target_mode: str = "auto"
     seed: int = 0
     progress: bool = True
     # constructor options passed through: {"context": {...}, "detectors": {...}, "prior": {...}}
@@ -296,8 +302,12 @@ def _train(
 ) -> MonitorBundle:
     """`train` with a resolved config."""
     served = _served(setup, setups)
-    if cfg.target_mode not in MODES:
-        raise TrainError(f"unknown target mode {cfg.target_mode!r} (one of {', '.join(MODES)})")
+    if cfg.target_mode not in TARGET_MODES:
+        modes = ", ".join(TARGET_MODES)
+        raise TrainError(f"unknown target mode {cfg.target_mode!r} (one of {modes})")
+    if cfg.threshold_mode not in ("policy", *THRESHOLD_MODES):
+        modes = ", ".join(("policy", *THRESHOLD_MODES))
+        raise TrainError(f"unknown threshold mode {cfg.threshold_mode!r} ({modes})")
     if cfg.detector not in ("shared", "library"):
         raise TrainError(f"unknown detector {cfg.detector!r} (shared or library)")
     if not any(r.gesture.any() for r in recs):
@@ -342,6 +352,7 @@ def _train(
         detectors, shared_info = fit_gesture_detector(
             [k.arms for k in ticked], g, [k.erroneous for k in ticked],
             [k.name for k in ticked], model_rate, cfg.seed,
+            unsafe=[k.unsafe for k in ticked], target_mode=cfg.target_mode,
         )  # fmt: skip
     timings["detectors_s"] = time.perf_counter() - t0
 
@@ -355,7 +366,7 @@ def _train(
         msg = "no validation recordings: alarm thresholds chosen on the training data"
         warnings.warn(msg, stacklevel=3)  # (the caller of train())
     if cfg.threshold_mode == "policy":
-        bundle.policies = fit_setup_policies(bundle, val or recs, cfg)
+        bundle.policies = fit_setup_policies(bundle, val or recs, cfg, _erred(ticked, cfg))
     else:
         bundle.thresholds = choose_setup_thresholds(bundle, val or recs, cfg.threshold_mode)
     timings["thresholds_s"] = time.perf_counter() - t0
@@ -379,6 +390,16 @@ def _train(
         "preset": cfg.preset,
     }
     return bundle
+
+
+def _erred(ticked: list[Ticked], cfg: TrainConfig) -> set[str]:
+    """The gestures with an error in training, by the detectors' targets (the causal unsafe
+    samples, or the method's erroneous ones for target mode "method")."""
+    out: set[str] = set()
+    for k in ticked:
+        y = k.erroneous if cfg.target_mode == "method" else k.unsafe
+        out |= {str(g) for g in np.unique(k.gesture[y]) if g}
+    return out
 
 
 def _check_calibration(cfg: TrainConfig) -> None:
@@ -433,7 +454,8 @@ def _fit_detectors(
     if not any(k.erroneous.any() for k in ticked) or not (library or baseline):
         return None, None  # no erroneous examples: learned detectors would always say safe
     X = [k.x_detect for k in ticked]
-    tw = [training_weights(k.erroneous, k.unsafe, cfg.target_mode) for k in ticked]
+    mode = "masked" if cfg.target_mode == "auto" else cfg.target_mode
+    tw = [training_weights(k.erroneous, k.unsafe, mode) for k in ticked]
     y, w = [a for a, _ in tw], [b for _, b in tw]
     g = [k.gesture for k in ticked]
     det = _detectors(cfg, window, context=True).fit(X, y, g, sample_weight=w) if library else None
@@ -452,111 +474,3 @@ def _fit_envelope(recs: Sequence[Recording], mcfg: MonitorConfig, rate: float) -
         exclude=[r.erroneous for r in clean],
     )
     return env
-
-
-def fault_free(recs: Sequence[Recording]) -> list[Recording]:
-    """The recordings with no injected fault and no erroneous sample."""
-    return [r for r in recs if not (r.faulty or r.fault_active.any() or r.erroneous.any())]
-
-
-def fit_setup_policies(
-    bundle: MonitorBundle, val: Sequence[Recording], cfg: TrainConfig
-) -> dict[str, AlarmPolicy]:
-    """Per setup an AlarmPolicy fitted on the fault-free validation recordings (docs/alarms.md):
-    per-gesture levels for `cfg.fa_per_min`, the hybrid's jointly with the envelope (its
-    violations spend the budget first); the non-context baseline keeps one pooled level."""
-    clean = fault_free(val)
-    if not clean:
-        msg = "no fault-free validation recordings: alarm levels fitted on all of them"
-        warnings.warn(msg, stacklevel=4)  # (the caller of train())
-        clean = list(val)
-    traces = [bundle.trace(full_recording(rec)) for rec in clean]  # one per recording
-    out: dict[str, AlarmPolicy] = {}
-    for setup in bundle.setups:
-        learned = setup in USES_LEARNED and detector_key(setup) in traces[0].p
-        ts, gs, ss, es, ids = [], [], [], [], []
-        for i, tr in enumerate(traces):
-            src = gesture_source(setup)
-            ts.append(tr.t)
-            gs.append(tr.gestures(src))
-            ids.append(np.full(len(tr.t), i))
-            ss.append(tr.p[detector_key(setup)] if learned else np.zeros(len(tr.t)))
-            env = tr.envelope.get(src) if setup in USES_ENVELOPE else None
-            es.append(env.any if env is not None else np.zeros(len(tr.t), dtype=bool))
-        pol = AlarmPolicy(cfg.fa_per_min, cfg.off_ratio, cfg.min_alarm_s)
-        pol.fit(
-            np.concatenate(ss) if learned else None,
-            np.concatenate(gs),
-            np.concatenate(ts),
-            np.concatenate(ids),
-            np.concatenate(es) if setup in USES_ENVELOPE else None,
-        )
-        if setup == "non-context":  # one detector for all gestures: one level for all
-            pol.thresholds_ = {k: v for k, v in pol.thresholds_.items() if k == "*"}
-        out[setup] = pol
-    return out
-
-
-def choose_setup_thresholds(
-    bundle: MonitorBundle, val: Sequence[Recording], mode: str = "f1"
-) -> dict[str, dict[str, float]]:
-    """Per-setup, per-gesture thresholds on p_unsafe that maximise F1 on `val` (at ticks).
-
-    The non-context baseline gets one threshold for all gestures (key "*"), as it has one
-    detector for all gestures."""
-    if mode not in ("f1", "tpr", "segment"):
-        raise TrainError(f"unknown threshold mode {mode!r} (f1, tpr or segment)")
-    out: dict[str, dict[str, float]] = {}
-    if bundle.detectors is None:
-        return out
-    # the hybrid's learned thresholds are the learned setup's: chosen when either is served
-    served = set(bundle.setups) | ({"learned"} if "hybrid" in bundle.setups else set())
-    setups = [s for s in ("learned", "non-context", "perfect-boundaries") if s in served]
-    debounce = Fusion().learned_debounce
-    cols: dict[str, tuple[list, list, list]] = {s: ([], [], []) for s in setups}
-    for rec in val:  # one recording at a time, whole, one computation each
-        rec = full_recording(rec)
-        tr = bundle.trace(rec, setups)
-        for setup in setups:
-            tick = tr.tick
-            p, y = tr.p[detector_key(setup)][tick], rec.erroneous[tick]
-            g = tr.gestures(gesture_source(setup))[tick]
-            g = np.full(len(g), "*") if setup == "non-context" else g
-            if mode == "segment":
-                p, y, g = segment_scores(p, y, g, *debounce)
-            for col, v in zip(cols[setup], (p, y, g), strict=True):
-                col.append(v)
-    for setup in setups:
-        ps, ys, gs = cols[setup]
-        by = "tpr" if mode == "tpr" else "f1"
-        out[setup] = choose_thresholds(
-            np.concatenate(ps), np.concatenate(ys), np.concatenate(gs), by
-        )
-    if "learned" in out:
-        out["hybrid"] = out["learned"]
-    return out
-
-
-def segment_scores(p: np.ndarray, y: np.ndarray, g: np.ndarray, k: int, n: int):
-    """One (score, erroneous, gesture) per run of constant (gesture, erroneous) ticks.
-
-    The score is the highest threshold at which the k-of-n debounced alarm would still fire
-    inside the run (the best window's k-th largest p), so choosing a threshold on these
-    scores maximises the F1 over gesture segments: a fault-free segment that alarms is a
-    false positive, which per-tick F1 hardly notices.
-    """
-    scores, labels, gestures = [], [], []
-    start = 0
-    for i in range(1, len(p) + 1):
-        if i < len(p) and y[i] == y[start] and g[i] == g[start]:
-            continue
-        best = 0.0
-        for j in range(start, i):
-            window = np.sort(p[max(0, j - n + 1) : j + 1])[::-1]
-            if len(window) >= k:
-                best = max(best, float(window[k - 1]))
-        scores.append(best)
-        labels.append(bool(y[start]))
-        gestures.append(g[start])
-        start = i
-    return np.array(scores), np.array(labels, dtype=bool), np.array(gestures)

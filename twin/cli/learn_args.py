@@ -15,7 +15,7 @@ import numpy as np
 
 from monitors.alarms.fusion import SETUPS
 from monitors.context.priors import DEFAULT_PRIOR, PRIORS
-from monitors.detect.targets import MODES
+from monitors.detect.targets import TARGET_MODES
 from monitors.learn.train import TrainConfig
 from robots.errors import InputError
 from twin.cli.args import add_advanced, add_labels, add_quiet, add_threads, positive_int
@@ -111,10 +111,11 @@ def add_advanced_args(p: argparse.ArgumentParser) -> None:
     a("--detector-epochs", type=positive_int, help=f"epochs {lib} {preset_help(15)}")
     a(
         "--target-mode",
-        choices=MODES,
-        default="masked",
-        help=f"training targets {lib}: erroneous with fault-free prefixes masked, the causal "
-        "unsafe label, or the method's labels",
+        choices=TARGET_MODES,
+        default="auto",
+        help="detector training targets: auto (the shared detector chooses unsafe or masked "
+        "in its inner folds; the library takes masked), the causal unsafe label, erroneous "
+        "with fault-free prefixes masked, or the method's labels",
     )
     a(
         "--threshold-mode",
