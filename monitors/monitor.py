@@ -12,6 +12,13 @@ Multi-rate by timestamp: the twin and the envelope run on every input sample; th
 parts (gesture classifier, Markov filter, detectors) tick at `model_rate_hz` on the newest
 sample and hold their output between ticks. Sample i is a tick when the model clock
 floor((t_i - t_0) * model_rate) has advanced since sample i-1 (sample 0 always ticks).
+Two loops (`monitors.ticks`): at high input rates (>= 200 Hz) a tick's work is spread over
+the samples after it and its result is used from sample i + `Monitor.handover` on (fixed by
+the models' structure: 8 samples = 8 ms for the bench's models at 1 kHz), so no sample
+carries a whole tick; `Monitor.run` and `trace(..., handover=)` model the same hand-over.
+A live stream (`stream(overload_s=monitors.ticks.OVERLOAD_S)`) skips ticks under overload
+(behind its input's clock) and counts them (`MonitorStream.tick_stats`); the envelope runs
+on every sample regardless.
 
 Setups (`MonitorConfig.setup`, names in `monitors.alarms.fusion.SETUPS`): `envelope` (rules only;
 learned envelope bounds follow the estimated gesture when a classifier is present), `learned`
@@ -30,9 +37,11 @@ import numpy as np
 
 from monitors.alarms.fusion import USES_ENVELOPE, USES_LEARNED, USES_TRUTH, Alarm, Fusion
 from monitors.context.classifier_inputs import FeatureConfig, FeatureStream
+from monitors.context.nets import SLICE_LAYERS
 from monitors.context.priors import PriorModel, prior_kind
 from monitors.detect.baseline_cnn import ErrorDetectors, select_sample
 from monitors.envelope.envelope import Envelope
+from monitors.ticks import TickJob, TickSchedule
 from monitors.trace import Trace, fuse, trace
 from monitors.types import TICK_EPS, MonitorConfig, MonitorOutput, MonitorRun, Sample, tick_mask
 from twin.kinematics import ArmRows, Twin
@@ -41,6 +50,8 @@ __all__ = [
     "Monitor", "MonitorConfig", "MonitorOutput", "MonitorRun", "MonitorStream", "Sample",
     "load", "tick_mask",
 ]  # fmt: skip
+
+SPREAD_MIN_RATE_HZ = 200.0  # input rates from which a tick's work is spread over samples
 
 
 class Monitor:
@@ -86,6 +97,24 @@ class Monitor:
     def uses_prior(self) -> bool:
         return self.prior is not None and self.config.use_prior and self.uses_context
 
+    @property
+    def uses_models(self) -> bool:
+        return self.uses_context or self.uses_detectors
+
+    @property
+    def handover(self) -> int:
+        """Input samples from a model tick to the sample that first uses its result: the
+        tick's pieces (features, TCN layers by `SLICE_LAYERS`, prior, detector) when the
+        input rate is >= `SPREAD_MIN_RATE_HZ` and they fit between two ticks, else 0 (the
+        tick runs inline). A property of the models, not of the backend."""
+        rate, model_rate = self.config.input_rate_hz, self.config.model_rate_hz
+        if not self.uses_models or rate < SPREAD_MIN_RATE_HZ:
+            return 0
+        pieces = int(self.uses_detectors)
+        if self.uses_context:
+            pieces += 1 + classifier_pieces(self.classifier) + int(self.uses_prior)
+        return pieces if pieces < rate / model_rate else 0
+
     @classmethod
     def load(cls, path, setup: str | None = None, backend: str = "torch") -> Monitor:
         """`Monitor.load(folder)`: see `monitors.monitor.load`."""
@@ -103,12 +132,22 @@ class Monitor:
         return f"{self.config.setup}: " + ", ".join(parts or ["nothing"])
 
     # ---- the two paths -------------------------------------------------------------------
-    def stream(self, backend: str | None = None) -> MonitorStream:
-        """Fresh per-stream state of every part; `backend` overrides the monitor's default."""
-        return MonitorStream(self, backend or self.backend)
+    def stream(
+        self,
+        backend: str | None = None,
+        *,
+        handover: int | None = None,
+        overload_s: float | None = None,
+    ) -> MonitorStream:
+        """Fresh per-stream state of every part; `backend` overrides the monitor's default,
+        `handover` its `handover` (0: ticks inline), `overload_s` the lag behind the
+        input's clock from which ticks are skipped (None, the default: never, so replays
+        and tests are deterministic; live sources pass `monitors.ticks.OVERLOAD_S`)."""
+        return MonitorStream(self, backend or self.backend, handover, overload_s)
 
-    def trace(self, rec) -> Trace:
-        """Every stage this monitor's setup needs, computed once (`monitors.trace.trace`)."""
+    def trace(self, rec, handover: int | None = None) -> Trace:
+        """Every stage this monitor's setup needs, computed once (`monitors.trace.trace`),
+        with the model outputs handed over as the monitor's streams do (`handover`)."""
         nc = self.config.setup == "non-context"
         return trace(
             rec,
@@ -119,18 +158,26 @@ class Monitor:
             detectors=None if nc else self.detectors,
             non_context=self.detectors if nc else None,
             setups=(self.config.setup,),
+            handover=self.handover if handover is None else handover,
         )
 
-    def run(self, rec) -> MonitorRun:
-        """A whole recording at once; the same outputs as stepping through it."""
-        return fuse(self.trace(rec), self.config.setup, fusion=self.fusion)
+    def run(self, rec, handover: int | None = None) -> MonitorRun:
+        """A whole recording at once; the same outputs as stepping through it (a stream
+        of the same `handover` that skipped no tick)."""
+        return fuse(self.trace(rec, handover), self.config.setup, fusion=self.fusion)
 
 
 class MonitorStream:
     """One stream through a monitor: all of its state (twin, features, classifier, filter,
     detector window, envelope rings, fusion debouncers, model clock)."""
 
-    def __init__(self, monitor: Monitor, backend: str = "torch") -> None:
+    def __init__(
+        self,
+        monitor: Monitor,
+        backend: str = "torch",
+        handover: int | None = None,
+        overload_s: float | None = None,
+    ) -> None:
         m = self.monitor = monitor
         self.config = m.config
         self._perfect = m.config.setup in USES_TRUTH
@@ -155,6 +202,11 @@ class MonitorStream:
         self._gesture = ""
         self._posterior: np.ndarray | None = None
         self._p = 0.0
+        self._n = 0  # samples so far
+        self._models = m.uses_models
+        self._pieces = getattr(self._cls, "slices", None)  # the TCN step in pieces
+        handover = m.handover if handover is None else handover
+        self.ticks = TickSchedule(handover if self._models else 0, overload_s)
 
     @property
     def events(self) -> list[Alarm]:
@@ -168,19 +220,30 @@ class MonitorStream:
             raise ValueError("this monitor takes kinematics samples (it has no robot models)")
         return ArmRows(self._arm_index, self._twin.step_rows(s.t, s.q, s.jaw or {}).copy())
 
+    def tick_stats(self) -> dict[str, Any]:
+        """Model ticks run and skipped, the hand-over, the largest lag behind the input."""
+        return self.ticks.stats()
+
     def step(self, s: Sample) -> MonitorOutput:
-        """One input sample through every stage."""
+        """One input sample through every stage: the per-sample path (twin, envelope, fusion
+        with the newest model outputs), then one piece of a pending model tick."""
         kin = self._kin_sample(s)
         if self._t0 is None:
             self._t0 = s.t
+        n, ticks = self._n, self.ticks
+        self._n = n + 1
         k = math.floor((s.t - self._t0) * self.config.model_rate_hz + TICK_EPS)
-        tick = k > self._clock
-        if tick:
+        model_tick = k > self._clock
+        if model_tick:
             self._clock = k
-            if self._cls is not None:
-                self.context_tick(s, kin)
-            if self._det is not None:
-                self.detector_tick(s, kin)
+            if self._models:
+                ticks.start(n, s.t, self._tick_job(s, kin, ticks.handover > 0))
+        if self._models:
+            tick, result = ticks.take(n)  # a tick's result handed over at this sample
+            if tick:
+                self._gesture, self._posterior, self._p = result
+        else:
+            tick = model_tick
         gesture = s.gesture_truth if self._perfect else self._gesture
         violations, reason, arm = [], None, ""
         if self._env is not None and self._envelope_step(s, kin, gesture):
@@ -191,8 +254,9 @@ class MonitorStream:
         n_events = len(events)
         alarm = self.fusion.step(s.t, gesture, self._p, reason, tick, arm)
         new = events[n_events:] if len(events) > n_events else []
+        ticks.advance()  # after the decision: the sample's piece of a pending tick
         return MonitorOutput(
-            s.t, tick, gesture, self._posterior, self._p, violations, alarm, new, kin
+            s.t, tick, gesture, self._posterior, self._p, violations, alarm, new, kin, model_tick
         )
 
     def _envelope_step(self, s: Sample, kin: Mapping[str, np.ndarray], gesture: str) -> int:
@@ -212,6 +276,35 @@ class MonitorStream:
             jaw_unknown=s.jaw_unknown,
         )  # fmt: skip
         return int(v.violated.any())
+
+    def _tick_job(self, s: Sample, kin: Mapping[str, np.ndarray], later: bool) -> TickJob:
+        """One model tick as pieces (`monitors.ticks`): features, the classifier (in pieces
+        when its stream has them), the prior, the detector; returns (gesture, posterior,
+        p_unsafe). `later`: the pieces run in later samples, so the joints are copied."""
+        q = {a: np.array(v, dtype=float) for a, v in s.q.items()} if later and s.q else s.q
+        gesture, post, p = self._gesture, self._posterior, self._p
+        if self._cls is not None:
+            x = self._features.step(kin, q if self._joints else None)
+            yield
+            if self._pieces is not None and later:
+                probs = yield from self._pieces(x)
+            else:
+                probs = self._cls.step(x)
+            if self._filter is not None:
+                yield
+                probs = self._filter.step(probs)
+            post, gesture = probs, str(self._classes[int(np.argmax(probs))])
+        if self._det is not None:
+            if self._cls is not None:
+                yield
+            p = self._detect(kin, s.gesture_truth if self._perfect else gesture, q)
+        return gesture, post, p
+
+    def _detect(self, kin: Mapping[str, np.ndarray], g: str, q) -> float:
+        if self._shared:  # its gesture features step here, once per tick
+            return self._det.step(kin, g)
+        x = select_sample(kin, self.config.detector_groups, self.config.arms, q)
+        return float(self._det.step(x, g))
 
     def context_tick(self, s: Sample, kin: dict[str, np.ndarray]) -> None:
         """Features -> classifier -> gesture prior -> gesture (timed alone by the bench); each
@@ -237,6 +330,14 @@ def classifier_name(classifier: Any) -> str:
     members = getattr(classifier, "members", [classifier])
     name = type(members[0]).__name__
     return f"{len(members)} x {name}" if len(members) > 1 else name
+
+
+def classifier_pieces(classifier: Any) -> int:
+    """How many pieces a tick's classifier step runs in (`NumpyTCNStream.slices`: the TCN's
+    layers by `SLICE_LAYERS`, stage by stage; any other classifier: one)."""
+    if getattr(classifier, "kind", "") != "tcn":
+        return 1
+    return classifier.stages * -(-classifier.layers // SLICE_LAYERS)
 
 
 def _has_onnx(det: ErrorDetectors | None) -> bool:

@@ -76,9 +76,25 @@ def detector_key(setup: str) -> str:
     return "non-context" if setup == "non-context" else gesture_source(setup)
 
 
-def _hold(values: np.ndarray, tick: np.ndarray) -> np.ndarray:
-    """Per-sample values from per-tick values: each tick's value holds until the next."""
-    return values[np.cumsum(tick) - 1]
+def _hold(values: np.ndarray, tick: np.ndarray, before=None) -> np.ndarray:
+    """Per-sample values from per-tick values: each tick's value holds until the next
+    (`before` ahead of the first tick: the stream's initial output)."""
+    idx = np.cumsum(tick) - 1
+    held = np.asarray(values)[np.maximum(idx, 0)]
+    if before is not None and len(idx) and idx[0] < 0:
+        held[idx < 0] = before
+    return held
+
+
+def handed_over(tick: np.ndarray, handover: int) -> np.ndarray:
+    """Where the model ticks' results are first used: `handover` samples after each tick
+    (ticks whose hand-over falls past the end are never used; monitors.ticks)."""
+    if handover == 0:
+        return tick
+    out = np.zeros_like(tick)
+    ai = np.flatnonzero(tick) + handover
+    out[ai[ai < len(tick)]] = True
+    return out
 
 
 def kinematics(rec: Recording, twin: Twin | None) -> Kinematics:
@@ -101,16 +117,22 @@ def trace(
     non_context: ErrorDetectors | None = None,
     setups: Sequence[str] = SETUPS,
     twin: Twin | None = None,
+    handover: int = 0,
 ) -> Trace:
-    """Every stage the given setups need on one recording, each computed once."""
+    """Every stage the given setups need on one recording, each computed once. The models
+    run at the model clock's ticks; their results are used from `handover` samples later
+    on (`MonitorStream` does the same: monitors.ticks), so `Trace.tick` marks those."""
     t0 = time.perf_counter()
     twin = twin or (Twin(config.robots) if config.robots else None)
     kin = kinematics(rec, twin)
     t = kin.t
-    tick = tick_mask(t, config.model_rate_hz)
-    n, ti = len(t), np.flatnonzero(tick)
+    model_tick = tick_mask(t, config.model_rate_hz)
+    tick = handed_over(model_tick, handover)
+    n, ti = len(t), np.flatnonzero(model_tick)
+    used = int(tick.sum())  # the ticks whose results are used
     truth = gesture_array(rec.gesture)
     est = est_raw = gesture_array(None, n)
+    est_ti = gesture_array(None, len(ti))  # each tick's own estimate (its detector's input)
     post = post_raw = None
     # the models see the samples at their ticks only: features are per sample, so computing
     # them at the ticks gives the rows a whole-recording computation would give there
@@ -122,11 +144,11 @@ def trace(
         X = features(kin_ti, fcfg, joints if fcfg.joints else None)
         post_raw = classifier.predict_proba(X)
         classes = gesture_array(classifier.classes_)
-        est_raw = _hold(classes[post_raw.argmax(axis=1)], tick)
-        post, est = post_raw, est_raw
-        if prior is not None and config.use_prior:
-            post = prior.filter(post_raw)
-            est = _hold(classes[post.argmax(axis=1)], tick)
+        post = prior.filter(post_raw) if prior is not None and config.use_prior else post_raw
+        est_ti = classes[post.argmax(axis=1)]
+        est_raw = _hold(classes[post_raw.argmax(axis=1)][:used], tick, "")
+        est = _hold(est_ti[:used], tick, "")
+        post, post_raw = post[:used], post_raw[:used]
     tr = Trace(t, tick, kin, truth, est, est_raw, post, post_raw)
     learned = [s for s in setups if s in USES_LEARNED]
     Xd = None
@@ -136,11 +158,12 @@ def trace(
             continue
         if Xd is None and getattr(det, "inputs", "window") == "window":
             Xd = select_features(kin_ti, config.detector_groups, config.arms, traj_ti)
-        g = tr.gestures(TRUTH if key == TRUTH else ESTIMATED)
+        g_ti = truth[ti] if key == TRUTH else est_ti
         if getattr(det, "inputs", "window") == "gesture":  # the shared detector
-            tr.p[key] = _hold(np.asarray(det.predict_ticks(kin_ti.arms, g[ti])), tick)
-            continue
-        tr.p[key] = _hold(np.asarray(det.predict_proba(Xd, g[ti])), tick)
+            p_ti = det.predict_ticks(kin_ti.arms, g_ti)
+        else:
+            p_ti = det.predict_proba(Xd, g_ti)
+        tr.p[key] = _hold(np.asarray(p_ti)[:used], tick, 0.0)
     if envelope is not None:
         for src in dict.fromkeys(gesture_source(s) for s in setups if s in USES_ENVELOPE):
             tr.envelope[src] = envelope.run(kin, rec.traj, gestures=tr.gestures(src))

@@ -70,6 +70,9 @@ class MonitorOutput:
     alarm: bool
     new_alarms: list[Alarm]
     kin: dict[str, np.ndarray]
+    # the model clock ticked here (the tick's inputs are this sample's); `tick` says where
+    # its result is handed over (the same sample when ticks run inline: monitors.ticks)
+    model_tick: bool = False
 
 
 @dataclass

@@ -4,6 +4,7 @@ right gesture, model folders round-trip and bad ones fail clearly."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from monitors.learn.model_folder import ModelError, check_compatible, load_bundl
 from monitors.learn.recording import from_trajectory
 from monitors.learn.train import TrainConfig, train
 from monitors.monitor import Monitor, Sample, tick_mask
+from monitors.ticks import OVERLOAD_S
 from monitors.trace import fuse
 from scenarios.block_transfer import demo_rng, simulate_demo
 from scenarios.consequence import label
@@ -217,3 +219,79 @@ def test_retraining_into_a_folder_drops_stale_onnx_files(bundle, recordings, tmp
     fast = load_bundle(folder, backend="fast").monitor("hybrid").run(recordings[7])
     ref = bundle.monitor("hybrid").run(recordings[7])
     np.testing.assert_allclose(fast.p_unsafe, ref.p_unsafe, atol=1e-5)
+
+
+@pytest.mark.parametrize("setup", ["hybrid", "perfect-boundaries", "non-context"])
+def test_spread_ticks_equal_the_trace_with_the_same_handover(bundle, recordings, setup):
+    """Ticks spread over the samples after them (the TCN in pieces, backend fast), results
+    handed over 3 samples later: the stream gives what `Monitor.run(rec, handover=3)` gives,
+    sample by sample, and the model outputs arrive exactly 3 samples after their tick."""
+    rec, d = recordings[7], 3
+    monitor = bundle.monitor(setup)
+    st = monitor.stream("fast", handover=d)
+    outs = [st.step(s) for s in samples(rec)]
+    run = monitor.run(rec, handover=d)
+    model_ticks = np.flatnonzero([o.model_tick for o in outs])
+    np.testing.assert_array_equal(model_ticks, np.flatnonzero(tick_mask(rec.t, RATE / 5)))
+    handed = np.flatnonzero([o.tick for o in outs])
+    np.testing.assert_array_equal(handed, model_ticks[model_ticks + d < len(outs)] + d)
+    assert [o.tick for o in outs] == run.tick.tolist()
+    assert outs[0].gesture == "" or setup == "perfect-boundaries"
+    assert [o.gesture for o in outs] == run.gesture.tolist()
+    np.testing.assert_allclose([o.p_unsafe for o in outs], run.p_unsafe, atol=1e-5)
+    np.testing.assert_allclose(
+        np.stack([o.posterior for o in outs if o.tick]), run.posterior, atol=1e-5
+    )
+    assert [bool(o.violations) for o in outs] == run.envelope.tolist()
+    assert [o.alarm for o in outs] == run.alarm.tolist()
+    assert [(a.start, a.source) for o in outs for a in o.new_alarms] == [
+        (a.start, a.source) for a in run.alarms
+    ]
+    assert st.tick_stats()["ticks_skipped"] == 0
+    assert st.tick_stats()["ticks_run"] == len(model_ticks)
+
+
+class SlowClassifier:
+    """A fake gesture model whose every step takes `delay_s` longer than the real one's."""
+
+    def __init__(self, real, delay_s: float) -> None:
+        self.real, self.delay_s, self.classes_ = real, delay_s, real.classes_
+
+    def stream(self, backend: str = "torch"):
+        return SlowStream(self.real.stream(backend), self.delay_s)
+
+
+class SlowStream:
+    def __init__(self, real, delay_s: float) -> None:
+        self.real, self.delay_s = real, delay_s
+
+    def step(self, x):
+        time.sleep(self.delay_s)
+        return self.real.step(x)
+
+
+def test_model_ticks_are_skipped_under_overload_and_the_envelope_runs_on(bundle, recordings):
+    """A model slower than real time (a tick takes 1.5 model periods) on samples given at
+    once: the stream falls behind its input's clock, skips ticks (counted) and catches up;
+    the envelope decides every sample as a stream of a fast model does (the true gestures
+    of perfect boundaries: its verdicts do not depend on the model)."""
+    rec = recordings[7]
+    m = bundle.monitor("perfect-boundaries")
+    period = 1.0 / m.config.model_rate_hz
+    slow = Monitor(m.config, m.envelope, SlowClassifier(m.classifier, 1.5 * period), m.prior,
+                   m.detectors, m.fusion)  # fmt: skip
+    ss = samples(rec)
+    first = next(i for i, o in enumerate(stream(m, rec)) if o.violations)
+    ss = ss[max(0, first - 50) : first + 100]  # 1.5 s around the fault's first violation
+    ref_st, slow_st = m.stream(), slow.stream(overload_s=OVERLOAD_S)
+    ref_outs, slow_outs = [ref_st.step(s) for s in ss], [slow_st.step(s) for s in ss]
+    assert len(slow_outs) == len(ss)
+    assert [len(o.violations) for o in slow_outs] == [len(o.violations) for o in ref_outs]
+    assert any(o.violations for o in slow_outs), "the window should hold the fault"
+    stats = slow_st.tick_stats()
+    n_ticks = sum(o.model_tick for o in slow_outs)
+    assert stats["ticks_skipped"] > 0 and stats["ticks_run"] > 0
+    assert stats["ticks_run"] + stats["ticks_skipped"] == n_ticks
+    assert sum(o.tick for o in slow_outs) == stats["ticks_run"]  # a skipped tick hands over nothing
+    assert stats["max_behind_ms"] > 1e3 * 0.02
+    assert ref_st.tick_stats()["ticks_skipped"] == 0

@@ -10,7 +10,7 @@ onnxruntime) and `NumpyTCNStream` (the TCN step compiled with numba, float32).
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -24,6 +24,9 @@ from robots.errors import InputError
 
 if TYPE_CHECKING:
     from monitors.context.classifier import TCNGestureClassifier
+
+
+SLICE_LAYERS = 2  # residual layers per piece of a sliced step (`NumpyTCNStream.slices`)
 
 
 class ContextError(InputError):
@@ -290,6 +293,28 @@ class NumpyTCNStream:
             h = _tcn_stage(h, *w, ring, pos)  # the next stage refines these probabilities
         return h.astype(np.float64)
 
+    def slices(
+        self, x: np.ndarray, layers: int = SLICE_LAYERS
+    ) -> Generator[None, None, np.ndarray]:
+        """`step` cut into pieces of at most `layers` residual layers (a generator: each
+        `next` runs one piece; its return value is `step`'s). The same bits as `step`."""
+        h = (_check_sample(x, self.n_features) - self._mean) / self._scale
+        first = True
+        for w, ring, pos in zip(self._stages, self._rings, self._pos, strict=True):
+            z = _tcn_in(h, w[0], w[1])
+            n = w[2].shape[0]
+            for lo in range(0, n, layers):
+                if not first:
+                    yield
+                first = False
+                _tcn_layers(z, *w[2:6], *w[8:11], ring, pos, lo, min(lo + layers, n))
+            h = _tcn_out(z, w[6], w[7])
+        return h.astype(np.float64)
+
+    def n_slices(self, layers: int = SLICE_LAYERS) -> int:
+        """How many pieces `slices` runs in."""
+        return sum(-(-w[2].shape[0] // layers) for w in self._stages)
+
 
 @njit(cache=True, fastmath=True)
 def _axpy_rows(x: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:
@@ -303,15 +328,21 @@ def _axpy_rows(x: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, fastmath=True)
-def _tcn_stage(h, w_in, b_in, wd, bd, wp, bp, w_out, b_out, offsets, lengths, dil, ring, pos):
-    """One stage's step: input 1x1 conv, L residual layers (causal dilated conv over the
-    layer's ring, ReLU, 1x1), output layer, softmax. Updates `ring` and `pos` in place."""
-    c = w_in.shape[1]
-    k = wd.shape[1] // c
+def _tcn_in(h, w_in, b_in):
+    """A stage's input 1x1 conv: z = b_in + h @ w_in."""
     z = b_in.copy()
     _axpy_rows(h, w_in, z)
+    return z
+
+
+@njit(cache=True, fastmath=True)
+def _tcn_layers(z, wd, bd, wp, bp, offsets, lengths, dil, ring, pos, lo, hi):
+    """Residual layers lo..hi-1 of a stage on z in place (causal dilated conv over each
+    layer's ring, ReLU, 1x1). Updates `ring` and `pos` of those layers."""
+    c = z.shape[0]
+    k = wd.shape[1] // c
     y = np.empty(c, np.float32)
-    for layer in range(wd.shape[0]):
+    for layer in range(lo, hi):
         n, off, p, d = lengths[layer], offsets[layer], pos[layer], dil[layer]
         w = wd[layer]
         y[:] = bd[layer]
@@ -323,12 +354,27 @@ def _tcn_stage(h, w_in, b_in, wd, bd, wp, bp, w_out, b_out, offsets, lengths, di
             pos[layer] = (p + 1) % n
         for o in range(c):
             y[o] = max(y[o], 0.0)
-        z = z + bp[layer]
+        for o in range(c):
+            z[o] += bp[layer, o]
         _axpy_rows(y, wp[layer], z)
+
+
+@njit(cache=True, fastmath=True)
+def _tcn_out(z, w_out, b_out):
+    """A stage's output layer and softmax."""
     logits = b_out.copy()
     _axpy_rows(z, w_out, logits)
     e = np.exp(logits - logits.max())
     return e / e.sum()
+
+
+@njit(cache=True, fastmath=True)
+def _tcn_stage(h, w_in, b_in, wd, bd, wp, bp, w_out, b_out, offsets, lengths, dil, ring, pos):
+    """One stage's whole step in one call: `_tcn_in`, every layer, `_tcn_out` (the same
+    kernels a sliced step calls one by one, so both give the same bits)."""
+    z = _tcn_in(h, w_in, b_in)
+    _tcn_layers(z, wd, bd, wp, bp, offsets, lengths, dil, ring, pos, 0, wd.shape[0])
+    return _tcn_out(z, w_out, b_out)
 
 
 def _check_sample(x: np.ndarray, n_features: int) -> np.ndarray:
