@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all bench lint urdf results
+.PHONY: setup demo test test-all bench bench-check lint urdf results
 
 setup: $(STAMP)
 
@@ -30,9 +30,13 @@ test-all: lint
 bench: setup
 	$(BIN)/python benchmarks/bench_twin.py
 
+# twin bench --quick against the targets of docs/performance.md (a developer check: noisy)
+bench-check: setup
+	$(BIN)/python benchmarks/bench_check.py
+
 urdf: setup
 	$(BIN)/python -m robots.generate
 
 # README, docs/results.md and docs/performance.md tables from docs/results/*.json
 results: setup
-	$(BIN)/python benchmarks/results.py
+	$(BIN)/python benchmarks/results.py $(if $(BENCH),--bench $(BENCH))

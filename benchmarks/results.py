@@ -3,6 +3,8 @@ from the JSON outputs kept in docs/results/, or check that the pages still agree
 
     .venv/bin/python benchmarks/results.py            # `make results`: rewrite the blocks
     .venv/bin/python benchmarks/results.py --check    # exit 1, naming every block that differs
+    .venv/bin/python benchmarks/results.py --bench B.json  # `make results BENCH=B.json`: a new
+                                                      # `twin bench --json` output, then rewrite
 
 A generated block sits in a page between two marker comments, each on a line of its own:
 
@@ -413,7 +415,7 @@ def block_bench(r: Results) -> str:
             f"p99 {verdict(t.get('monitor_step_p99_us'), ' µs')}",
         ],
         [
-            "slowest model-tick sample (on-CPU)",
+            "slowest sample with model-tick work (on-CPU)",
             f"{num((d.get('monitor_step_cpu_us') or {}).get('max_tick'), '.0f')} µs",
             verdict(t.get("monitor_step_max_tick_cpu_us"), " µs"),
         ],
@@ -478,9 +480,19 @@ def block_bench_full(r: Results) -> str:
     no_tick = detail.get("no_tick_us") or {}
     lines = [bench_head(r), "", table(header, rows), ""]
     if tick:
+        handover = detail.get("handover_samples")
+        spread = (
+            f", each spread over the {handover} samples after it (results handed over "
+            f"{num(detail.get('handover_ms'), 'g')} ms later; tick work on "
+            f"{num(detail.get('tick_fraction'), '.1%')} of the samples)"
+            if handover
+            else ""
+        )
+        share = detail.get("model_tick_fraction", detail.get("tick_fraction"))
         lines.append(
-            f"- Ours: model ticks on {num(detail.get('tick_fraction'), '.1%')} of the samples "
-            f"(tick samples p50 {num(tick.get('p50'), '.0f')}, p99 {num(tick.get('p99'), '.0f')}, "
+            f"- Ours: model ticks on {num(share, '.1%')} of the samples{spread} "
+            f"(tick-work samples p50 {num(tick.get('p50'), '.0f')}, "
+            f"p99 {num(tick.get('p99'), '.0f')}, "
             f"max {num(tick.get('max'), '.0f')} µs wall, {num(tick_cpu.get('max'), '.0f')} µs "
             f"on-CPU; other samples p50 {num(no_tick.get('p50'), '.0f')} µs)."
         )
@@ -643,14 +655,36 @@ def write(root: Path = ROOT, results_dir: Path | None = None, pages=PAGES) -> li
     return [page for page, _ in new.values()]
 
 
+BENCH_KEYS = ("monitor_step_us", "paper_baseline_step_us", "targets", "machine", "options")
+
+
+def adopt_bench(path: Path, results_dir: Path) -> Path:
+    """Copy a `twin bench --json` output to RESULTS_DIR/bench.json (the bench blocks' source)
+    after checking that it is one."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ResultsError(f"{path}: not a readable JSON ({e})") from None
+    missing = [k for k in BENCH_KEYS if not isinstance(d, dict) or k not in d]
+    if missing:
+        raise ResultsError(f"{path}: not a twin bench --json output (no {', '.join(missing)})")
+    dest = Path(results_dir) / SOURCES["bench"].file
+    dest.write_text(json.dumps(d, indent=1) + "\n")
+    return dest
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="only compare; exit 1 if they differ")
     ap.add_argument("--root", default=str(ROOT), help="the project folder (default: this one)")
     ap.add_argument("--results", help=f"the JSON folder (default: ROOT/{RESULTS_DIR})")
+    ap.add_argument("--bench", metavar="B.json", help="first adopt this twin bench --json output")
     args = ap.parse_args(argv)
     root, results_dir = Path(args.root), Path(args.results) if args.results else None
     try:
+        if args.bench:
+            dest = adopt_bench(Path(args.bench), results_dir or root / RESULTS_DIR)
+            print(f"results: {args.bench} -> {dest}")
         if args.check:
             problems = check(root, results_dir)
             for line in problems:

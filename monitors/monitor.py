@@ -14,7 +14,7 @@ sample and hold their output between ticks. Sample i is a tick when the model cl
 floor((t_i - t_0) * model_rate) has advanced since sample i-1 (sample 0 always ticks).
 Two loops (`monitors.ticks`): at high input rates (>= 200 Hz) a tick's work is spread over
 the samples after it and its result is used from sample i + `Monitor.handover` on (fixed by
-the models' structure: 8 samples = 8 ms for the bench's models at 1 kHz), so no sample
+the models' structure: 15 samples = 15 ms for the bench's models at 1 kHz), so no sample
 carries a whole tick; `Monitor.run` and `trace(..., handover=)` model the same hand-over.
 A live stream (`stream(overload_s=monitors.ticks.OVERLOAD_S)`) skips ticks under overload
 (behind its input's clock) and counts them (`MonitorStream.tick_stats`); the envelope runs
@@ -112,7 +112,8 @@ class Monitor:
             return 0
         pieces = int(self.uses_detectors)
         if self.uses_context:
-            pieces += 1 + classifier_pieces(self.classifier) + int(self.uses_prior)
+            prior = (2 if prior_kind(self.prior) == "duration" else 1) if self.uses_prior else 0
+            pieces += 1 + classifier_pieces(self.classifier) + prior
         return pieces if pieces < rate / model_rate else 0
 
     @classmethod
@@ -205,6 +206,7 @@ class MonitorStream:
         self._n = 0  # samples so far
         self._models = m.uses_models
         self._pieces = getattr(self._cls, "slices", None)  # the TCN step in pieces
+        self._filter_pieces = getattr(self._filter, "slices", None)  # the duration prior's
         handover = m.handover if handover is None else handover
         self.ticks = TickSchedule(handover if self._models else 0, overload_s)
 
@@ -292,7 +294,10 @@ class MonitorStream:
                 probs = self._cls.step(x)
             if self._filter is not None:
                 yield
-                probs = self._filter.step(probs)
+                if self._filter_pieces is not None and later:
+                    probs = yield from self._filter_pieces(probs)
+                else:
+                    probs = self._filter.step(probs)
             post, gesture = probs, str(self._classes[int(np.argmax(probs))])
         if self._det is not None:
             if self._cls is not None:
@@ -333,11 +338,11 @@ def classifier_name(classifier: Any) -> str:
 
 
 def classifier_pieces(classifier: Any) -> int:
-    """How many pieces a tick's classifier step runs in (`NumpyTCNStream.slices`: the TCN's
-    layers by `SLICE_LAYERS`, stage by stage; any other classifier: one)."""
+    """How many pieces a tick's classifier step runs in (`NumpyTCNStream.slices`: the input
+    layer, then the TCN's layers by `SLICE_LAYERS`, stage by stage; any other: one)."""
     if getattr(classifier, "kind", "") != "tcn":
         return 1
-    return classifier.stages * -(-classifier.layers // SLICE_LAYERS)
+    return 1 + classifier.stages * -(-classifier.layers // SLICE_LAYERS)
 
 
 def _has_onnx(det: ErrorDetectors | None) -> bool:

@@ -43,7 +43,12 @@ def test_values_are_consistent(result):
     assert result["monitor_step_us"]["n"] == 10_001  # every sample of the 10 s 1 kHz log
     assert result["paper_baseline_step_us"]["n"] == 150
     # the learned parts tick at 20 Hz on the 1 kHz input; the published pipeline on every sample
-    assert result["monitor_step_detail"]["tick_fraction"] == pytest.approx(0.02, abs=0.001)
+    detail = result["monitor_step_detail"]
+    assert detail["model_tick_fraction"] == pytest.approx(0.02, abs=0.001)
+    # each tick's work spread over the samples up to its hand-over (monitors.ticks)
+    assert detail["handover_samples"] > 0
+    spread = detail["model_tick_fraction"] * (detail["handover_samples"] + 1)
+    assert detail["tick_fraction"] == pytest.approx(spread, abs=0.002)
     assert result["paper_baseline_detail"]["tick_fraction"] == 1.0
     assert result["paper_baseline_detail"]["detector_ran_fraction"] == 1.0  # a CNN every sample
     ratio = result["paper_baseline_step_us"]["p99"] / result["monitor_step_us"]["p99"]

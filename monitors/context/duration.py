@@ -29,7 +29,7 @@ most of the classifier's own lag at boundaries that the filter would otherwise a
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Generator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -246,15 +246,30 @@ class DurationFilter:
         return out
 
     def step(self, probs: np.ndarray) -> np.ndarray:
+        p = self._predict(probs)
+        return self._update(p)
+
+    def slices(self, probs: np.ndarray) -> Generator[None, None, np.ndarray]:
+        """`step` in two pieces (a generator: each `next` runs one; it returns `step`'s
+        value): the lag compensation and prediction, then the update (monitors.ticks)."""
+        p = self._predict(probs)
+        yield
+        return self._update(p)
+
+    def _predict(self, probs: np.ndarray) -> np.ndarray:
+        """The checked, lag-compensated input; the prediction into `_pred` / `_marg`."""
         p = np.asarray(probs, dtype=np.float64)
         if p.shape != self._initial.shape:
             p = self.prior.check(probs)  # the clear error for a wrong width
         if self._lead is not None:  # lag compensation of the input (fit side's lead_gain)
             p = self._lead.step(p)
-        pred, marg = self._pred, self._marg
         args = (self._hazard, self._stay, self._trans, self._initial)
-        if not _duration_predict(p, self._belief, self._started, *args, pred, marg):
+        if not _duration_predict(p, self._belief, self._started, *args, self._pred, self._marg):
             raise self.prior.error("non-finite classifier probabilities")
+        return p
+
+    def _update(self, p: np.ndarray) -> np.ndarray:
+        pred, marg = self._pred, self._marg
         post = update(self.prior.likelihood(p), marg.copy())  # filterpy's discrete Bayes
         _reweight(pred, marg, post, self._belief)
         self._started = True

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from monitors.context.classifier import TCNGestureClassifier
 
 
-SLICE_LAYERS = 2  # residual layers per piece of a sliced step (`NumpyTCNStream.slices`)
+SLICE_LAYERS = 1  # residual layers per piece of a sliced step (`NumpyTCNStream.slices`)
 
 
 class ContextError(InputError):
@@ -299,21 +299,18 @@ class NumpyTCNStream:
         """`step` cut into pieces of at most `layers` residual layers (a generator: each
         `next` runs one piece; its return value is `step`'s). The same bits as `step`."""
         h = (_check_sample(x, self.n_features) - self._mean) / self._scale
-        first = True
         for w, ring, pos in zip(self._stages, self._rings, self._pos, strict=True):
             z = _tcn_in(h, w[0], w[1])
             n = w[2].shape[0]
             for lo in range(0, n, layers):
-                if not first:
-                    yield
-                first = False
+                yield  # the first piece: the checks, the scaling and the input layer
                 _tcn_layers(z, *w[2:6], *w[8:11], ring, pos, lo, min(lo + layers, n))
             h = _tcn_out(z, w[6], w[7])
         return h.astype(np.float64)
 
     def n_slices(self, layers: int = SLICE_LAYERS) -> int:
         """How many pieces `slices` runs in."""
-        return sum(-(-w[2].shape[0] // layers) for w in self._stages)
+        return 1 + sum(-(-w[2].shape[0] // layers) for w in self._stages)
 
 
 @njit(cache=True, fastmath=True)

@@ -327,9 +327,17 @@ class Envelope:
         return K
 
     def _gesture_index(self, gestures: np.ndarray) -> np.ndarray:
-        names, inverse = np.unique(np.asarray(gestures).astype(str), return_inverse=True)
+        """Per sample the index of its gesture's bounds (0: pooled), looked up once per run
+        of equal labels (gestures hold for many samples)."""
+        g = np.asarray(gestures)
+        if g.dtype.kind != "U":
+            g = g.astype(str)
+        if not len(g):
+            return np.zeros(0, dtype=np.int64)
+        starts = np.concatenate([[0], np.flatnonzero(g[1:] != g[:-1]) + 1])
         gi = self._gindex
-        return np.array([gi.get(str(g), 0) for g in names], dtype=np.int64)[inverse.ravel()]
+        idx = np.array([gi.get(str(x), 0) for x in g[starts]], dtype=np.int64)
+        return np.repeat(idx, np.diff(np.append(starts, len(g))))
 
     def _bounds(self, gidx: np.ndarray):
         """[n, A, B] lower/upper bounds for gesture indices gidx [n]."""
@@ -358,7 +366,8 @@ class Envelope:
         t = kernel_array(kin.t)
         N, A = len(t), len(self.arms)
         K = self._stack(kin, check=False)
-        g = np.full(N, "", dtype=object) if gestures is None else np.asarray(gestures, object)
+        g = np.full(N, "") if gestures is None else np.asarray(gestures)
+        g = g.astype(str)  # a copy of its own, whatever the caller's array (str or object)
         if len(g) != N:
             raise EnvelopeError(f"{len(g)} gesture labels for {N} samples")
         gidx = self._gesture_index(g)
@@ -378,9 +387,7 @@ class Envelope:
         V = V.reshape(N, -1)
         if traj is not None:
             self._rare_rows(traj, K, V.reshape(N, A, -1), viol, gidx)
-        return EnvelopeResult(
-            self.table, V, viol, np.asarray(g).astype(str), gidx, self._lo_tab, self._hi_tab
-        )
+        return EnvelopeResult(self.table, V, viol, g, gidx, self._lo_tab, self._hi_tab)
 
     def _rare_rows(self, traj: Trajectory, K, V: np.ndarray, viol: np.ndarray, gidx) -> None:
         """The rows of real recordings (robot pose, setpoints) and unknown jaws, in place."""

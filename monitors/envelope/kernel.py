@@ -34,7 +34,7 @@ def new_state(lag: int, arms: int, nq: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros((2 * lag + 1, arms, 2 * nq + 8)), np.zeros(2, dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def envelope_step(t, K, Q, J, joints, gi, ring, count, cols, check, region, V, viol):  # noqa: PLR0913
     """One sample: K [A, 19], Q [A, nq] and J [A] (read when `joints`), gesture index gi ->
     V [A, B] values and viol [A * B] (outside the bounds). Returns the number of violated
@@ -77,7 +77,7 @@ def envelope_step(t, K, Q, J, joints, gi, ring, count, cols, check, region, V, v
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _joint_rows(t, Q, J, n, k, h, ring, cols, V):  # pragma: no cover - compiled
     """Joint position, velocity (over the previous sample), lag-h acceleration (a second
     difference of lag-h velocities) and grasper range; k samples with joints before this."""
@@ -101,7 +101,7 @@ def _joint_rows(t, Q, J, n, k, h, ring, cols, V):  # pragma: no cover - compiled
         V[a, cols[4]] = J[a]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _kin_rows(t, K, n, h, ring, k0, geo, V):  # pragma: no cover - compiled
     """Tool speed, position and grasper jumps, workspace x y z, then the learned rows
     (indexed element by element: no array views in the loop)."""
@@ -134,7 +134,7 @@ def _kin_rows(t, K, n, h, ring, k0, geo, V):  # pragma: no cover - compiled
         V[a, k0 + 9], V[a, k0 + 10], V[a, k0 + 11] = step, dg, region
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def envelope_run(t, K, Q, J, joints, gidx, ring, count, cols, check, region, V, viol):  # noqa: PLR0913
     """A whole recording: K [N, A, 19], Q [N, A, nq], J [N, A], gidx [N] -> V [N, A, B],
     viol [N, A * B]. Returns (-1, 0), or (the first sample that failed, its code)."""

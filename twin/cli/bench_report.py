@@ -6,17 +6,18 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-# The targets: name -> (where the value is in the result, bound). Figures another
-# part of the bench has not measured (the grid runs: no key) are left out of the check.
+# The targets: name -> (where the value is in the result, bound); docs/performance.md
+# "Targets" lists the same (tests/test_bench_check.py holds them equal; `make bench-check`
+# reads the page). Figures a run has not measured (the grid runs: no key) are left out.
 TARGETS: dict[str, tuple[tuple[str, ...], str, float]] = {
-    "monitor_step_p99_us": (("monitor_step_us", "p99"), "<=", 100.0),  # model ticks included
+    "monitor_step_p99_us": (("monitor_step_us", "p99"), "<=", 50.0),  # model ticks included
     "monitor_step_p50_us": (("monitor_step_us", "p50"), "<=", 20.0),
-    # the slowest model-tick sample on-CPU: half the 1 ms Raven cycle, OS preemption aside
-    "monitor_step_max_tick_cpu_us": (("monitor_step_cpu_us", "max_tick"), "<=", 500.0),
-    "ratio_p99": (("ratio_p99",), ">=", 10.0),  # published / ours, same run
-    "offline_x_realtime": (("offline_x_realtime",), ">=", 500.0),
-    "replay_x_realtime": (("replay_x_realtime",), ">=", 30.0),
-    "evaluate_paper_grid_s": (("evaluate_paper_grid_s",), "<=", 900.0),
+    # the slowest model-tick sample on-CPU: under a third of the 1 ms Raven cycle
+    "monitor_step_max_tick_cpu_us": (("monitor_step_cpu_us", "max_tick"), "<=", 300.0),
+    "ratio_p99": (("ratio_p99",), ">=", 20.0),  # published / ours, same run
+    "offline_x_realtime": (("offline_x_realtime",), ">=", 1000.0),
+    "replay_x_realtime": (("replay_x_realtime",), ">=", 60.0),
+    "evaluate_paper_grid_s": (("evaluate_paper_grid_s",), "<=", 600.0),
     "campaign_paper_grid_s": (("campaign_paper_grid_s",), "<=", 300.0),
     "peak_rss_mb": (("peak_rss_mb",), "<=", 8000.0),
 }
@@ -84,8 +85,11 @@ def format_table(r: dict[str, Any]) -> str:
         )
     d, mk = r["monitor_step_detail"], r["eager_torch_mkldnn"]
     lines += [
-        f"  ours: model ticks on {100 * d['tick_fraction']:.1f} % of samples "
-        f"(tick samples p50 {d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f}, max "
+        f"  ours: model ticks on {100 * d.get('model_tick_fraction', d['tick_fraction']):.1f} %"
+        f" of samples, spread over {d.get('handover_samples', 0)} samples after each (results"
+        f" handed over {d.get('handover_ms', 0):g} ms later); tick work on"
+        f" {100 * d['tick_fraction']:.1f} % of samples (those samples p50 "
+        f"{d['tick_us']['p50']:.0f}, p99 {d['tick_us']['p99']:.0f}, max "
         f"{d['tick_us']['max']:.0f} µs wall, max {d['tick_cpu_us']['max']:.0f} µs on-CPU; other "
         f"samples p50 {d['no_tick_us']['p50']:.0f} µs); a detector model ran on "
         f"{100 * d['detector_ran_fraction']:.0f} % of ticks",

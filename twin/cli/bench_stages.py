@@ -214,15 +214,17 @@ def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -
 
     def step(s: Sample) -> None:
         out = ms.step(s)
-        ticks.append(out.tick)
+        ticks.append(out.model_tick)
         gestures.append(out.gesture)
 
     wall, cpu = time_calls(step, [(s,) for s in ss])
-    tick = np.array(ticks)
+    model_tick = np.array(ticks)
+    tick = tick_work(model_tick, ms.ticks.handover)
     det = m.detectors if m.uses_detectors else None
     detector_ran = []
     if det is not None:  # which ticks ran a network (the others score a constant)
-        keys = np.array(gestures)[tick] if det.context else np.full(int(tick.sum()), "*")
+        n_ticks = int(model_tick.sum())
+        keys = np.array(gestures)[model_tick] if det.context else np.full(n_ticks, "*")
         detector_ran = [str(g) in det.models_ for g in keys]
     res: dict[str, Any] = {}
     _record(res, "step_us", wall, cpu)
@@ -231,9 +233,21 @@ def bench_monitor_step(m: Monitor, rec: Recording, n: int | None, warmup: int) -
     res["tick_us"] = stats(wall[tick])
     res["tick_cpu_us"] = stats(cpu[tick])
     res["no_tick_us"] = stats(wall[~tick])
-    res["tick_fraction"] = round(float(tick.mean()), 4)
+    res["tick_fraction"] = round(float(tick.mean()), 4)  # samples that carry tick work
+    res["model_tick_fraction"] = round(float(model_tick.mean()), 4)
+    res["handover_samples"] = ms.ticks.handover
+    res["handover_ms"] = round(1e3 * ms.ticks.handover / rec.rate_hz, 3)
     res["detector_ran_fraction"] = round(float(np.mean(detector_ran)), 4) if detector_ran else 0.0
     return res
+
+
+def tick_work(model_tick: np.ndarray, handover: int) -> np.ndarray:
+    """The samples that carry a model tick's work: its own and the `handover` after it (the
+    pieces run at their ends; the hand-over sample finishes any left: monitors.ticks)."""
+    work = model_tick.copy()
+    for k in range(1, handover + 1):
+        work[k:] |= model_tick[:-k]
+    return work
 
 
 def bench_offline(m: Monitor, rec: Recording, repeats: int) -> dict[str, float]:
