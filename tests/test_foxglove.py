@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 import robots
 from twin.logs import SIM_EPOCH_NS, TF, LogWriter, read_log, schema_for_topic, write_trajectory
 from twin.logs import schemas as S
+from twin.logs.decode import quat_matrix
 from twin.types import ArmJoints, Trajectory
 
 fox = pytest.importorskip("foxglove.schemas", reason="foxglove-sdk is a dev dependency")
@@ -103,27 +104,54 @@ def sample(n: int = 50) -> Trajectory:
     return Trajectory(np.arange(n) * 1e-3, arms, meta={"rate_hz": 1000})
 
 
-def foxglove_messages(path: Path) -> list[tuple[str, str, bytes, int]]:
-    out = []
+def _plain(x: Any) -> Any:
+    """A rosbags message as its Foxglove JSON form (ROS 2 Time's nanosec -> nsec)."""
+    if hasattr(x, "__dataclass_fields__"):
+        d = {k: _plain(getattr(x, k)) for k in x.__dataclass_fields__ if k != "__msgtype__"}
+        return {"sec": d["sec"], "nsec": d["nanosec"]} if set(d) == {"sec", "nanosec"} else d
+    if isinstance(x, list | np.ndarray):
+        return [_plain(v) for v in x]
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def decoder(schema: Any) -> Any:
+    """payload -> JSON-form dict, for a JSON channel or (with rosbags' own CDR deserializer,
+    from the schema's ROS 2 definition) a ros2msg/cdr one."""
+    if schema.encoding != "ros2msg":
+        return orjson.loads
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(schema.data.decode(), schema.name))
+    return lambda data: _plain(store.deserialize_cdr(data, schema.name))
+
+
+def foxglove_messages(path: Path) -> list[tuple[str, str, dict, int]]:
+    """(foxglove.* schema name, topic, message as JSON-form dict, log time) of every message
+    on a Foxglove schema, JSON or its ROS 2 form (foxglove_msgs/msg/X = foxglove.X)."""
+    out, decoders = [], {}
     with open(path, "rb") as f:
         for schema, channel, msg in make_reader(f).iter_messages():
-            if schema.name.startswith("foxglove."):
-                out.append((schema.name, channel.topic, msg.data, msg.log_time))
+            name = schema.name.replace("foxglove_msgs/msg/", "foxglove.")
+            if name.startswith("foxglove."):
+                dec = decoders.get(schema.id) or decoders.setdefault(schema.id, decoder(schema))
+                out.append((name, channel.topic, dec(msg.data), msg.log_time))
     return out
 
 
-def test_written_foxglove_messages_match_the_sdk_schemas(tmp_path: Path) -> None:
-    path = write_trajectory(tmp_path / "a.mcap", sample(), pose_hz=200.0)
-    with LogWriter(tmp_path / "b.mcap", {}) as w:
+@pytest.mark.parametrize("encoding", ["cdr", "json"])
+def test_written_foxglove_messages_match_the_sdk_schemas(tmp_path: Path, encoding: str) -> None:
+    path = write_trajectory(tmp_path / "a.mcap", sample(), pose_hz=200.0, encoding=encoding)
+    with LogWriter(tmp_path / "b.mcap", {}, encoding=encoding) as w:
         w.log(0.5, "warning", "alarm start: envelope in G5 (left)")
         w.tool_pose(0.5, "left", np.eye(4))
     msgs = foxglove_messages(path) + foxglove_messages(tmp_path / "b.mcap")
     names = {name for name, *_ in msgs}
     assert names == {"foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.Log"}
     refs = {n: reference(n) for n in names}
-    for name, topic, data, _ in msgs:
+    for name, topic, msg, _ in msgs:
         full, types = refs[name]
-        check(orjson.loads(data), full, types, f"{topic}")
+        check(msg, full, types, f"{topic}")
 
 
 def test_schema_texts_match_the_sdk_fields() -> None:
@@ -145,22 +173,63 @@ def test_checker_refuses_a_wrong_message() -> None:
 def test_tf_frames_timestamps_and_rate(tmp_path: Path) -> None:
     traj = sample(50)
     path = write_trajectory(tmp_path / "a.mcap", traj, pose_hz=100.0)  # every 10th frame
-    tfs = [(orjson.loads(d), t) for n, topic, d, t in foxglove_messages(path) if topic == TF]
-    assert len(tfs) == 2 * 5  # one per arm per pose sample, at 0, 10, 20, 30, 40 ms
+    tfs = [(m, t) for n, topic, m, t in foxglove_messages(path) if topic == TF]
+    assert len(tfs) == 5  # one per pose sample (both arms), at 0, 10, 20, 30, 40 ms
     first, log_time = tfs[0]
     assert log_time == SIM_EPOCH_NS  # t = 0 at the documented epoch
     edges = {(x["parent_frame_id"], x["child_frame_id"]) for m, _ in tfs for x in m["transforms"]}
-    assert edges == {
-        (p, c)
-        for a in ("left", "right")
-        for p, c in (("world", f"{a}_base"), (f"{a}_base", f"{a}_tool"))
-    }
+    for a in ("left", "right"):
+        assert {
+            ("world", f"{a}_base"),
+            (f"{a}_base", f"{a}_tool"),
+            (f"{a}_base", f"{a}/base"),
+        } <= edges
+        assert (f"{a}/grasper_yaw_link", f"{a}/jaw_1_link") in edges  # the jaw fingers too
     log = read_log(path)
     t, T = log.tool_poses["left"]
     np.testing.assert_allclose(t, traj.t[::10])
     want = robots.load("raven2_left").tool_pose(traj.arms["left"].q[20], traj.arms["left"].jaw[20])
     np.testing.assert_allclose(T[2], want, atol=1e-9)
     assert log.info["epoch_ns"] == str(SIM_EPOCH_NS)
+
+
+def _chain(tf: dict, frame: str) -> np.ndarray:
+    """The world pose of `frame` from one /tf message (parent links followed to world)."""
+    by_child = {x["child_frame_id"]: x for x in tf["transforms"]}
+    T = np.eye(4)
+    while frame != "world":
+        x = by_child[frame]
+        A = np.eye(4)
+        r = x["rotation"]
+        A[:3, :3] = quat_matrix(np.array([[r["x"], r["y"], r["z"], r["w"]]]))[0]
+        A[:3, 3] = [x["translation"][k] for k in "xyz"]
+        T, frame = A @ T, x["parent_frame_id"]
+    return T
+
+
+def test_every_urdf_link_is_on_tf_where_the_twin_puts_it(tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
+    traj = sample(30)
+    path = write_trajectory(tmp_path / "a.mcap", traj, pose_hz=100.0)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        urdfs = {a.name: a.data.decode() for a in reader.iter_attachments()}
+        described = {c.topic: m.data for _, c, m in reader.iter_messages(topics=None)
+                     if c.topic.endswith("/robot_description")}  # fmt: skip
+    assert set(urdfs) == {"left.urdf", "right.urdf"}
+    tf = next(m for _, topic, m, _ in foxglove_messages(path) if topic == TF)  # t = 0
+    children = {x["child_frame_id"] for x in tf["transforms"]}
+    for arm, robot in (("left", "raven2_left"), ("right", "raven2_right")):
+        links = [x.get("name") for x in ET.fromstring(urdfs[f"{arm}.urdf"]).iter("link")]
+        assert links and all(name.startswith(f"{arm}/") for name in links)
+        assert set(links) <= children, set(links) - children
+        assert urdfs[f"{arm}.urdf"].encode() in described[f"/robot/{arm}/robot_description"]
+        r = robots.load(robot)
+        q0, jaw0 = traj.arms[arm].q[0], traj.arms[arm].jaw[0]
+        for link in ("tool_tip", "jaw_1_link", "wrist_link"):
+            want = r.frame_pose(link, q0, jaw0)
+            np.testing.assert_allclose(_chain(tf, f"{arm}/{link}"), want, atol=1e-9)
 
 
 def _panels(node: Any) -> list[str]:

@@ -1,7 +1,8 @@
 """`twin replay --foxglove`: a real replay process serving Foxglove's WebSocket protocol on
-127.0.0.1, checked with a real WebSocket client (tornado's). The client offers both
-subprotocol names, as the Foxglove app does: foxglove-sdk 0.30 accepts `foxglove.sdk.v1`
-(the successor of `foxglove.websocket.v1`, which alone it refuses with HTTP 400)."""
+127.0.0.1, checked with a real WebSocket client (tornado's). The client asks for
+each subprotocol name in turn: `foxglove.sdk.v1` (foxglove-sdk's own) and
+`foxglove.websocket.v1` (Foxglove's published client library and older apps), which the
+relay in front of the SDK server (viz/loops/ws_proxy.py) accepts too."""
 
 from __future__ import annotations
 
@@ -16,15 +17,17 @@ import psutil
 import pytest
 from tornado.websocket import websocket_connect
 
+from twin.logs.cdr import parse_frame_transforms
+
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 
 
-async def _handshake(url: str) -> tuple[dict, list[dict], dict]:
-    """serverInfo, the advertised channels (until the replay's are in), and the first /tf
-    message after subscribing to it."""
-    conn = await websocket_connect(url, subprotocols=PROTOCOLS)
-    assert conn.selected_subprotocol in PROTOCOLS
+async def _handshake(url: str, protocol: str) -> tuple[dict, list[dict], list]:
+    """serverInfo, the advertised channels (until the replay's are in), and the frames of
+    the first /tf message after subscribing to it."""
+    conn = await websocket_connect(url, subprotocols=[protocol])
+    assert conn.selected_subprotocol == protocol
     try:
         info = json.loads(await conn.read_message())
         channels: list[dict] = []
@@ -39,7 +42,7 @@ async def _handshake(url: str) -> tuple[dict, list[dict], dict]:
             msg = await asyncio.wait_for(conn.read_message(), 10)
             if isinstance(msg, bytes) and msg[0] == 1:  # messageData: op, sub id, time, data
                 assert int.from_bytes(msg[1:5], "little") == 7
-                return info, channels, json.loads(msg[13:])
+                return info, channels, parse_frame_transforms(msg[13:])
     finally:
         conn.close()
 
@@ -64,19 +67,20 @@ def test_replay_serves_foxglove_on_loopback_and_closes(sim_logs):
             assert line, proc.stderr.read()
         url = line.split()[1]
         port = int(url.rsplit(":", 1)[1])
-        info, channels, tf = asyncio.run(_handshake(url))
-        frames = {(x["parent_frame_id"], x["child_frame_id"]) for x in tf["transforms"]}
-        assert ("left_base", "left_tool") in frames or ("right_base", "right_tool") in frames
+        for protocol in PROTOCOLS:
+            info, channels, frames = asyncio.run(_handshake(url, protocol))
+            assert ("left_base", "left_tool") in frames or ("right_base", "right_tool") in frames
+            assert ("left/base", "left/shoulder_link") in frames or (
+                "right/base", "right/shoulder_link") in frames  # fmt: skip
         assert info["op"] == "serverInfo" and info["name"] == "surgical-twin replay"
-        schemas = {c["topic"]: c["schemaName"] for c in channels}
-        assert schemas["/tf"] == "foxglove.FrameTransforms"
-        assert schemas["/robot/left/tool_pose"] == "foxglove.PoseInFrame"
-        assert schemas["/robot/right/tool_pose"] == "foxglove.PoseInFrame"
-        assert schemas["/robot/joint_states"] == "twin.JointStates"
-        assert schemas["/monitor/context"] == "twin.Context"
-        assert schemas["/monitor/alarm"] == "twin.Alarm"
-        assert schemas["/monitor/log"] == "foxglove.Log"
-        assert all(c["encoding"] == "json" for c in channels)
+        schemas = {c["topic"]: (c["schemaName"], c["encoding"]) for c in channels}
+        assert schemas["/tf"] == ("foxglove_msgs/msg/FrameTransforms", "cdr")
+        assert schemas["/robot/left/tool_pose"] == ("foxglove_msgs/msg/PoseInFrame", "cdr")
+        assert schemas["/robot/right/tool_pose"] == ("foxglove_msgs/msg/PoseInFrame", "cdr")
+        assert schemas["/robot/joint_states"] == ("twin_msgs/msg/JointStates", "cdr")
+        assert schemas["/monitor/context"] == ("twin.Context", "json")
+        assert schemas["/monitor/alarm"] == ("twin.Alarm", "json")
+        assert schemas["/monitor/log"] == ("foxglove.Log", "json")
         socks = _listening(proc.pid)
         assert (("127.0.0.1", port) in socks) and {ip for ip, _ in socks} == {"127.0.0.1"}, socks
         assert proc.wait(60) == 0
@@ -86,4 +90,4 @@ def test_replay_serves_foxglove_on_loopback_and_closes(sim_logs):
             proc.wait()
     # closed on exit: nothing listens on the port any more
     with pytest.raises(OSError):
-        asyncio.run(_handshake(url))
+        asyncio.run(_handshake(url, PROTOCOLS[0]))

@@ -394,10 +394,14 @@ def test_real_needle_passing_matches_transcriptions() -> None:
 def _messages(path: Path) -> dict[str, list[dict]]:
     from mcap.reader import make_reader
 
+    from twin.logs.binary import message_dict
+
     out: dict[str, list[dict]] = {}
     with path.open("rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages():
-            out.setdefault(channel.topic, []).append(json.loads(message.data))
+        for schema, channel, message in make_reader(f).iter_messages():
+            binary = schema.encoding == "ros2msg"
+            msg = message_dict(schema.name, message.data) if binary else json.loads(message.data)
+            out.setdefault(channel.topic, []).append(msg)
     return out
 
 

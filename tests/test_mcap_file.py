@@ -182,12 +182,13 @@ def test_a_block_of_messages_gives_the_bytes_of_one_by_one(tmp_path: Path) -> No
     assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "block.mcap").read_bytes()
 
 
-def test_raw_block_writes_and_refuses_as_raw_does(tmp_path: Path) -> None:
+@pytest.mark.parametrize("encoding", ["cdr", "json"])
+def test_raw_block_writes_and_refuses_as_raw_does(tmp_path: Path, encoding: str) -> None:
     src = tmp_path / "in.mcap"
     n = 600
     q = np.random.default_rng(0).random((n, 6)) * 0.1
     traj = Trajectory(np.arange(n) * 1e-3, {"left": ArmJoints("raven2_left", q, q[:, 0])})
-    write_trajectory(src, traj, pose_hz=None)
+    write_trajectory(src, traj, pose_hz=None, encoding=encoding)
     log = read_log(src, keep_payloads=True)
     datas, t = log.payloads[JOINT_STATES], log.t.tolist()
     for name in ("one", "block"):
@@ -208,6 +209,10 @@ def test_raw_block_writes_and_refuses_as_raw_does(tmp_path: Path) -> None:
         bad[4] = bad[3]  # a repeated time, as raw() names it
         with pytest.raises(LogError, match=r"joint_states message 14: time repeats"):
             w.raw_block(JOINT_STATES, bad, datas[10:20])  # 10..13 written, as by raw()
+        if encoding == "cdr":  # a JSON message on the CDR channel is refused
+            with pytest.raises(LogError, match=r"message 14: a twin.JointStates message on a "):
+                w.raw(JOINT_STATES, t[20], b'{"t": 0.02}')
+            return
         msg = orjson.loads(datas[21])
         msg["arms"]["left"]["position"][2] = None  # how orjson writes a NaN
         with pytest.raises(LogError, match=r"message 15: non-finite value in 'position'"):

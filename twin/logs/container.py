@@ -21,8 +21,10 @@ import warnings
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import lz4.frame
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -30,6 +32,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
+from twin.logs import cdr
 from twin.logs import schemas as S
 from twin.logs.topics import LogError, LogWarning, schema_for_topic, where
 
@@ -52,19 +55,75 @@ class _Bad(Exception):
     """A record that does not parse; truncation or corruption depending on the footer."""
 
 
+class _Index:
+    """A Message Index record's body, unparsed (parsed in bulk with its chunk)."""
+
+    __slots__ = ("body",)
+
+    def __init__(self, body: bytes) -> None:
+        self.body = body
+
+
 class _Reader(StreamReader):
-    """The library's StreamReader, skipping Message Index records unparsed (this reader
-    does not use them; parsing their entries one by one cost ~2 µs per message)."""
+    """The library's StreamReader, handing Message Index records over unparsed (parsing
+    their entries one by one cost ~2 µs per message; `_chunk` reads them with numpy)."""
 
     def _read_record(self, opcode: int, length: int):  # noqa: ANN202 (the library's signature)
         if opcode == Opcode.MESSAGE_INDEX:
-            self._stream.read(length)
-            return None
+            return _Index(self._stream.read(length))
         return super()._read_record(opcode, length)
 
 
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _CHANNEL_ID = struct.Struct("<H")
+_PAD = bytes(8)  # spare bytes after a chunk's data, for `cdr.gather`'s 8-byte reads
+
+
+class Piece(NamedTuple):
+    """Messages of one chunk (or one message outside chunks): the chunk's bytes as uint8
+    (with 8 spare bytes), and per message its channel id, payload start and length."""
+
+    buf: np.ndarray
+    cids: np.ndarray
+    starts: np.ndarray
+    lengths: np.ndarray
+
+
+class Payloads:
+    """The messages of one channel, in file order, as slices of their chunks."""
+
+    def __init__(self) -> None:
+        self.pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # buf, starts, lens
+        self.n = 0
+
+    def add(self, buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> None:
+        self.pieces.append((buf, starts, lengths))
+        self.n += len(starts)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def first(self) -> bytes:
+        buf, s, n = self.pieces[0]
+        return buf[s[0] : s[0] + n[0]].tobytes()
+
+    def tolist(self) -> list[bytes]:
+        out: list[bytes] = []
+        for buf, starts, lengths in self.pieces:
+            b = buf.data.cast("B")  # slices of a memoryview, then bytes: one copy each
+            out += [
+                b[s : s + n].tobytes()
+                for s, n in zip(starts.tolist(), lengths.tolist(), strict=True)
+            ]
+        return out
+
+    def rows(self, size: int) -> np.ndarray | None:
+        """Every payload as one row of an [n, size] uint8 array; None unless all are `size`
+        bytes long."""
+        if any((n != size).any() for _, _, n in self.pieces):
+            return None
+        parts = [cdr.gather(buf, s, size) for buf, s, _ in self.pieces]
+        return np.concatenate(parts) if parts else np.zeros((0, size), np.uint8)
 
 
 class Container:
@@ -79,21 +138,53 @@ class Container:
         self.problem = ""
 
     def messages(self) -> Iterator[tuple[int, bytes]]:
+        """(channel id, payload) of every message in file order."""
+        for p in self.pieces():
+            b = p.buf.data.cast("B")
+            for c, s, n in zip(p.cids.tolist(), p.starts.tolist(), p.lengths.tolist(), strict=True):
+                yield c, b[s : s + n].tobytes()
+
+    def by_channel(self) -> dict[int, Payloads]:
+        """The messages per channel id (file order within each)."""
+        out: dict[int, Payloads] = {}
+        for p in self.pieces():
+            if len(p.cids) and (p.cids == p.cids[0]).all():
+                groups = [(int(p.cids[0]), slice(None))]
+            else:
+                groups = [(int(c), p.cids == c) for c in np.unique(p.cids).tolist()]
+            for c, sel in groups:
+                pay = out.get(c)
+                if pay is None:
+                    if c not in self.channels:
+                        raise LogError(f"{self.path}: message on unknown channel id {c}")
+                    pay = out[c] = Payloads()
+                pay.add(p.buf, p.starts[sel], p.lengths[sel])
+        return out
+
+    def pieces(self) -> list[Piece]:
         data = self._load()
         complete = len(data) >= 16 and data[-8:] == MAGIC
         reader = _Reader(
             io.BytesIO(data), emit_chunks=True, validate_crcs=True, record_size_limit=len(data)
         )
+        out: list[Piece] = []
+        pending: list = []  # [chunk, indexes] waiting for its Message Index records
         try:
-            yield from self._records(reader)
+            self._records(reader, out, pending)
         except (_Bad, *_PARSE_ERRORS) as exc:
             problem = str(exc) or type(exc).__name__
             if complete:
                 raise LogError(f"{self.path}: corrupt MCAP file ({problem})") from None
+            if pending:  # a complete chunk whose indexes were cut off: walked
+                try:
+                    out.append(self._chunk(pending[0], []))
+                except (_Bad, *_PARSE_ERRORS):
+                    pass
             self.truncated, self.problem = True, problem
-            return
+            return out
         if not complete:
             self.truncated, self.problem = True, "no MCAP footer"
+        return out
 
     def _load(self) -> bytes:
         try:
@@ -106,16 +197,28 @@ class Container:
             raise LogError(f"{self.path}: not an MCAP file (no MCAP magic at the start)")
         return data
 
-    def _records(self, reader: StreamReader) -> Iterator[tuple[int, bytes]]:
+    def _records(self, reader: StreamReader, out: list[Piece], pending: list) -> None:
         for rec in reader.records:
+            if isinstance(rec, _Index):
+                if pending:
+                    pending[1].append(rec.body)
+                continue
+            if pending:  # the chunk's indexes are all read
+                out.append(self._chunk(*pending))
+                pending.clear()
             if isinstance(rec, Chunk):
-                yield from self._chunk(rec)
+                pending += [rec, []]
             elif isinstance(rec, Message):
-                yield rec.channel_id, rec.data
+                buf = np.frombuffer(rec.data + _PAD, np.uint8)
+                one = np.zeros(1, np.int64)
+                out.append(Piece(buf, one + rec.channel_id, one, one + len(rec.data)))
             elif isinstance(rec, DataEnd | Footer):
                 return  # the summary only repeats what the data section held
             else:
                 self._other(rec)
+        if pending:
+            out.append(self._chunk(*pending))
+            pending.clear()
 
     def _other(self, rec: object) -> None:
         if isinstance(rec, Schema):
@@ -125,29 +228,91 @@ class Container:
         elif isinstance(rec, Metadata):
             self.metadata[rec.name] = dict(rec.metadata)
 
-    def _chunk(self, chunk: Chunk) -> Iterator[tuple[int, bytes]]:
-        """A chunk's messages, parsed here (struct.unpack_from on the decompressed bytes, every
-        record checked to end inside the chunk), its schemas and channels by the library."""
+    def _chunk(self, chunk: Chunk, indexes: list[bytes]) -> Piece:
+        """A chunk's messages: found through its Message Index records when they account for
+        every message (checked against the records themselves, `_indexed`), else by walking
+        the records one by one; schemas and channels parsed by the library."""
         _check_chunk_size(chunk)
         data = _decompress(chunk)
         if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
             raise CRCValidationError(chunk.uncompressed_crc, zlib.crc32(data), chunk)
-        out = []  # all or nothing: a whole chunk
-        pos, n = 0, len(data)
+        buf = np.frombuffer(data + _PAD, np.uint8)
+        found = _indexed(data, buf, indexes, self._walk)
+        if found is None:
+            found = self._walk(data, 0, len(data), True)
+        return Piece(buf, *found)
+
+    def _walk(self, data: bytes, pos: int, n: int, messages: bool) -> tuple | None:
+        """Records in data[pos:n] one by one (each checked to end inside the chunk); their
+        messages as (cids, starts, lengths), or None when `messages` is False and one is
+        found (an index that left it out)."""
+        cids, starts, lengths = [], [], []
         while pos < n:
             opcode, length = _RECORD.unpack_from(data, pos)
             body, end = pos + 9, pos + 9 + length
             if end > n:
                 raise _Bad(f"record (opcode {opcode}) runs past the end of its chunk")
             if opcode == Opcode.MESSAGE:
+                if not messages:
+                    return None
                 if length < 22:
                     raise _Bad(f"message record of {length} bytes (at least 22)")
-                out.append((_CHANNEL_ID.unpack_from(data, body)[0], data[body + 22 : end]))
+                cids.append(_CHANNEL_ID.unpack_from(data, body)[0])
+                starts.append(body + 22)
+                lengths.append(length - 22)
             elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
                 stream = ReadDataStream(io.BytesIO(data[body:end]))
                 self._other((Schema if opcode == Opcode.SCHEMA else Channel).read(stream))
             pos = end
-        yield from out
+        return (np.array(cids, np.int64), np.array(starts, np.int64), np.array(lengths, np.int64))
+
+
+_HEAD = np.arange(11)  # opcode (1), record length (8), channel id (2)
+
+
+def _indexed(data: bytes, buf: np.ndarray, indexes: list[bytes], walk) -> tuple | None:
+    """(cids, starts, lengths) of a chunk's messages from its Message Index records, in
+    file order; None when the indexes do not account for exactly the chunk's records: an
+    entry not at a message record of its channel, records overlapping, or a message
+    record between the indexed ones (the gaps are walked: schemas and channels)."""
+    n = len(data)
+    offs, cids = [], []
+    for body in indexes:
+        if len(body) < 6:
+            return None
+        cid, size = struct.unpack_from("<HI", body)
+        if size != len(body) - 6 or size % 16:
+            return None
+        e = np.frombuffer(body, "<u8", offset=6).reshape(-1, 2)
+        offs.append(e[:, 1])
+        cids.append(np.full(len(e), cid, np.int64))
+    if not offs:
+        return None
+    off = np.concatenate(offs)
+    if not len(off) or int(off.max()) > n - 31:
+        return None
+    off = off.astype(np.int64)
+    order = np.argsort(off, kind="stable")
+    off, cid = off[order], np.concatenate(cids)[order]
+    head = buf[off[:, None] + _HEAD]
+    length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+    ch = head[:, 9:11].copy().view("<u2")[:, 0]
+    end = off + 9 + length
+    ok = (head[:, 0] == Opcode.MESSAGE) & (ch == cid) & (length >= 22) & (length <= n)
+    if not ok.all() or int(end[-1]) > n or (end[:-1] > off[1:]).any():
+        return None
+    gaps = np.flatnonzero(end[:-1] != off[1:])
+    for a, b in (
+        [(0, int(off[0]))]
+        + [(int(end[i]), int(off[i + 1])) for i in gaps.tolist()]
+        + [(int(end[-1]), n)]
+    ):
+        try:
+            if a < b and walk(data, a, b, False) is None:
+                return None
+        except (_Bad, *_PARSE_ERRORS):  # the records contradict the index: walk them all
+            return None
+    return cid, off + 31, length - 22
 
 
 def _decompress(chunk: Chunk) -> bytes:
@@ -185,26 +350,29 @@ def _check_chunk_size(chunk: Chunk) -> None:
 
 
 def check_schema(path: Path, topic: str, channel: Channel, schemas: dict[int, Schema]) -> str:
-    """Refuse a known topic with the wrong schema/encoding or an unknown schema version."""
+    """Refuse a known topic with the wrong schema/encoding or an unknown schema version;
+    returns the schema name (a high-rate topic may carry the JSON or the ROS 2 form)."""
     schema = schemas.get(channel.schema_id)
     name = schema.name if schema else ""
     expected = schema_for_topic(topic)
-    if name in S.VERSIONS:
-        v = S.schema_version(name, schema.data)
-        if v != S.VERSIONS[name]:
-            what = f"version {v} is not supported" if v else "declares no version ($id)"
+    binary = name in S.JSON_NAME
+    if name in S.VERSIONS or binary:
+        v = S.ros2msg_version(name, schema.data) if binary else S.schema_version(name, schema.data)
+        known = S.VERSIONS[S.JSON_NAME.get(name, name)]
+        if v != known:
+            what = f"version {v} is not supported" if v else "declares no version"
             raise LogError(
-                f"{where(path, topic, 0)}: schema {name} {what} "
-                f"(this reader knows version {S.VERSIONS[name]})"
+                f"{where(path, topic, 0)}: schema {name} {what} (this reader knows version {known})"
             )
     if expected is None:
         return name
-    if name != expected:
+    want = (S.ENCODING, S.MESSAGE_ENCODING) if name == expected else (S.ROS2MSG, S.CDR)
+    if name != expected and not (binary and S.JSON_NAME[name] == expected):
         raise LogError(f"{where(path, topic, 0)}: schema {name or '(none)'!r}, expected {expected}")
-    if channel.message_encoding != S.MESSAGE_ENCODING:
+    if (schema.encoding, channel.message_encoding) != want:
         raise LogError(
-            f"{where(path, topic, 0)}: message encoding "
-            f"{channel.message_encoding!r}, expected 'json'"
+            f"{where(path, topic, 0)}: message encoding {channel.message_encoding!r} with "
+            f"schema encoding {schema.encoding!r}, expected {want[1]!r} ({want[0]})"
         )
     return name
 

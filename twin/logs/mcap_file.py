@@ -32,6 +32,7 @@ import zstandard
 MAGIC = b"\x89MCAP0\r\n"
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 _MESSAGE_INDEX, _CHUNK_INDEX, _STATISTICS, _METADATA = 0x07, 0x08, 0x0B, 0x0C
+_ATTACHMENT, _ATTACHMENT_INDEX = 0x09, 0x0A
 _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x0D, 0x0E, 0x0F
 _MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _MSG_ARRAY = np.dtype(  # the same header as a packed numpy record (31 bytes)
@@ -92,6 +93,7 @@ class McapFile:
         self._crc = 0  # of the data section so far
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
+        self._attachment_indexes: list[bytes] = []
         self._error: BaseException | None = None
         # the caller's side
         self._schemas: list[bytes] = []  # the records, repeated in the summary
@@ -197,6 +199,56 @@ class McapFile:
         self._n_chunk += m
         self._counts[cid] += m
 
+    def rows(
+        self, channel_id: int, log_times: np.ndarray, rows: np.ndarray, sequence: int = 0
+    ) -> None:
+        """Messages of one size on one channel from an [n, size] uint8 array (one payload per
+        row): the same bytes as `messages`, the records built as one numpy array."""
+        n, size = rows.shape
+        log_times = np.asarray(log_times, dtype=np.uint64)
+        k, rec = 0, 31 + size
+        while k < n:  # up to and including the message that fills the chunk, as `message`
+            fit = (self._chunk_size - self._size) // rec if self._chunk_size >= self._size else 0
+            m = min(max(fit, 0) + 1, n - k)
+            self._rows(channel_id, log_times[k : k + m], rows[k : k + m], sequence + k)
+            k += m
+            if self._size > self._chunk_size:
+                self._finish_chunk()
+
+    def _rows(self, cid: int, lt: np.ndarray, rows: np.ndarray, seq: int) -> None:
+        m, size = rows.shape
+        out = np.empty(m, [("h", _MSG_ARRAY), ("p", np.uint8, (size,))])
+        head = out["h"]
+        head["op"], head["len"], head["ch"] = _MESSAGE, 22 + size, cid
+        head["seq"] = np.arange(seq, seq + m) & 0xFFFFFFFF
+        head["log"] = head["pub"] = lt
+        out["p"] = rows
+        entries = np.empty(2 * m, np.uint64)
+        entries[0::2] = lt
+        entries[1::2] = self._size + np.arange(m, dtype=np.uint64) * (31 + size)
+        first, last = int(lt.min()), int(lt.max())
+        if self._n_chunk:
+            self._start, self._end = min(self._start, first), max(self._end, last)
+        else:
+            self._start, self._end = first, last
+        index = self._index.get(cid)
+        if index is None:
+            index = self._index[cid] = []
+        self._parts.append(out.tobytes())
+        index += entries.tolist()
+        self._size += m * (31 + size)
+        self._n_chunk += m
+        self._counts[cid] += m
+
+    def attachment(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        """An Attachment record (written between chunks) and its summary index."""
+        body = struct.pack("<QQ", log_time, log_time) + _str(name) + _str(media_type)
+        body += _U64.pack(len(data)) + data
+        body += _U32.pack(zlib.crc32(body))
+        self._submit(
+            ("attachment", _record(_ATTACHMENT, body), (log_time, name, media_type, len(data)))
+        )
+
     def metadata(self, name: str, metadata: Mapping[str, str]) -> None:
         """A Metadata record (written between chunks) and its summary index."""
         self._submit(("raw", _record(_METADATA, _str(name) + _map(metadata)), name))
@@ -265,6 +317,14 @@ class McapFile:
         kind, data, extra = job
         if kind == "chunk":
             self._write_chunk(data, *extra)
+            return
+        if kind == "attachment":
+            log_time, name, media_type, size = extra
+            index = struct.pack("<QQQQQ", self._pos, len(data), log_time, log_time, size)
+            self._attachment_indexes.append(
+                _record(_ATTACHMENT_INDEX, index + _str(name) + _str(media_type))
+            )
+            self._write(data)
             return
         if extra is not None:  # a metadata record: indexed in the summary
             index = _U64.pack(self._pos) + _U64.pack(len(data)) + _str(extra)
@@ -342,7 +402,7 @@ class McapFile:
             self._n_messages,
             len(self._schemas),
             len(self._channels),
-            0,  # attachments
+            len(self._attachment_indexes),
             len(self._metadata_indexes),
             len(self._chunk_indexes),
         )
@@ -352,6 +412,7 @@ class McapFile:
             (_CHANNEL, b"".join(self._channels)),
             (_STATISTICS, _record(_STATISTICS, stats)),
             (_CHUNK_INDEX, b"".join(self._chunk_indexes)),
+            (_ATTACHMENT_INDEX, b"".join(self._attachment_indexes)),
             (_METADATA_INDEX, b"".join(self._metadata_indexes)),
         ]
         body, offsets, at = [], [], start

@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 import orjson
 
+from twin.logs import binary as B
 from twin.logs import decode as D
-from twin.logs.container import Container, check_schema
+from twin.logs import schemas as S
+from twin.logs.container import Container, Payloads, check_schema
 from twin.logs.topics import (
     ALARM,
     CONTEXT,
@@ -96,22 +98,18 @@ class Log:
         return self.trajectory
 
 
-def _group(path: Path, scanner: Container) -> dict[str, list[bytes]]:
-    by_channel: dict[int, list[bytes]] = {}
-    for cid, data in scanner.messages():
-        lst = by_channel.get(cid)
-        if lst is None:
-            if cid not in scanner.channels:
-                raise LogError(f"{path}: message on unknown channel id {cid}")
-            lst = by_channel[cid] = []
-        lst.append(data)
-    out: dict[str, list[bytes]] = {}
+def _group(path: Path, scanner: Container) -> tuple[dict[str, Payloads], set[str]]:
+    """The messages per topic, and the topics that carry CDR (their ROS 2 schema)."""
+    by_channel = scanner.by_channel()
+    out: dict[str, Payloads] = {}
+    binary = set()
     for cid, ch in scanner.channels.items():
         if ch.topic in out:
             raise LogError(f"{path}: {ch.topic}: more than one channel with this topic")
-        check_schema(path, ch.topic, ch, scanner.schemas)
-        out[ch.topic] = by_channel.get(cid, [])
-    return out
+        if check_schema(path, ch.topic, ch, scanner.schemas) in S.JSON_NAME:
+            binary.add(ch.topic)
+        out[ch.topic] = by_channel.get(cid) or Payloads()
+    return out, binary
 
 
 def _meta(path: Path, scanner: Container) -> tuple[dict[str, Any], dict[str, str]]:
@@ -155,7 +153,7 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
     if not path.exists():
         raise LogError(f"{path}: no such file")
     scanner = Container(path)
-    raw = _group(path, scanner)
+    raw, binary = _group(path, scanner)
     if scanner.truncated:
         last = ", ".join(f"{k} {len(v)}" for k, v in raw.items() if v) or "none"
         warnings.warn(
@@ -167,13 +165,14 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
     meta, info = _meta(path, scanner)
     epoch = _epoch(path, info)
     msgs = {  # /tf is for Foxglove only: counted, its container checked, not decoded
-        topic: D.decode(path, topic, d)
+        topic: D.decode(path, topic, d.tolist())
         for topic, d in raw.items()
-        if d and schema_for_topic(topic) and topic != TF
+        if len(d) and schema_for_topic(topic) and topic != TF and topic not in binary
     }
+    msgs |= {t: _Binary(raw[t]) for t in binary if len(raw[t]) and t != TF}
     topics = {topic: len(d) for topic, d in raw.items()}
 
-    t_js, arms = D.joint_states(path, msgs[JOINT_STATES]) if JOINT_STATES in msgs else (None, {})
+    t_js, arms = _joints(path, msgs, JOINT_STATES) if JOINT_STATES in msgs else (None, {})
     kin = _read_kinematics(path, msgs, scanner.truncated)
     if t_js is None and kin is None:
         raise LogError(
@@ -198,7 +197,7 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
         arms = _robot_data(path, msgs, arms, meta, frames, epoch)
     traj = Trajectory(frames, arms, meta=meta, **labels) if t_js is not None else None
     poses = {
-        topic.split("/")[2]: D.tool_poses(path, topic, m, epoch)
+        topic.split("/")[2]: _poses(path, topic, m, epoch)
         for topic, m in msgs.items()
         if schema_for_topic(topic) == "foxglove.PoseInFrame" and topic.endswith("/tool_pose")
     }
@@ -226,13 +225,13 @@ def _robot_data(path, msgs, arms, meta, frames, epoch) -> dict[str, ArmJoints]:
     """Per arm: `jaw_known` from meta["jaw_known"] and the robot's own poses and setpoints
     (real recordings; on the frame timeline, NaN where a frame has none)."""
     known = meta.get("jaw_known") if isinstance(meta.get("jaw_known"), dict) else {}
-    setpoints = D.joint_states(path, msgs[SETPOINTS], SETPOINTS) if SETPOINTS in msgs else None
+    setpoints = _joints(path, msgs, SETPOINTS) if SETPOINTS in msgs else None
     out = {}
     for arm, a in arms.items():
         extra: dict[str, Any] = {"jaw_known": bool(known.get(arm, True))}
         topic = measured_pose_topic(arm)
         if topic in msgs:
-            t, T = D.tool_poses(path, topic, msgs[topic], epoch)
+            t, T = _poses(path, topic, msgs[topic], epoch)
             extra["measured_pose"] = _on_frames(path, topic, frames, t, T)
         if setpoints is not None and arm in setpoints[1]:
             t, sp = setpoints[0], setpoints[1][arm].q
@@ -266,7 +265,11 @@ def _read_kinematics(path: Path, msgs: dict[str, list[dict]], truncated: bool) -
         n = min((len(msgs[k]) for k in topics), default=0)
         msgs = {k: msgs[k][:n] for k in topics}
     per_arm = {
-        topic.split("/")[2]: D.kinematics(path, topic, m)
+        topic.split("/")[2]: (
+            B.kinematics(path, topic, m.p)
+            if isinstance(m, _Binary)
+            else D.kinematics(path, topic, m)
+        )
         for topic, m in msgs.items()
         if schema_for_topic(topic) == "twin.Kinematics"
     }
@@ -316,12 +319,46 @@ def _labels(
     return out
 
 
-def _frame_payloads(raw: dict[str, list[bytes]], joints: bool, n: int) -> dict[str, list[bytes]]:
+def _frame_payloads(raw: dict[str, Payloads], joints: bool, n: int) -> dict[str, list[bytes]]:
     """The message bytes of the frame topics, one per frame (a truncated log's extra
     kinematics messages of one arm dropped)."""
     if joints:
-        return {JOINT_STATES: raw[JOINT_STATES]}
-    return {k: v[:n] for k, v in raw.items() if schema_for_topic(k) == "twin.Kinematics"}
+        return {JOINT_STATES: raw[JOINT_STATES].tolist()}
+    return {k: v.tolist()[:n] for k, v in raw.items() if schema_for_topic(k) == "twin.Kinematics"}
+
+
+class _Binary:
+    """A CDR topic's messages, decoded in bulk by twin/logs/binary.py (`msgs` holds the JSON
+    topics' decoded dicts and these side by side)."""
+
+    def __init__(self, p: Payloads) -> None:
+        self.p = p
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+    def __getitem__(self, k: slice) -> _Binary:  # a truncated log's kinematics cut to n
+        rows = self.p.tolist()[k]
+        out = Payloads()
+        buf = np.frombuffer(b"".join(rows) + bytes(8), np.uint8)
+        lengths = np.array([len(r) for r in rows], np.int64)
+        out.add(buf, np.cumsum(lengths) - lengths, lengths)
+        return _Binary(out)
+
+
+def _joints(path: Path, msgs: dict, topic: str) -> tuple[np.ndarray, dict[str, ArmJoints]]:
+    m = msgs[topic]
+    return (
+        B.joint_states(path, topic, m.p)
+        if isinstance(m, _Binary)
+        else D.joint_states(path, m, topic)
+    )
+
+
+def _poses(path: Path, topic: str, m, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(m, _Binary):
+        return B.tool_poses(path, topic, m.p, epoch)
+    return D.tool_poses(path, topic, m, epoch)
 
 
 def _events(

@@ -1,4 +1,6 @@
-"""JSON Schemas of the twin's MCAP topics, with their versions (see docs/logs.md).
+"""Schemas of the twin's MCAP topics, with their versions (see docs/logs.md): JSON Schemas
+for every topic, and ROS 2 message definitions (`ros2msg`, CDR messages) for the high-rate
+ones (joint states, kinematics, tool poses, /tf; `BINARY`).
 
 Every schema carries its version in the JSON Schema "$id" (`urn:surgical-twin:<name>:<n>`), so
 a reader can refuse a version it does not know. Foxglove well-known names (`foxglove.*`) keep
@@ -15,6 +17,7 @@ import orjson
 
 ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
+ROS2MSG, CDR = "ros2msg", "cdr"  # the binary topics' schema and message encodings
 ID_PREFIX = "urn:surgical-twin:"
 # Versions this code writes and reads; bump one when its layout changes incompatibly.
 VERSIONS: dict[str, int] = {
@@ -223,3 +226,99 @@ def schema_version(name: str, data: bytes) -> int | None:
     if m and m["name"] == name:
         return int(m["version"])
     return 1 if name.startswith("foxglove.") and not m else None
+
+
+# ---------------------------------------------------------------- ROS 2 message definitions
+
+# The JSON schema name -> its ROS 2 (CDR) form: Foxglove's own ROS 2 schemas where one fits
+# (foxglove_msgs, field for field the JSON layout), twin_msgs for the twin's.
+BINARY: dict[str, str] = {
+    "twin.JointStates": "twin_msgs/msg/JointStates",
+    "twin.Kinematics": "twin_msgs/msg/Kinematics",
+    "foxglove.PoseInFrame": "foxglove_msgs/msg/PoseInFrame",
+    "foxglove.FrameTransforms": "foxglove_msgs/msg/FrameTransforms",
+}
+JSON_NAME = {v: k for k, v in BINARY.items()}
+_SEP = "=" * 80
+_TIME_MSG = "int32 sec\nuint32 nanosec\n"
+_DEPS = {
+    "builtin_interfaces/Time": _TIME_MSG,
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+    "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    "twin_msgs/ArmJoints": (
+        "string arm  # 'left' / 'right'\n"
+        "string robot  # robot model name, robots.load()\n"
+        "float64[] position  # arm joints in robot order (rad; prismatic m)\n"
+        "float64 jaw  # grasper opening (rad)\n"
+    ),
+    "foxglove_msgs/FrameTransform": (
+        "builtin_interfaces/Time timestamp\nstring parent_frame_id\nstring child_frame_id\n"
+        "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"
+    ),
+}
+_MSGS: dict[str, tuple[str, list[str]]] = {  # name -> (definition, its dependencies)
+    "twin_msgs/msg/JointStates": (
+        "# Joint positions of all arms at one sample time\n"
+        "float64 t  # sample time in seconds (exact float64)\n"
+        "twin_msgs/ArmJoints[] arms\n",
+        ["twin_msgs/ArmJoints"],
+    ),
+    "twin_msgs/msg/Kinematics": (
+        "# The 19 JIGSAWS kinematic variables of one arm, in its base frame\n"
+        "float64 t  # sample time in seconds (exact float64)\n"
+        "float64[3] position  # tool tip position (m)\n"
+        "float64[9] rotation  # tool rotation matrix, row-major\n"
+        "float64[3] velocity  # linear velocity (m/s)\n"
+        "float64[3] angular_velocity  # angular velocity (rad/s)\n"
+        "float64 grasper  # grasper angle (rad)\n",
+        [],
+    ),
+    "foxglove_msgs/msg/PoseInFrame": (
+        "builtin_interfaces/Time timestamp\nstring frame_id\ngeometry_msgs/Pose pose\n",
+        [
+            "builtin_interfaces/Time",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Quaternion",
+        ],
+    ),  # fmt: skip
+    "foxglove_msgs/msg/FrameTransforms": (
+        "foxglove_msgs/FrameTransform[] transforms\n",
+        [
+            "foxglove_msgs/FrameTransform",
+            "builtin_interfaces/Time",
+            "geometry_msgs/Vector3",
+            "geometry_msgs/Quaternion",
+        ],
+    ),  # fmt: skip
+    "std_msgs/msg/String": ("string data\n", []),  # the URDF on /robot/<arm>/robot_description
+}
+
+
+def ros2msg_bytes(name: str) -> bytes:
+    """The concatenated ROS 2 message definition of `name` (the MCAP `ros2msg` form: the
+    type, then each dependency after a line of '=' and `MSG: pkg/Type`); the twin's own
+    types start with their version comment."""
+    text, deps = _MSGS[name]
+    if name.startswith("twin_msgs/"):
+        text = f"# {schema_id(JSON_NAME[name])}\n{text}"
+    parts = [text] + [f"{_SEP}\nMSG: {d}\n{_DEPS[d]}" for d in deps]
+    return "".join(parts).encode()
+
+
+def schema_record(name: str) -> tuple[str, bytes, str]:
+    """(schema encoding, schema data, message encoding) of a JSON or ROS 2 schema name."""
+    if name in _MSGS:
+        return ROS2MSG, ros2msg_bytes(name), CDR
+    return ENCODING, schema_bytes(name), MESSAGE_ENCODING
+
+
+def ros2msg_version(name: str, data: bytes) -> int | None:
+    """The version a stored ros2msg schema declares (twin_msgs: its first comment line;
+    foxglove_msgs: 1, Foxglove's layouts only grow)."""
+    if name.startswith("foxglove_msgs/"):
+        return 1
+    m = _ID_RE.match(data.split(b"\n", 1)[0].decode(errors="replace").removeprefix("# "))
+    return int(m["version"]) if m and m["name"] == JSON_NAME.get(name) else None

@@ -56,6 +56,11 @@ def measured_pose_topic(arm: str) -> str:
     return f"/robot/{arm}/measured_pose"
 
 
+def robot_description_topic(arm: str) -> str:
+    """The arm's URDF (std_msgs/msg/String, once, link names prefixed '<arm>/')."""
+    return f"/robot/{arm}/robot_description"
+
+
 def schema_for_topic(topic: str) -> str | None:
     """The schema name a known topic must carry (None for topics this module does not read)."""
     fixed = {

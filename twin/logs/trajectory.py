@@ -17,6 +17,8 @@ import numpy as np
 
 import robots as robot_models
 from twin.fk import batch_poses
+from twin.logs import blocks
+from twin.logs.robot_frames import link_tree
 from twin.logs.topics import COMPRESSION, LABELS, LogError, gc_paused
 from twin.logs.writer import POSE_HZ, LogWriter
 from twin.types import Kinematics, Trajectory, changes
@@ -30,13 +32,16 @@ def write_trajectory(
     tool_poses: Mapping[str, np.ndarray] | None = None,
     compression: str = COMPRESSION,
     pose_hz: float | None = POSE_HZ,
+    encoding: str = "cdr",
 ) -> Path:
     """Write one demonstration: joint states (if traj.arms), kinematics, tool poses, labels.
 
     Labels go out on change (the first frame always), faults as on/off events naming their
     target and arm (from meta["scenario"], as `inject` records them). Frames are written in
     time order, labels before the frame they apply to. Without `tool_poses`, the tool poses
-    (and /tf) of the joint frames are computed at about `pose_hz` (None: none).
+    and every link on /tf (each arm's URDF on /robot/<arm>/robot_description and as an
+    attachment) are computed from the joints at about `pose_hz` (None: none). `encoding`:
+    "cdr" (default) or "json" for the high-rate topics (docs/logs.md).
     """
     if not traj.arms and kinematics is None:
         raise LogError(f"{path}: nothing to write: the trajectory has no arms and no kinematics")
@@ -44,16 +49,74 @@ def write_trajectory(
     info = {"rate_hz": f"{traj.rate_hz:.9g}" if len(traj) > 1 else ""}
     if traj.arms and "robot" not in traj.meta:
         info["robot"] = ",".join(f"{a}={r}" for a, r in traj.robots().items())
-    with (
-        gc_paused(),
-        LogWriter(path, traj.meta, labels=labels, info=info, compression=compression) as w,
-    ):
+    kw = {"labels": labels, "info": info, "compression": compression, "encoding": encoding}
+    with gc_paused(), LogWriter(path, traj.meta, **kw) as w:
+        ticks = None
         if tool_poses is None and pose_hz and traj.arms:
-            tool_poses = _poses(traj, pose_hz)
+            ticks = pose_ticks(traj.t, pose_hz)
         events = _label_events(traj)
-        _write_frames(w, traj, kinematics, tool_poses, events)
+        drawn = all(link_tree(j.robot) for j in traj.arms.values())
+        if w.binary and drawn:
+            write_frames(w, traj, kinematics, tool_poses, ticks, events)
+        else:
+            if ticks is not None and not drawn:
+                tool_poses, ticks = _poses(traj, ticks), None
+            _write_frames(w, traj, kinematics, tool_poses, events, ticks)
         write_robot_data(w, traj)
     return Path(path)
+
+
+def pose_ticks(t: np.ndarray, pose_hz: float) -> np.ndarray:
+    """The frames nearest a `pose_hz` grid (the frames that get a pose)."""
+    if len(t) == 0:
+        return np.zeros(0, int)
+    idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 0.5 / pose_hz, 1.0 / pose_hz)))
+    return idx[idx < len(t)]
+
+
+WINDOW = 1024  # frames per block
+
+
+def write_frames(
+    w: LogWriter,
+    traj: Trajectory,
+    kin: Kinematics | None,
+    poses: Mapping[str, np.ndarray] | None,
+    ticks: np.ndarray | None,
+    events: list,
+) -> None:
+    """Frames, kinematics, poses (computed at `ticks`, or given) and label events in blocks
+    of `WINDOW` frames: each topic in time order, a block's label events before its frames."""
+    main = traj.t if traj.arms else kin.t
+    robots = traj.robots()
+    for arm, r in robots.items():
+        w.robot_description(arm, r, float(main[0]) if len(main) else 0.0)
+    k = 0
+    for a in range(0, max(len(main), 1), WINDOW):
+        hi = main[a + WINDOW] if a + WINDOW < len(main) else np.inf
+        while k < len(events) and events[k][0] < hi:
+            events[k][2](w)
+            k += 1
+        lo = main[a] if a else -np.inf
+        if traj.arms:
+            sel = slice(*np.searchsorted(traj.t, [lo, hi]))
+            q = {arm: j.q[sel] for arm, j in traj.arms.items()}
+            jaw = {arm: j.jaw[sel] for arm, j in traj.arms.items()}
+            blocks.joint_states(w, traj.t[sel], q, jaw, robots)
+        if kin is not None:
+            sel = slice(*np.searchsorted(kin.t, [lo, hi]))
+            for arm, x in kin.arms.items():
+                blocks.kinematics(w, kin.t[sel], arm, x[sel])
+        if ticks is not None:
+            i = ticks[(traj.t[ticks] >= lo) & (traj.t[ticks] < hi)]
+            arms = {arm: (j.robot, j.q[i], j.jaw[i]) for arm, j in traj.arms.items()}
+            blocks.robot_poses(w, traj.t[i], arms)
+        for arm, T in (poses or {}).items():
+            keep = np.flatnonzero(np.isfinite(T[:, 3, 3]) & (traj.t >= lo) & (traj.t < hi))
+            for i in keep.tolist():
+                w.tool_pose(float(traj.t[i]), arm, T[i])
+    for _, _, call in events[k:]:
+        call(w)
 
 
 def write_robot_data(w: LogWriter, traj: Trajectory) -> None:
@@ -129,14 +192,12 @@ def _fault_records(meta: Mapping[str, Any]) -> Any:
     return what
 
 
-def _poses(traj: Trajectory, pose_hz: float) -> dict[str, np.ndarray]:
-    """Tool poses of every arm on the frames nearest a `pose_hz` grid (NaN rows elsewhere:
-    skipped by `_write_frames`)."""
+def _poses(traj: Trajectory, idx: np.ndarray) -> dict[str, np.ndarray]:
+    """Tool poses of every arm on the frames `idx` (NaN rows elsewhere: skipped by
+    `_write_frames`)."""
     t = traj.t
     if len(t) == 0:
         return {}
-    idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 0.5 / pose_hz, 1.0 / pose_hz)))
-    idx = idx[idx < len(t)]
     out = {}
     for arm, j in traj.arms.items():
         T = np.full((len(t), 4, 4), np.nan)
@@ -151,8 +212,10 @@ def _write_frames(
     kin: Kinematics | None,
     poses: Mapping[str, np.ndarray] | None,
     events: list,
+    ticks: np.ndarray | None = None,
 ) -> None:
-    """Merge joint frames, kinematics frames and label events in time order."""
+    """Merge joint frames, kinematics frames, poses (given, or drawn from the joints at
+    `ticks`) and label events in time order, one message at a time."""
     streams: list[tuple[float, int, Any]] = []
     if traj.arms:
         robots = traj.robots()
@@ -169,6 +232,9 @@ def _write_frames(
         for i, ti in enumerate(traj.t.tolist()):
             if keep[i]:
                 streams.append((ti, 3, (arm, T[i])))
+    for i in [] if ticks is None else ticks.tolist():
+        for arm, j in traj.arms.items():
+            streams.append((float(traj.t[i]), 3, (arm, j.robot, j.q[i], float(j.jaw[i]))))
     streams.sort(key=lambda s: (s[0], s[1]))  # stable: frames keep their order within a kind
     k = 0
     for ti, kind, payload in streams:
@@ -184,6 +250,8 @@ def _write_frames(
             i, kl = payload
             for arm, rows in kl.items():
                 w.kinematics(ti, arm, rows[i])
+        elif len(payload) == 4:
+            w.robot_pose(ti, *payload)
         else:
             w.tool_pose(ti, *payload)
     for _, _, call in events[k:]:

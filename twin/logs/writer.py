@@ -32,8 +32,10 @@ import numpy as np
 import orjson
 
 import robots as robot_models
+from twin.logs import cdr
 from twin.logs import schemas as S
 from twin.logs.mcap_file import McapFile
+from twin.logs.poses import PoseTopics, _bases
 from twin.logs.topics import (
     ALARM,
     CHUNK_SIZE,
@@ -49,27 +51,28 @@ from twin.logs.topics import (
     LIBRARY,
     LOG,
     META_NAME,
-    SETPOINTS,
     SIM_EPOCH_NS,
-    TF,
     LogError,
     kinematics_topic,
-    measured_pose_topic,
     schema_for_topic,
     stamp,
-    tool_pose_topic,
 )
 from twin.logs.topics import where as _where
 from twin.types import N_KIN
 
 POSE_HZ = 100.0  # rate of the tool poses and /tf that write_trajectory adds (a display rate)
 _COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}  # flag -> MCAP chunk compression
+ENCODINGS = ("cdr", "json")  # the high-rate topics' message encoding (docs/logs.md)
 
 
 @functools.cache
 def _raw_topic(topic: str) -> tuple[str | None, bool]:
     """(schema, strictly increasing time?) of a topic `raw` copies (frame topics: strict)."""
     return schema_for_topic(topic), topic.startswith("/robot/")
+
+
+def _is_cdr(data: bytes) -> bool:
+    return data[:4] == cdr.HEADER
 
 
 def _generator() -> str:
@@ -81,68 +84,16 @@ def _generator() -> str:
         return "surgical-twin"
 
 
-def quat(R: Any) -> tuple[float, float, float, float]:
-    """Rotation matrix (3x3, or its 9 values row-major) -> unit quaternion (x, y, z, w); the
-    branch on the largest of (w, x, y, z) keeps the square root away from zero."""
-    m = np.asarray(R, dtype=float).reshape(9).tolist() if not isinstance(R, list) else R
-    return _quat(*m)
+def _shape(key: tuple) -> str:
+    """A message shape key as words: arms (name, robot, joints) or frame names."""
+    return (
+        "arms " + ", ".join(f"{k[0]} ({k[1]}, {k[2]} joints)" for k in key)
+        if key and len(key[0]) == 3
+        else f"frames {list(key)}"
+    )
 
 
-def _quat(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float, float, float]:
-    tr = m00 + m11 + m22
-    big = max(tr, m00, m11, m22)  # the first of equals, as argmax
-    if big == tr:
-        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
-        q = (m21 - m12, m02 - m20, m10 - m01, 0.25 * s * s)
-    elif big == m00:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = (0.25 * s * s, m01 + m10, m02 + m20, m21 - m12)
-    elif big == m11:
-        s = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
-        q = (m01 + m10, 0.25 * s * s, m12 + m21, m02 - m20)
-    else:
-        s = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
-        q = (m02 + m20, m12 + m21, 0.25 * s * s, m10 - m01)
-    return q[0] / s, q[1] / s, q[2] / s, q[3] / s
-
-
-_IDENTITY = {
-    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
-    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-}
-
-
-def _bases(bases: Any) -> dict[str, dict[str, Any]]:
-    """meta["bases"] ({arm: 4x4 world pose of its base}, as the simulator records) as poses;
-    arms without a valid one sit at the world origin."""
-    out = {}
-    for arm, T in (bases or {}).items() if isinstance(bases, Mapping) else ():
-        try:
-            T = np.asarray(T, dtype=float)
-        except (TypeError, ValueError):
-            continue
-        if T.shape == (4, 4) and np.isfinite(T).all():
-            x, y, z, w = quat(T[:3, :3])
-            p = T[:3, 3].tolist()
-            out[str(arm)] = {
-                "position": {"x": p[0], "y": p[1], "z": p[2]},
-                "orientation": {"x": x, "y": y, "z": z, "w": w},
-            }
-    return out
-
-
-def _transform(ts: dict, parent: str, child: str, pose: Mapping[str, Any]) -> dict[str, Any]:
-    """One foxglove.FrameTransform (parent -> child) from a pose {position, orientation}."""
-    return {
-        "timestamp": ts,
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": pose["position"],
-        "rotation": pose["orientation"],
-    }
-
-
-class LogWriter:
+class LogWriter(PoseTopics):
     """Streaming MCAP writer for the twin's topics (see the module docstring for crash policy).
 
     `meta` (JSON-able) is stored losslessly in the `twin.meta` metadata record; `labels` names
@@ -162,6 +113,8 @@ class LogWriter:
         compression: str = COMPRESSION,
         chunk_size: int = CHUNK_SIZE,
         epoch_ns: int | None = None,
+        encoding: str = "cdr",
+        pose_hz: float | None = None,
     ) -> None:
         if compression not in _COMPRESSIONS:
             raise LogError(f"{path}: unknown compression {compression!r} (none, lz4, zstd)")
@@ -174,12 +127,8 @@ class LogWriter:
             raise LogError(f"{self.path}: meta is not JSON-able: {exc}") from exc
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._count: dict[str, int] = {}
-        self._last_t: dict[str, float] = {}
-        self._nq: dict[str, int] = {}
-        self._closed = False
-        self._bases = _bases(meta.get("bases"))
         self.epoch_ns = int(meta.get("epoch_ns", SIM_EPOCH_NS) if epoch_ns is None else epoch_ns)
+        self._init_builders(meta, encoding, pose_hz)
         record = {
             "format": "surgical-twin log",
             "format_version": str(FORMAT_VERSION),
@@ -203,6 +152,25 @@ class LogWriter:
         )
         self._w.metadata(META_NAME, record)
 
+    def _init_builders(self, meta: Mapping[str, Any], encoding: str, pose_hz: float | None) -> None:
+        """The state the message builders use (also a FoxgloveSink's, which has no file)."""
+        if encoding not in ENCODINGS:
+            raise LogError(f"{self.path}: unknown encoding {encoding!r} ({', '.join(ENCODINGS)})")
+        self.binary = encoding == "cdr"
+        self._count: dict[str, int] = {}
+        self._last_t: dict[str, float] = {}
+        self._nq: dict[str, int] = {}
+        self._closed = False
+        self._bases = _bases(meta.get("bases"))
+        self._layouts: dict[tuple, cdr.Layout] = {}
+        self._first_key: dict[str, tuple] = {}
+        self._encoded: dict[str, str] = {}  # topic -> schema of raw copies (one encoding)
+        self._fk: dict[tuple[str, str], Any] = {}  # (arm, robot) -> LinkFK | None
+        self._described: set[str] = set()
+        self.pose_hz = float(pose_hz) if pose_hz else None
+        self._pose_t0: float | None = None
+        self._pose_tick = -1
+
     # -- plumbing
 
     def _channel(self, topic: str, schema: str) -> int:
@@ -210,12 +178,27 @@ class LogWriter:
         if cid is None:
             sid = self._schemas.get(schema)
             if sid is None:
-                sid = self._w.schema(schema, S.ENCODING, S.schema_bytes(schema))
+                enc, data, _ = S.schema_record(schema)
+                sid = self._w.schema(schema, enc, data)
                 self._schemas[schema] = sid
-            cid = self._w.channel(topic, S.MESSAGE_ENCODING, sid)
+            cid = self._w.channel(topic, S.schema_record(schema)[2], sid)
             self._channels[topic] = cid
             self._count[topic] = 0
         return cid
+
+    def _layout(self, topic: str, key: tuple, build: Any, strict: bool) -> cdr.Layout:
+        """The CDR layout of a message shape (arms, frames), built once; a frame topic keeps
+        its first message's shape (as the reader requires)."""
+        lay = self._layouts.get((topic, key))
+        if lay is None:
+            first = self._first_key.setdefault(topic, key)
+            if strict and first != key:
+                raise LogError(
+                    f"{_where(self.path, topic, self._count.get(topic, 0))}: "
+                    f"{_shape(key)} differ from the first message's {_shape(first)}"
+                )
+            lay = self._layouts[(topic, key)] = build(key)
+        return lay
 
     def _emit(self, topic: str, schema: str, t: float, data: bytes, strict: bool) -> None:
         cid = self._channels.get(topic)
@@ -233,8 +216,8 @@ class LogWriter:
                 if t < last
                 else f"{_where(self.path, topic, i)}: time repeats ({t!r})"
             )
-        if (strict or topic == CONTEXT) and b"null" in data:  # numeric payloads only
-            self._check_null(topic, i, data)
+        if (strict or topic == CONTEXT) and b"null" in data and data[:1] == b"{":
+            self._check_null(topic, i, data)  # JSON numeric payloads only
         self._w.message(cid, self.epoch_ns + round(t * 1e9), data, i)
         self._last_t[topic] = t
         self._count[topic] = i + 1
@@ -280,15 +263,51 @@ class LogWriter:
         jaw_by_arm: Mapping[str, float],
         robots: Mapping[str, str],
     ) -> None:
-        """One /robot/joint_states sample: per arm its robot name, joints and jaw."""
-        arms = {}
+        """One /robot/joint_states sample: per arm its robot name, joints and jaw (with
+        `pose_hz`, the tool poses and every link on /tf when a pose is due)."""
+        self._joints(JOINT_STATES, t, q_by_arm, jaw_by_arm, robots)
+        if self.pose_hz and self._pose_due(float(t)):
+            for arm, q in q_by_arm.items():
+                self.robot_pose(t, arm, robots[arm], q, float(jaw_by_arm[arm]))
+
+    def _joints(self, topic: str, t: float, q_by_arm: Mapping, jaw_by_arm: Mapping, robots) -> None:
+        t = float(t)
+        if not self.binary:
+            arms = {}
+            for arm, q in q_by_arm.items():
+                q = q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
+                self._joint_count(topic, arm, robots[arm], len(q))
+                arms[arm] = {"robot": robots[arm], "position": q, "jaw": float(jaw_by_arm[arm])}
+            self._emit(topic, "twin.JointStates", t, orjson.dumps({"t": t, "arms": arms}), True)
+            return
+        key, vals, total = [], [t], t
         for arm, q in q_by_arm.items():
             q = q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
-            robot = robots[arm]
-            self._joint_count(JOINT_STATES, arm, robot, len(q))
-            arms[arm] = {"robot": robot, "position": q, "jaw": float(jaw_by_arm[arm])}
-        t = float(t)
-        self._emit(JOINT_STATES, "twin.JointStates", t, orjson.dumps({"t": t, "arms": arms}), True)
+            self._joint_count(topic, arm, robots[arm], len(q))
+            jaw = float(jaw_by_arm[arm])
+            key.append((arm, robots[arm], len(q)))
+            vals += (q, jaw)
+            total += sum(q) + jaw
+        self._finite(topic, total, "joint states")
+        lay = self._layout(topic, tuple(key), cdr.joint_states, True)
+        self._emit(topic, "twin_msgs/msg/JointStates", t, lay.pack(vals), True)
+
+    def _finite(self, topic: str, total: float, what: str) -> None:
+        """A NaN or inf among the values summed in `total` is refused (the JSON writer's rule)."""
+        if not math.isfinite(total):
+            raise LogError(
+                f"{_where(self.path, topic, self._count.get(topic, 0))}: non-finite value in {what}"
+            )
+
+    def _pose_due(self, t: float) -> bool:
+        """The pose clock: a pose where floor((t - t0) * pose_hz) advances (`tick_mask`)."""
+        if self._pose_t0 is None:
+            self._pose_t0 = t
+        k = math.floor((t - self._pose_t0) * self.pose_hz)
+        if k > self._pose_tick:
+            self._pose_tick = k
+            return True
+        return False
 
     def kinematics(self, t: float, arm: str, vec19: Any) -> None:
         """One /robot/<arm>/kinematics sample: the 19 JIGSAWS variables (twin.types layout)."""
@@ -300,6 +319,11 @@ class LogWriter:
                 f"{len(v)} kinematic values, expected {N_KIN}"
             )
         t = float(t)
+        if self.binary:
+            self._finite(topic, t + sum(v), "kinematics")
+            data = cdr.KINEMATICS.pack([t, v[0:3], v[3:12], v[12:15], v[15:18], v[18]])
+            self._emit(topic, "twin_msgs/msg/Kinematics", t, data, True)
+            return
         msg = {
             "t": t,
             "position": v[0:3],
@@ -310,88 +334,47 @@ class LogWriter:
         }
         self._emit(topic, "twin.Kinematics", t, orjson.dumps(msg), True)
 
-    def tool_pose(self, t: float, arm: str, T: Any) -> None:
-        """One /robot/<arm>/tool_pose (foxglove.PoseInFrame in frame '<arm>_base') and the
-        matching /tf (foxglove.FrameTransforms: world -> <arm>_base -> <arm>_tool)."""
-        T = np.asarray(T, dtype=float)
-        self._tool_pose(float(t), arm, T[:3, 3].tolist(), T[:3, :3].reshape(9).tolist())
-
-    def _tool_pose(self, t: float, arm: str, p: list[float], rot: list[float]) -> None:
-        """tool_pose from the position (3) and the row-major rotation (9) as Python floats."""
-        x, y, z, w = _quat(*rot)
-        ts = stamp(t, self.epoch_ns) if math.isfinite(t) else {}  # _emit refuses such a t
-        pose = {
-            "position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": x, "y": y, "z": z, "w": w},
-        }
-        msg = {"timestamp": ts, "frame_id": f"{arm}_base", "pose": pose}
-        self._emit(tool_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
-        tf = {
-            "transforms": [
-                _transform(ts, "world", f"{arm}_base", self._bases.get(arm, _IDENTITY)),
-                _transform(ts, f"{arm}_base", f"{arm}_tool", pose),
-            ]
-        }
-        self._emit(TF, "foxglove.FrameTransforms", t, orjson.dumps(tf), False)
-
-    def measured_pose(self, t: float, arm: str, T: Any) -> None:
-        """One /robot/<arm>/measured_pose: the robot's own tool pose (foxglove.PoseInFrame in
-        frame '<arm>_robot_base', its base frame; the twin's base differs by a fitted
-        transform, so no /tf is written for it). Real recordings only, at joint sample times."""
-        T = np.asarray(T, dtype=float)
-        x, y, z, w = quat(T[:3, :3])
-        p = T[:3, 3].tolist()
-        t = float(t)
-        pose = {
-            "position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": x, "y": y, "z": z, "w": w},
-        }
-        msg = {"timestamp": stamp(t, self.epoch_ns), "frame_id": f"{arm}_robot_base", "pose": pose}
-        self._emit(measured_pose_topic(arm), "foxglove.PoseInFrame", t, orjson.dumps(msg), True)
-
-    def setpoint_joint_states(
-        self, t: float, q_by_arm: Mapping[str, Any], robots: Mapping[str, str]
-    ) -> None:
-        """One /robot/setpoint_joint_states sample (twin.JointStates, jaw 0.0: not a setpoint):
-        the robot's own joint setpoints, at joint sample times, arms with a setpoint only."""
-        arms = {}
-        for arm, q in q_by_arm.items():
-            q = np.asarray(q, dtype=float).tolist()
-            self._joint_count(SETPOINTS, arm, robots[arm], len(q))
-            arms[arm] = {"robot": robots[arm], "position": q, "jaw": 0.0}
-        t = float(t)
-        self._emit(SETPOINTS, "twin.JointStates", t, orjson.dumps({"t": t, "arms": arms}), True)
-
-    def kinematics_pose(self, t: float, arm: str, vec19: Any) -> None:
-        """The tool pose (and /tf) held by one kinematics sample: position and row-major
-        rotation of the 19 variables (for sources with no joints, e.g. JIGSAWS)."""
-        v = vec19.tolist() if isinstance(vec19, np.ndarray) else [float(x) for x in vec19]
-        self._tool_pose(float(t), arm, v[0:3], v[3:12])
-
     def raw(self, topic: str, t: float, data: bytes) -> None:
         """A message of one of the twin's topics already encoded (e.g. copied verbatim from
-        another log, see `iter_payloads`): written as it is at time t, with the topic's time
-        checks. The payload is not decoded: it must come from a log that `read_log` checked."""
+        another log, see `iter_payloads`), JSON or CDR: written as it is at time t, with the
+        topic's time checks. The payload is not decoded: it must come from a log that
+        `read_log` checked."""
+        schema, strict = self._raw_schema(topic, data)
+        self._emit(topic, schema, float(t), data, strict)
+
+    def _raw_schema(self, topic: str, data: bytes) -> tuple[str, bool]:
+        """The schema of a copied payload (its encoding's form of the topic's schema); one
+        topic keeps one encoding."""
         schema, strict = _raw_topic(topic)
         if schema is None:
             raise LogError(f"{self.path}: {topic}: not a topic of the twin's logs")
-        self._emit(topic, schema, float(t), data, strict)
+        if _is_cdr(data):
+            if schema not in S.BINARY:
+                raise LogError(f"{self.path}: {topic}: carries JSON only, got CDR")
+            schema = S.BINARY[schema]
+        first = self._encoded.setdefault(topic, schema)
+        if first != schema:
+            raise LogError(
+                f"{_where(self.path, topic, self._count.get(topic, 0))}: a {schema} message "
+                f"on a {first} channel"
+            )
+        return schema, strict
 
     def raw_block(self, topic: str, ts: Sequence[float], datas: Sequence[bytes]) -> None:
         """`raw` for a run of messages of one topic in time order, checked and framed in
         a few numpy calls (`McapFile.messages`); the same bytes as `raw` message by message."""
-        schema, strict = _raw_topic(topic)
+        if not len(datas):
+            return
+        schema, strict = self._raw_schema(topic, datas[0])
         t = np.asarray(ts, dtype=float)
-        if len(t):
-            step = np.diff(t, prepend=self._last_t.get(topic, -1.0))
-            ok = bool(((t >= 0.0) & (t < math.inf) & ((step > 0) if strict else (step >= 0))).all())
+        step = np.diff(t, prepend=self._last_t.get(topic, -1.0))
+        ok = bool(((t >= 0.0) & (t < math.inf) & ((step > 0) if strict else (step >= 0))).all())
         if (
             type(self)._emit is not LogWriter._emit  # a writer that sends messages elsewhere
-            or schema is None
-            or not len(t)
             or not ok
-            or (strict and any(b"null" in d for d in datas))  # a NaN, or a string with null
-        ):  # one by one, with raw()'s checks and errors
+            or any(_is_cdr(d) != (schema in S.JSON_NAME) for d in datas)  # mixed encodings
+            or (strict and schema not in S.JSON_NAME and any(b"null" in d for d in datas))
+        ):  # one by one, with raw()'s checks and errors (a JSON NaN, or a string with null)
             for ti, data in zip(t.tolist(), datas, strict=True):
                 self.raw(topic, ti, data)
             return

@@ -20,6 +20,7 @@ import foxglove
 
 from robots.errors import InputError
 from twin.logs import schemas as S
+from twin.logs.cdr import HEADER
 from twin.logs.topics import (
     ALARM,
     CONTEXT,
@@ -28,10 +29,12 @@ from twin.logs.topics import (
     SIM_EPOCH_NS,
     TF,
     kinematics_topic,
+    robot_description_topic,
     tool_pose_topic,
 )
-from twin.logs.writer import LogWriter, _bases
+from twin.logs.writer import LogWriter
 from viz.loops.outputs import ReplayWriter
+from viz.loops.ws_proxy import SubprotocolRelay
 
 HOST = "127.0.0.1"  # never another interface
 
@@ -44,17 +47,19 @@ class FoxgloveSink(LogWriter):
         # the LogWriter state its message builders use (no file is opened)
         self.path = Path(f"ws://{HOST}:{port}")
         self.epoch_ns = int(meta.get("epoch_ns", SIM_EPOCH_NS))
-        self._bases = _bases(meta.get("bases"))
-        self._count: dict[str, int] = {}
-        self._last_t: dict[str, float] = {}
-        self._nq: dict[str, int] = {}
-        self._closed = False
+        self._init_builders(meta, "cdr", None)
         self._ctx = foxglove.Context()
-        try:
+        self._latched: dict[str, tuple[str, bytes]] = {}  # the URDFs, sent again each second
+        self._relatched = -math.inf
+        self.server = None
+        try:  # the SDK server on a free loopback port, the relay on the one asked for
             self.server = foxglove.start_server(
-                name="surgical-twin replay", host=HOST, port=port, context=self._ctx
+                name="surgical-twin replay", host=HOST, port=0, context=self._ctx
             )
-        except Exception as exc:  # the SDK raises its own error for a port in use
+            self.relay = SubprotocolRelay(HOST, port, self.server.port)
+        except Exception as exc:  # a port in use
+            if self.server is not None:
+                self.server.stop()
             raise InputError(f"--foxglove {port}: cannot serve there ({exc})") from None
         self._ch: dict[str, foxglove.Channel] = {}
         for topic, schema in topics:
@@ -62,14 +67,16 @@ class FoxgloveSink(LogWriter):
 
     @property
     def port(self) -> int:
-        return self.server.port
+        """The public port (the relay's: both subprotocol names are accepted there)."""
+        return self.relay.port
 
     def _channel_for(self, topic: str, schema: str) -> foxglove.Channel:
         ch = self._ch.get(topic)
         if ch is None:
-            sch = foxglove.Schema(name=schema, encoding=S.ENCODING, data=S.schema_bytes(schema))
+            encoding, data, message_encoding = S.schema_record(schema)
+            sch = foxglove.Schema(name=schema, encoding=encoding, data=data)
             ch = foxglove.Channel(
-                topic, schema=sch, message_encoding=S.MESSAGE_ENCODING, context=self._ctx
+                topic, schema=sch, message_encoding=message_encoding, context=self._ctx
             )
             self._ch[topic] = ch
         return ch
@@ -77,26 +84,43 @@ class FoxgloveSink(LogWriter):
     def _emit(self, topic: str, schema: str, t: float, data: bytes, strict: bool) -> None:
         if self._closed or not math.isfinite(t):
             return
+        if topic.endswith("/robot_description"):  # latched: a late client gets it too
+            self._latched[topic] = (schema, data)
+        elif self._latched and t >= self._relatched + 1.0:
+            self._relatched = t
+            for tp, (sc, d) in self._latched.items():
+                self._channel_for(tp, sc).log(d, log_time=self.epoch_ns + round(t * 1e9))
         self._channel_for(topic, schema).log(data, log_time=self.epoch_ns + round(t * 1e9))
         self._count[topic] = self._count.get(topic, 0) + 1
+
+    def _attach(self, name: str, media_type: str, data: bytes, t: float) -> None:
+        """No file to attach the URDF to: it goes on /robot/<arm>/robot_description only."""
 
     def close(self) -> None:
         """Stop the server (clients are disconnected, the port is freed)."""
         if not self._closed:
             self._closed = True
+            self.relay.close()
             self.server.stop()
 
 
 def live_topics(source: Any) -> list[tuple[str, str]]:
     """The channels advertised from the start: frames, tool poses, /tf, context, alarms."""
+    kept = source.log.payloads
+    first = next((v[0] for v in kept.values() if v), b"") if kept else b""
+    cdr = first[:4] == HEADER  # the input frames are copied: their encoding
     frames = (
-        [(JOINT_STATES, "twin.JointStates")]
+        [(JOINT_STATES, "twin_msgs/msg/JointStates" if cdr else "twin.JointStates")]
         if source.joints
-        else [(kinematics_topic(a), "twin.Kinematics") for a in source.arms]
+        else [
+            (kinematics_topic(a), "twin_msgs/msg/Kinematics" if cdr else "twin.Kinematics")
+            for a in source.arms
+        ]
     )
-    poses = [(tool_pose_topic(a), "foxglove.PoseInFrame") for a in source.arms]
+    poses = [(tool_pose_topic(a), "foxglove_msgs/msg/PoseInFrame") for a in source.arms]
     fixed = [
-        (TF, "foxglove.FrameTransforms"),
+        (TF, "foxglove_msgs/msg/FrameTransforms"),
+        *[(robot_description_topic(a), "std_msgs/msg/String") for a in source.arms],
         (CONTEXT, "twin.Context"),
         (ALARM, "twin.Alarm"),
         (LOG, "foxglove.Log"),

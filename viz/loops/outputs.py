@@ -108,9 +108,12 @@ class ReplayWriter:
         else:
             for arm, k in s.kin.items():
                 w.kinematics(s.t, arm, k)
-        if self._pose_due(i, s.t):
+        if self._pose_due(i, s.t):  # the arms drawn from their joints (every link on /tf)
             for arm, k in out.kin.items():
-                w.kinematics_pose(s.t, arm, k)
+                if s.q is not None:
+                    w.robot_pose(s.t, arm, self.source.robots[arm], s.q[arm], s.jaw[arm])
+                else:
+                    w.kinematics_pose(s.t, arm, k)
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
             w.context(s.t, out.gesture, post)
