@@ -20,6 +20,7 @@ import robots
 from twin.logs import SIM_EPOCH_NS, TF, LogWriter, read_log, schema_for_topic, write_trajectory
 from twin.logs import schemas as S
 from twin.logs.decode import quat_matrix
+from twin.logs.topics import robot_description_topic
 from twin.types import ArmJoints, Trajectory
 
 fox = pytest.importorskip("foxglove.schemas", reason="foxglove-sdk is a dev dependency")
@@ -251,3 +252,8 @@ def test_layout_panels_and_topics_exist() -> None:
         topics |= {cfg["topicToRender"]} if "topicToRender" in cfg else set()
     assert all(schema_for_topic(t) for t in topics), topics
     assert layout["configById"]["3D!twin-arms"]["followTf"] == "world"  # the /tf root
+    urdfs = [x for x in layout["configById"]["3D!twin-arms"]["layers"].values()
+             if x["layerId"] == "foxglove.Urdf"]  # fmt: skip
+    assert sorted(x["topic"] for x in urdfs) == [
+        robot_description_topic(a) for a in ("left", "right")
+    ]

@@ -27,7 +27,7 @@ from monitors.envelope.robot_checks import (
 from twin.cli.args import COMMANDS, HelpFormatter, add_json
 from twin.fk import batch_poses
 from twin.jsonio import write_json
-from twin.logs import LogWriter
+from twin.logs import POSE_HZ, LogWriter
 from twin.logs.trajectory import write_robot_data
 from twin.ros.bag import BagRecording, read_bag
 from twin.types import Trajectory
@@ -141,7 +141,8 @@ def write_log(path: Path, rec: BagRecording, result: dict[str, Any], traj: Traje
             if r["first_fired_t"] is not None:
                 text = f"tracking_error fired on {arm} {joint}"
                 logs.append((r["first_fired_t"], "warning", "twin", text))
-    with LogWriter(path, meta, labels=[], info={"robot": meta["robot"]}) as w:
+    info = {"robot": meta["robot"]}
+    with LogWriter(path, meta, labels=[], info=info, pose_hz=POSE_HZ) as w:  # arms drawn
         for t, level, name, text in sorted(logs):
             w.log(t, level, text, name=name)
         for i, t in enumerate(traj.t.tolist()):
