@@ -29,6 +29,7 @@ from google.protobuf import descriptor_pb2  # noqa: E402 (foxglove-sdk brings pr
 _NUMBER = {1, 2}  # double, float
 _INTEGER = {3, 4, 5, 6, 7, 13, 15, 16, 17, 18}
 _TIME = ".google.protobuf.Timestamp"
+_DURATION = ".google.protobuf.Duration"
 
 
 def reference(name: str) -> tuple[str, dict[str, Any]]:
@@ -46,7 +47,7 @@ def reference(name: str) -> tuple[str, dict[str, Any]]:
 
 def check(value: Any, type_name: str, types: dict[str, Any], at: str) -> None:
     """Assert `value` is the JSON form of message `type_name` (every field, nothing else)."""
-    if type_name == _TIME:
+    if type_name in (_TIME, _DURATION):
         assert isinstance(value, dict) and set(value) == {"sec", "nsec"}, at
         assert all(type(v) is int and v >= 0 for v in value.values()), at
         assert value["nsec"] < 1_000_000_000, at
@@ -146,9 +147,16 @@ def test_written_foxglove_messages_match_the_sdk_schemas(tmp_path: Path, encodin
     with LogWriter(tmp_path / "b.mcap", {}, encoding=encoding) as w:
         w.log(0.5, "warning", "alarm start: envelope in G5 (left)")
         w.tool_pose(0.5, "left", np.eye(4))
+        w.scene(0.5, "left", "alarm", "envelope: jaw_angle (G5)")
+        w.scene(0.6, "right", "ok", "ok  G5")
     msgs = foxglove_messages(path) + foxglove_messages(tmp_path / "b.mcap")
     names = {name for name, *_ in msgs}
-    assert names == {"foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.Log"}
+    assert names == {
+        "foxglove.FrameTransforms",
+        "foxglove.PoseInFrame",
+        "foxglove.Log",
+        "foxglove.SceneUpdate",
+    }
     refs = {n: reference(n) for n in names}
     for name, topic, msg, _ in msgs:
         full, types = refs[name]
@@ -257,3 +265,22 @@ def test_layout_panels_and_topics_exist() -> None:
     assert sorted(x["topic"] for x in urdfs) == [
         robot_description_topic(a) for a in ("left", "right")
     ]
+
+
+def test_alarm_markers_follow_the_alarms_per_arm() -> None:
+    from monitors.alarms.fusion import Alarm
+    from viz.loops.markers import AlarmMarkers
+
+    m = AlarmMarkers(["left", "right"])
+    assert m.states("G5") == {"left": ("ok", "ok  G5"), "right": ("ok", "ok  G5")}
+    jaw = Alarm(1.0, "G5", "envelope", "jaw_angle", 1.0, arm="left")
+    stall = Alarm(1.2, "", "envelope", "stream_stalled", 1.0)
+    m.start(jaw)
+    assert m.states("G5")["left"] == ("alarm", "envelope: jaw_angle (G5)")
+    assert m.states("G5")["right"][0] == "ok"
+    m.start(stall)  # no arm: on every arm
+    assert {s for s, _ in m.states("").values()} == {"stalled"}
+    m.end(stall)
+    m.end(jaw)
+    assert m.states("G6")["left"] == ("ok", "ok  G6")
+    assert m.due(0.0) and not m.due(0.1) and m.due(0.1, changed=True) and m.due(0.31)

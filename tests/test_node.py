@@ -62,6 +62,7 @@ def test_foxglove_reads_every_log_the_twin_writes(node_modules, sim_logs, tmp_pa
         for i in range(30):
             w.joint_states(i * 1e-3, {"left": np.zeros(6)}, {"left": 0.1}, {"left": "raven2_left"})
         w.log(0.01, "warning", "alarm start: envelope in G5: jaw_angle")
+        w.scene(0.01, "left", "alarm", "envelope: jaw_angle (G5)")
     logs = [sim_logs["faulty"], replayed, imported, lines]
     r = run_node("check_logs.mjs", *map(str, logs))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -72,6 +73,7 @@ def test_foxglove_reads_every_log_the_twin_writes(node_modules, sim_logs, tmp_pa
         assert got["validated"]["FrameTransforms"] > 0 and got["validated"]["PoseInFrame"] > 0
         assert got["links"] > 0 and got["urdfs"], path  # every link checked on /tf
     assert result[str(lines)]["validated"]["Log"] == 1
+    assert result[str(lines)]["validated"]["SceneUpdate"] == 1
     assert len(result[str(imported)]["urdfs"]) == 1  # the one PSM arm of the bag
 
 

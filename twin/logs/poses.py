@@ -24,6 +24,7 @@ from twin.logs.topics import (
     LogError,
     measured_pose_topic,
     robot_description_topic,
+    scene_topic,
     stamp,
     tool_pose_topic,
 )
@@ -82,6 +83,13 @@ def _bases(bases: Any) -> dict[str, dict[str, Any]]:
 
 def _xyz(d: Mapping[str, float], keys: str = "xyz") -> list[float]:
     return [d[k] for k in keys]
+
+
+MARKER_COLORS = {  # r, g, b, a of the arm marker per state
+    "ok": (0.2, 0.8, 0.3, 0.8),
+    "alarm": (0.95, 0.15, 0.1, 0.95),
+    "stalled": (1.0, 0.65, 0.0, 0.95),
+}
 
 
 class PoseTopics:
@@ -238,3 +246,41 @@ class PoseTopics:
         the robot's own joint setpoints, at joint sample times, arms with a setpoint only."""
         q_by_arm = {a: np.asarray(q, dtype=float) for a, q in q_by_arm.items()}
         self._joints(SETPOINTS, t, q_by_arm, dict.fromkeys(q_by_arm, 0.0), robots)
+
+    def scene(self, t: float, arm: str, state: str, text: str) -> None:
+        """The arm's marker on /monitor/<arm>/scene (foxglove.SceneUpdate): a sphere at the
+        tool tip coloured by `state` (ok / alarm / stalled) and a text (the active rule or
+        the gesture), drawn in the frame '<arm>_tool' of /tf."""
+        if state not in MARKER_COLORS:
+            raise LogError(f"{self.path}: marker state {state!r} (ok, alarm, stalled)")
+        t = float(t)
+        color = dict(zip("rgba", MARKER_COLORS[state], strict=True))
+        at = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY["orientation"]}
+        above = {**at, "position": {"x": 0.0, "y": 0.0, "z": 0.012}}
+        entity = {
+            "timestamp": stamp(t, self.epoch_ns),
+            "frame_id": f"{arm}_tool",
+            "id": f"{arm}/state",
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": True,
+            "metadata": [{"key": "state", "value": state}],
+            "arrows": [],
+            "cubes": [],
+            "spheres": [{"pose": at, "size": {"x": 0.008, "y": 0.008, "z": 0.008}, "color": color}],
+            "cylinders": [],
+            "lines": [],
+            "triangles": [],
+            "texts": [
+                {
+                    "pose": above,
+                    "billboard": True,
+                    "font_size": 14.0,
+                    "scale_invariant": True,
+                    "color": color,
+                    "text": str(text),
+                }
+            ],
+            "models": [],
+        }
+        data = orjson.dumps({"deletions": [], "entities": [entity]})
+        self._emit(scene_topic(arm), "foxglove.SceneUpdate", t, data, False)

@@ -164,10 +164,13 @@ def _read_log(path: Path, keep_payloads: bool = False) -> Log:
         )
     meta, info = _meta(path, scanner)
     epoch = _epoch(path, info)
-    msgs = {  # /tf is for Foxglove only: counted, its container checked, not decoded
+    msgs = {  # /tf and the markers are for Foxglove only: counted, containers checked
         topic: D.decode(path, topic, d.tolist())
         for topic, d in raw.items()
-        if len(d) and schema_for_topic(topic) and topic != TF and topic not in binary
+        if len(d)
+        and schema_for_topic(topic) not in (None, "foxglove.SceneUpdate")
+        and topic != TF
+        and topic not in binary
     }
     msgs |= {t: _Binary(raw[t]) for t in binary if len(raw[t]) and t != TF}
     topics = {topic: len(d) for topic, d in raw.items()}

@@ -31,6 +31,7 @@ VERSIONS: dict[str, int] = {
     "foxglove.PoseInFrame": 1,
     "foxglove.Log": 1,
     "foxglove.FrameTransforms": 1,
+    "foxglove.SceneUpdate": 1,
 }
 
 _NUM = {"type": "number"}
@@ -189,6 +190,36 @@ _BODIES: dict[str, dict[str, Any]] = {
             "line": {"type": "integer", "minimum": 0},
         },
         "required": ["timestamp", "level", "message", "name", "file", "line"],
+    },
+    "foxglove.SceneUpdate": {
+        "description": "An update to the entities in a 3D scene (the twin: one marker per arm)",
+        "properties": {
+            "deletions": {"type": "array", "items": {"type": "object"}},
+            "entities": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "title": "foxglove.SceneEntity",
+                    "properties": {
+                        "timestamp": _TIME,
+                        "frame_id": _STR,
+                        "id": _STR,
+                        "lifetime": {**_TIME, "title": "duration"},
+                        "frame_locked": {"type": "boolean"},
+                        "metadata": {"type": "array", "items": {"type": "object"}},
+                        **{
+                            k: {"type": "array", "items": {"type": "object"}}
+                            for k in ("arrows", "cubes", "spheres", "cylinders", "lines")
+                            + ("triangles", "texts", "models")
+                        },
+                    },
+                    "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked"]
+                    + ["metadata", "arrows", "cubes", "spheres", "cylinders", "lines"]
+                    + ["triangles", "texts", "models"],
+                },
+            },
+        },
+        "required": ["deletions", "entities"],
     },
     "foxglove.FrameTransforms": {
         "description": "An array of FrameTransform messages",

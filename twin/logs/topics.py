@@ -61,6 +61,11 @@ def robot_description_topic(arm: str) -> str:
     return f"/robot/{arm}/robot_description"
 
 
+def scene_topic(arm: str) -> str:
+    """The arm's alarm marker (foxglove.SceneUpdate at the tool tip, coloured by state)."""
+    return f"/monitor/{arm}/scene"
+
+
 def schema_for_topic(topic: str) -> str | None:
     """The schema name a known topic must carry (None for topics this module does not read)."""
     fixed = {
@@ -77,6 +82,8 @@ def schema_for_topic(topic: str) -> str | None:
     if topic in fixed:
         return fixed[topic]
     parts = topic.split("/")
+    if len(parts) == 4 and parts[1] == "monitor" and parts[2] and parts[3] == "scene":
+        return "foxglove.SceneUpdate"
     if len(parts) == 4 and parts[1] == "robot" and parts[2]:
         return {
             "kinematics": "twin.Kinematics",

@@ -30,6 +30,7 @@ from twin.logs.topics import (
     TF,
     kinematics_topic,
     robot_description_topic,
+    scene_topic,
     tool_pose_topic,
 )
 from twin.logs.writer import LogWriter
@@ -121,6 +122,7 @@ def live_topics(source: Any) -> list[tuple[str, str]]:
     fixed = [
         (TF, "foxglove_msgs/msg/FrameTransforms"),
         *[(robot_description_topic(a), "std_msgs/msg/String") for a in source.arms],
+        *[(scene_topic(a), "foxglove.SceneUpdate") for a in source.arms],
         (CONTEXT, "twin.Context"),
         (ALARM, "twin.Alarm"),
         (LOG, "foxglove.Log"),

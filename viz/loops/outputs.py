@@ -21,6 +21,7 @@ from monitors.monitor import Monitor, Sample, tick_mask
 from twin.logs import (
     LogWriter,
 )
+from viz.loops.markers import AlarmMarkers
 
 if TYPE_CHECKING:
     from viz.loops.replay_loop import LogSource, ReplayResult
@@ -81,6 +82,8 @@ class ReplayWriter:
         self._block = FRAME_BLOCK if type(self.w) is LogWriter else 1
         self._frames_t: list[float] = []
         self._frames: list[tuple[tuple[str, bytes], ...]] = []
+        self.markers = AlarmMarkers(list(source.arms))  # Foxglove: a marker per arm
+        self._gesture = ""
 
     def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> LogWriter:
         """Where the messages go: an MCAP file (viz.loops.foxglove_server overrides it: a live
@@ -117,9 +120,20 @@ class ReplayWriter:
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
             w.context(s.t, out.gesture, post)
+        self._gesture = (out.gesture if self.classes is not None else None) or self._labelled(i)
+        if self.markers.due(s.t):
+            self._markers(s.t)
         self.last_t = s.t
         self.written += 1
         return True
+
+    def _labelled(self, i: int) -> str:
+        g = self.source.log.gesture
+        return f"{g[i]} (label)" if g is not None and g[i] else ""
+
+    def _markers(self, t: float) -> None:
+        for arm, (state, text) in self.markers.states(self._gesture).items():
+            self.w.scene(t, arm, state, text)
 
     def _write_frames(self) -> None:
         """The buffered input frames, one block per topic (time order per topic holds)."""
@@ -160,6 +174,9 @@ class ReplayWriter:
         if not t >= self.last_t:
             return
         self.w.alarm(t, {**alarm.to_dict(), "gesture_truth": truth, "event": event})
+        (self.markers.start if event == "start" else self.markers.end)(alarm)
+        if self.markers.due(t, changed=True):
+            self._markers(t)
         if event == "start":
             self.w.log(t, "warning", f"alarm start: {describe_alarm(alarm, truth)}")
         else:

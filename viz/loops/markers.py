@@ -1,0 +1,51 @@
+"""The alarm markers of a replay's output: per arm, the state (ok / alarm / stream stalled)
+and the text (the active rule, else the gesture) that `LogWriter.scene` draws at the tool tip
+in Foxglove's 3D panel, written at `MARKER_HZ` on the log's clock and at every change."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+MARKER_HZ = 5.0  # a modest display rate
+
+
+def _arms_of(alarm: Any, arms: list[str]) -> list[str]:
+    """The arms an alarm is on ('' or several joined with ',' / '+': as named; none: all)."""
+    named = [a for a in str(getattr(alarm, "arm", "") or "").replace("+", ",").split(",") if a]
+    return [a for a in arms if a in named] or list(arms)
+
+
+class AlarmMarkers:
+    """Which alarms are active on which arm, and when the markers are due."""
+
+    def __init__(self, arms: list[str]) -> None:
+        self.arms = list(arms)
+        self.active: dict[int, Any] = {}  # id(alarm) -> alarm
+        self._next = -math.inf
+
+    def start(self, alarm: Any) -> None:
+        self.active[id(alarm)] = alarm
+
+    def end(self, alarm: Any) -> None:
+        self.active.pop(id(alarm), None)
+
+    def due(self, t: float, changed: bool = False) -> bool:
+        """A marker update at t? (every 1 / MARKER_HZ s of log, and on a change)"""
+        if changed or t >= self._next:
+            self._next = t + 1.0 / MARKER_HZ
+            return True
+        return False
+
+    def states(self, gesture: str) -> dict[str, tuple[str, str]]:
+        """Per arm (state, text): the newest active alarm on it, else ok with the gesture."""
+        out = {a: ("ok", f"ok  {gesture}" if gesture else "ok") for a in self.arms}
+        for alarm in self.active.values():  # in start order: the newest wins
+            stalled = "stall" in f"{alarm.source} {alarm.reason}"
+            state = "stalled" if stalled else "alarm"
+            text = f"{alarm.source}: {alarm.reason}" + (
+                f" ({alarm.gesture})" if alarm.gesture else ""
+            )
+            for a in _arms_of(alarm, self.arms):
+                out[a] = (state, text)
+        return out
