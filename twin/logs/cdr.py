@@ -96,6 +96,17 @@ class Layout:
             fmt.append(f"{self.size - at}s")
             self._consts.append(self.template[at:])
         self._struct = struct.Struct("".join(fmt))
+        # the argument plan of `pack`: a constant run (bytes), or a field's width (int)
+        plan: list = []
+        at = 0
+        for _name, off, kind, n in self.fields:
+            if off > at:
+                plan.append(self.template[at:off])
+            plan.append(n)
+            at = off + n * np.dtype(kind).itemsize
+        if at < self.size:
+            plan.append(self.template[at:])
+        self._plan = plan
         return self
 
     # -- one message
@@ -103,18 +114,14 @@ class Layout:
     def pack(self, values: Sequence[Sequence[float] | float]) -> bytes:
         """One message from its fields' values in field order (scalars or sequences)."""
         args: list = []
-        consts = iter(self._consts)
-        at = 0
-        for (_name, off, kind, n), v in zip(self.fields, values, strict=True):
-            if off > at:
-                args.append(next(consts))
-            if n > 1:
-                args += v
+        it = iter(values)
+        for step in self._plan:
+            if step.__class__ is bytes:
+                args.append(step)
+            elif step == 1:
+                args.append(next(it))
             else:
-                args.append(v)
-            at = off + n * np.dtype(kind).itemsize
-        if at < self.size:
-            args.append(next(consts))
+                args += next(it)
         return self._struct.pack(*args)
 
     # -- blocks

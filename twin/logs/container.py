@@ -77,6 +77,7 @@ class _Reader(StreamReader):
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _CHANNEL_ID = struct.Struct("<H")
 _PAD = bytes(8)  # spare bytes after a chunk's data, for `cdr.gather`'s 8-byte reads
+_PAD_ARRAY = np.zeros(8, np.uint8)  # the buffer of a counted (not decompressed) chunk
 
 
 class Piece(NamedTuple):
@@ -129,8 +130,9 @@ class Payloads:
 class Container:
     """One MCAP file's messages with their schemas, channels and metadata (see module doc)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, skip_topics: tuple[str, ...] = ()) -> None:
         self.path = path
+        self.skip_topics = set(skip_topics)  # chunks of these topics alone: counted only
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -204,7 +206,7 @@ class Container:
                     pending[1].append(rec.body)
                 continue
             if pending:  # the chunk's indexes are all read
-                out.append(self._chunk(*pending))
+                out.append(self._counted(*pending) or self._chunk(*pending))
                 pending.clear()
             if isinstance(rec, Chunk):
                 pending += [rec, []]
@@ -217,8 +219,26 @@ class Container:
             else:
                 self._other(rec)
         if pending:
-            out.append(self._chunk(*pending))
+            out.append(self._counted(*pending) or self._chunk(*pending))
             pending.clear()
+
+    def _counted(self, chunk: Chunk, indexes: list[bytes]) -> Piece | None:
+        """A chunk holding only skipped topics' messages (by its Message Index records, of
+        channels already known), counted from its indexes without decompressing it."""
+        if not self.skip_topics or not indexes:
+            return None
+        cids = []
+        for body in indexes:
+            if len(body) < 6:
+                return None
+            cid, size = struct.unpack_from("<HI", body)
+            ch = self.channels.get(cid)
+            if ch is None or ch.topic not in self.skip_topics or size != len(body) - 6 or size % 16:
+                return None
+            cids.append(np.full(size // 16, cid, np.int64))
+        c = np.concatenate(cids)
+        zero = np.zeros(len(c), np.int64)
+        return Piece(_PAD_ARRAY, c, zero, zero)
 
     def _other(self, rec: object) -> None:
         if isinstance(rec, Schema):

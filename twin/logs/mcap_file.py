@@ -107,34 +107,76 @@ class McapFile:
             self._queue: queue.Queue = queue.Queue(self.QUEUE)
             self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
             self._thread.start()
+        self._lane = 0  # the chunk in progress is this lane's; the others wait in _lanes
+        self._lanes: dict[int, tuple] = {}
+        self._lane_of: list[int] = [0]  # channel id -> lane
         self._new_chunk()
         self._submit(("raw", MAGIC + _record(_HEADER, _str(profile) + _str(library)), None))
 
     # -- records
 
-    def schema(self, name: str, encoding: str, data: bytes) -> int:
-        """Register a schema; returns its id (1, 2, ...)."""
+    def schema(self, name: str, encoding: str, data: bytes, lane: int = 0) -> int:
+        """Register a schema; returns its id (1, 2, ...). Lane 0: into the chunk in progress;
+        another lane (see `channel`): as a record of its own, before any chunk."""
         sid = len(self._schemas) + 1
         body = _U16.pack(sid) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data
         rec = _record(_SCHEMA, body)
         self._schemas.append(rec)
-        self._add(rec)
+        if lane == 0:
+            self._use(0)
+            self._add(rec)
+        else:
+            self._submit(("raw", rec, None))
         return sid
 
     def channel(
-        self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str] = {}
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: Mapping[str, str] = {},
+        lane: int = 0,
     ) -> int:
-        """Register a channel; returns its id (1, 2, ...)."""
+        """Register a channel; returns its id (1, 2, ...). A channel on another `lane` than 0
+        gets chunks of its own (e.g. a bulky display topic, that a reader may then skip
+        whole), its channel record written before them, outside chunks."""
         cid = len(self._channels) + 1
         body = struct.pack("<HH", cid, schema_id) + _str(topic) + _str(message_encoding)
         rec = _record(_CHANNEL, body + _map(metadata))
         self._channels.append(rec)
         self._counts[cid] = 0
-        self._add(rec)
+        self._lane_of.append(lane)
+        if lane == 0:
+            self._use(0)
+            self._add(rec)
+        else:
+            self._submit(("raw", rec, None))
         return cid
+
+    def _use(self, lane: int) -> None:
+        """Make `lane`'s chunk the one in progress."""
+        if lane == self._lane:
+            return
+        keep = (self._parts, self._index, self._size, self._n_chunk, self._start, self._end)
+        self._lanes[self._lane] = keep
+        saved = self._lanes.pop(lane, None)
+        if saved is None:
+            self._new_chunk()
+        else:
+            self._parts, self._index, self._size, self._n_chunk, self._start, self._end = saved
+        self._lane = lane
+
+    def _finish_lanes(self) -> None:
+        """Every lane's chunk in progress, lane by lane (the same order every time)."""
+        for lane in sorted({self._lane, *self._lanes}):
+            self._use(lane)
+            self._finish_chunk()
+        self._use(0)
 
     def message(self, channel_id: int, log_time: int, data: bytes, sequence: int = 0) -> None:
         """One message on a registered channel (publish time = log time)."""
+        if self._lane_of[channel_id] != self._lane:
+            self._use(self._lane_of[channel_id])
         n = len(data)
         head = _MSG.pack(_MESSAGE, 22 + n, channel_id, sequence, log_time, log_time)
         index = self._index.get(channel_id)
@@ -162,6 +204,7 @@ class McapFile:
         """Messages on one channel (sequence numbers counting from `sequence`), built with a
         few numpy calls: the same bytes as calling `message` for each."""
         n, k = len(datas), 0
+        self._use(self._lane_of[channel_id])
         log_times = np.asarray(log_times, dtype=np.uint64)
         sizes = np.fromiter(map(len, datas), np.int64, n) + 31
         while k < n:  # up to and including the message that fills the chunk, as `message`
@@ -205,6 +248,7 @@ class McapFile:
         """Messages of one size on one channel from an [n, size] uint8 array (one payload per
         row): the same bytes as `messages`, the records built as one numpy array."""
         n, size = rows.shape
+        self._use(self._lane_of[channel_id])
         log_times = np.asarray(log_times, dtype=np.uint64)
         k, rec = 0, 31 + size
         while k < n:  # up to and including the message that fills the chunk, as `message`
@@ -370,17 +414,17 @@ class McapFile:
     # -- lifetime
 
     def flush(self) -> None:
-        """Write the chunk in progress now; returns when everything so far is in the OS."""
-        self._finish_chunk()
+        """Write the chunks in progress now; returns when everything so far is in the OS."""
+        self._finish_lanes()
         if self._thread is not None:
             self._queue.join()
         if self._error is not None:
             raise self._error
 
     def finish(self) -> None:
-        """The last chunk, Data End, the summary and the footer; closes the file."""
+        """The last chunks, Data End, the summary and the footer; closes the file."""
         try:
-            self._finish_chunk()
+            self._finish_lanes()
         finally:
             if self._thread is not None:
                 self._queue.put(None)

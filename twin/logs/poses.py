@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 import orjson
+import pinocchio as pin
 
 import robots as robot_models
 from twin.logs import cdr
-from twin.logs.robot_frames import LinkFK, link_tree, quats
+from twin.logs.robot_frames import LinkFK, link_tree
 from twin.logs.topics import (
     SETPOINTS,
     TF,
@@ -180,11 +181,20 @@ class PoseTopics:
         if fk is None:
             self.tool_pose(t, arm, robot_models.load(robot).tool_pose(np.asarray(q, float), jaw))
             return
-        rel, tool = fk.transforms(np.asarray(q, float)[None], np.array([jaw], float))
-        pairs, ps, qs = self._arm_frames(arm, fk, rel[0], tool[0])
+        links, tool = fk.one(np.asarray(q, float), float(jaw))
+        base = self._bases.get(arm, _IDENTITY)
+        p_tool = tool.translation.tolist()
+        q_tool = list(_quat(*tool.rotation.ravel().tolist()))  # as the block path's `quats`
+        ps = [_xyz(base["position"]), [0.0, 0.0, 0.0]]
+        qs = [_xyz(base["orientation"], "xyzw"), [0.0, 0.0, 0.0, 1.0]]
+        for M in links:
+            ps.append(M.translation.tolist())
+            qs.append(pin.Quaternion(M.rotation).coeffs().tolist())  # x, y, z, w
+        ps.append(p_tool)
+        qs.append(q_tool)
         t = float(t)
-        self._pose(tool_pose_topic(arm), f"{arm}_base", t, ps[-1], qs[-1])
-        self._frames(t, pairs, ps, qs)
+        self._pose(tool_pose_topic(arm), f"{arm}_base", t, p_tool, q_tool)
+        self._frames(t, fk.tree.pairs(arm), ps, qs)
 
     def _link_fk(self, arm: str, robot: str) -> LinkFK | None:
         key = (arm, robot)
@@ -195,18 +205,6 @@ class PoseTopics:
         if fk is not None and arm not in self._described:
             self.robot_description(arm, robot)
         return fk
-
-    def _arm_frames(self, arm: str, fk: LinkFK, rel: np.ndarray, tool: np.ndarray) -> tuple:
-        """(pairs, translations, quaternions) of one arm's /tf transforms at one sample."""
-        base = self._bases.get(arm, _IDENTITY)
-        Ts = np.concatenate([rel, tool[None]])
-        qs = quats(Ts[:, :3, :3]).tolist()
-        ps = Ts[:, :3, 3].tolist()
-        return (
-            fk.tree.pairs(arm),
-            [_xyz(base["position"]), [0.0, 0.0, 0.0], *ps],
-            [_xyz(base["orientation"], "xyzw"), [0.0, 0.0, 0.0, 1.0], *qs],
-        )
 
     def robot_description(self, arm: str, robot: str, t: float | None = None) -> None:
         """The arm's URDF, link names prefixed '<arm>/': an MCAP attachment '<arm>.urdf' and

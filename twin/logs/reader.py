@@ -152,7 +152,7 @@ def _epoch(path: Path, info: dict[str, str]) -> int:
 def _read_log(path: Path, keep_payloads: bool = False) -> Log:
     if not path.exists():
         raise LogError(f"{path}: no such file")
-    scanner = Container(path)
+    scanner = Container(path, skip_topics=(TF,))  # /tf is not decoded: its chunks counted
     raw, binary = _group(path, scanner)
     if scanner.truncated:
         last = ", ".join(f"{k} {len(v)}" for k, v in raw.items() if v) or "none"

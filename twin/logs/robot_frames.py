@@ -94,6 +94,7 @@ class LinkFK:
         index = {n: i for i, n in enumerate(names)}
         self.parent = np.array([index[a] for a, _ in tree.joints], int)
         self.child = np.array([index[b] for _, b in tree.joints], int)
+        self.parent_l, self.child_l = self.parent.tolist(), self.child.tolist()
         self.tool = robot.tool_frame_id
 
     def transforms(self, q: np.ndarray, jaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +109,17 @@ class LinkFK:
             for k, fid in enumerate(ids):
                 world[i, k] = data.oMf[fid].homogeneous
         return relative(world[:, self.parent], world[:, self.child]), world[:, -1]
+
+    def one(self, q: np.ndarray, jaw: float) -> tuple[list, pin.SE3]:
+        """One sample: the joint transforms as pinocchio SE3 (parent -> child), the tool pose."""
+        pin.framesForwardKinematics(self.robot.model, self.data, self.robot.configuration(q, jaw))
+        oMf = self.data.oMf
+        ids = self.ids
+        links = [
+            oMf[ids[a]].actInv(oMf[ids[b]])
+            for a, b in zip(self.parent_l, self.child_l, strict=True)
+        ]
+        return links, oMf[self.tool]
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:

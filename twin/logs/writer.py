@@ -52,6 +52,7 @@ from twin.logs.topics import (
     LOG,
     META_NAME,
     SIM_EPOCH_NS,
+    TF,
     LogError,
     kinematics_topic,
     schema_for_topic,
@@ -177,11 +178,12 @@ class LogWriter(PoseTopics):
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._schemas.get(schema)
+            lane = 1 if topic == TF else 0  # /tf (every link: bulky) in chunks of its own
             if sid is None:
                 enc, data, _ = S.schema_record(schema)
-                sid = self._w.schema(schema, enc, data)
+                sid = self._w.schema(schema, enc, data, lane)
                 self._schemas[schema] = sid
-            cid = self._w.channel(topic, S.schema_record(schema)[2], sid)
+            cid = self._w.channel(topic, S.schema_record(schema)[2], sid, lane=lane)
             self._channels[topic] = cid
             self._count[topic] = 0
         return cid

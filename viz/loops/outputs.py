@@ -21,6 +21,8 @@ from monitors.monitor import Monitor, Sample, tick_mask
 from twin.logs import (
     LogWriter,
 )
+from twin.logs.blocks import robot_poses
+from twin.logs.robot_frames import link_tree
 from viz.loops.markers import AlarmMarkers
 
 if TYPE_CHECKING:
@@ -82,6 +84,8 @@ class ReplayWriter:
         self._block = FRAME_BLOCK if type(self.w) is LogWriter else 1
         self._frames_t: list[float] = []
         self._frames: list[tuple[tuple[str, bytes], ...]] = []
+        self._poses_t: list[float] = []  # pose times of the block, with (q, jaw) per arm
+        self._poses_q: list[tuple[dict, dict]] = []
         self.markers = AlarmMarkers(list(source.arms))  # Foxglove: a marker per arm
         self._gesture = ""
 
@@ -112,16 +116,24 @@ class ReplayWriter:
             for arm, k in s.kin.items():
                 w.kinematics(s.t, arm, k)
         if self._pose_due(i, s.t):  # the arms drawn from their joints (every link on /tf)
+            if s.q is not None and self._block > 1:  # in blocks, with the frames
+                self._poses_t.append(s.t)
+                self._poses_q.append((dict(s.q), dict(s.jaw)))
+                if len(self._poses_t) >= FRAME_BLOCK // 8:
+                    self._write_poses()
             for arm, k in out.kin.items():
-                if s.q is not None:
+                if s.q is not None and self._block == 1:
                     w.robot_pose(s.t, arm, self.source.robots[arm], s.q[arm], s.jaw[arm])
-                else:
+                elif s.q is None:
                     w.kinematics_pose(s.t, arm, k)
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
             w.context(s.t, out.gesture, post)
-        self._gesture = (out.gesture if self.classes is not None else None) or self._labelled(i)
+        if self.classes is not None and out.gesture:
+            self._gesture = out.gesture
         if self.markers.due(s.t):
+            if self.classes is None:
+                self._gesture = self._labelled(i)
             self._markers(s.t)
         self.last_t = s.t
         self.written += 1
@@ -136,13 +148,31 @@ class ReplayWriter:
             self.w.scene(t, arm, state, text)
 
     def _write_frames(self) -> None:
-        """The buffered input frames, one block per topic (time order per topic holds)."""
+        """The buffered input frames, one block per topic (time order per topic holds), and
+        the buffered poses."""
+        self._write_poses()
         if not self._frames:
             return
         t, frames = self._frames_t, self._frames
         self._frames_t, self._frames = [], []
         for k, (topic, _) in enumerate(frames[0]):
             self.w.raw_block(topic, t, [f[k][1] for f in frames])
+
+    def _write_poses(self) -> None:
+        """The buffered poses as one block (`twin.logs.blocks.robot_poses`)."""
+        if self._poses_t:
+            t, qs = np.array(self._poses_t), self._poses_q
+            self._poses_t, self._poses_q = [], []
+            arms = {
+                a: (r, np.array([q[a] for q, _ in qs]), np.array([j[a] for _, j in qs], float))
+                for a, r in self.source.robots.items()
+            }
+            if all(link_tree(r) for r in self.source.robots.values()):
+                robot_poses(self.w, t, arms)
+            else:
+                for k, ti in enumerate(t.tolist()):
+                    for a, (r, q, j) in arms.items():
+                        self.w.robot_pose(ti, a, r, q[k], float(j[k]))
 
     def _pose_due(self, i: int, t: float) -> bool:
         """Does sample i (time t) get a tool pose? (viz.loops.live_loop decides by t, online)"""
