@@ -32,6 +32,7 @@ import zstandard
 MAGIC = b"\x89MCAP0\r\n"
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 _MESSAGE_INDEX, _CHUNK_INDEX, _STATISTICS, _METADATA = 0x07, 0x08, 0x0B, 0x0C
+_ATTACHMENT, _ATTACHMENT_INDEX = 0x09, 0x0A
 _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x0D, 0x0E, 0x0F
 _MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _MSG_ARRAY = np.dtype(  # the same header as a packed numpy record (31 bytes)
@@ -92,6 +93,7 @@ class McapFile:
         self._crc = 0  # of the data section so far
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
+        self._attachment_indexes: list[bytes] = []
         self._error: BaseException | None = None
         # the caller's side
         self._schemas: list[bytes] = []  # the records, repeated in the summary
@@ -105,34 +107,76 @@ class McapFile:
             self._queue: queue.Queue = queue.Queue(self.QUEUE)
             self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
             self._thread.start()
+        self._lane = 0  # the chunk in progress is this lane's; the others wait in _lanes
+        self._lanes: dict[int, tuple] = {}
+        self._lane_of: list[int] = [0]  # channel id -> lane
         self._new_chunk()
         self._submit(("raw", MAGIC + _record(_HEADER, _str(profile) + _str(library)), None))
 
     # -- records
 
-    def schema(self, name: str, encoding: str, data: bytes) -> int:
-        """Register a schema; returns its id (1, 2, ...)."""
+    def schema(self, name: str, encoding: str, data: bytes, lane: int = 0) -> int:
+        """Register a schema; returns its id (1, 2, ...). Lane 0: into the chunk in progress;
+        another lane (see `channel`): as a record of its own, before any chunk."""
         sid = len(self._schemas) + 1
         body = _U16.pack(sid) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data
         rec = _record(_SCHEMA, body)
         self._schemas.append(rec)
-        self._add(rec)
+        if lane == 0:
+            self._use(0)
+            self._add(rec)
+        else:
+            self._submit(("raw", rec, None))
         return sid
 
     def channel(
-        self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str] = {}
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: Mapping[str, str] = {},
+        lane: int = 0,
     ) -> int:
-        """Register a channel; returns its id (1, 2, ...)."""
+        """Register a channel; returns its id (1, 2, ...). A channel on another `lane` than 0
+        gets chunks of its own (e.g. a bulky display topic, that a reader may then skip
+        whole), its channel record written before them, outside chunks."""
         cid = len(self._channels) + 1
         body = struct.pack("<HH", cid, schema_id) + _str(topic) + _str(message_encoding)
         rec = _record(_CHANNEL, body + _map(metadata))
         self._channels.append(rec)
         self._counts[cid] = 0
-        self._add(rec)
+        self._lane_of.append(lane)
+        if lane == 0:
+            self._use(0)
+            self._add(rec)
+        else:
+            self._submit(("raw", rec, None))
         return cid
+
+    def _use(self, lane: int) -> None:
+        """Make `lane`'s chunk the one in progress."""
+        if lane == self._lane:
+            return
+        keep = (self._parts, self._index, self._size, self._n_chunk, self._start, self._end)
+        self._lanes[self._lane] = keep
+        saved = self._lanes.pop(lane, None)
+        if saved is None:
+            self._new_chunk()
+        else:
+            self._parts, self._index, self._size, self._n_chunk, self._start, self._end = saved
+        self._lane = lane
+
+    def _finish_lanes(self) -> None:
+        """Every lane's chunk in progress, lane by lane (the same order every time)."""
+        for lane in sorted({self._lane, *self._lanes}):
+            self._use(lane)
+            self._finish_chunk()
+        self._use(0)
 
     def message(self, channel_id: int, log_time: int, data: bytes, sequence: int = 0) -> None:
         """One message on a registered channel (publish time = log time)."""
+        if self._lane_of[channel_id] != self._lane:
+            self._use(self._lane_of[channel_id])
         n = len(data)
         head = _MSG.pack(_MESSAGE, 22 + n, channel_id, sequence, log_time, log_time)
         index = self._index.get(channel_id)
@@ -160,6 +204,7 @@ class McapFile:
         """Messages on one channel (sequence numbers counting from `sequence`), built with a
         few numpy calls: the same bytes as calling `message` for each."""
         n, k = len(datas), 0
+        self._use(self._lane_of[channel_id])
         log_times = np.asarray(log_times, dtype=np.uint64)
         sizes = np.fromiter(map(len, datas), np.int64, n) + 31
         while k < n:  # up to and including the message that fills the chunk, as `message`
@@ -196,6 +241,57 @@ class McapFile:
         self._size += int(sizes.sum())
         self._n_chunk += m
         self._counts[cid] += m
+
+    def rows(
+        self, channel_id: int, log_times: np.ndarray, rows: np.ndarray, sequence: int = 0
+    ) -> None:
+        """Messages of one size on one channel from an [n, size] uint8 array (one payload per
+        row): the same bytes as `messages`, the records built as one numpy array."""
+        n, size = rows.shape
+        self._use(self._lane_of[channel_id])
+        log_times = np.asarray(log_times, dtype=np.uint64)
+        k, rec = 0, 31 + size
+        while k < n:  # up to and including the message that fills the chunk, as `message`
+            fit = (self._chunk_size - self._size) // rec if self._chunk_size >= self._size else 0
+            m = min(max(fit, 0) + 1, n - k)
+            self._rows(channel_id, log_times[k : k + m], rows[k : k + m], sequence + k)
+            k += m
+            if self._size > self._chunk_size:
+                self._finish_chunk()
+
+    def _rows(self, cid: int, lt: np.ndarray, rows: np.ndarray, seq: int) -> None:
+        m, size = rows.shape
+        out = np.empty(m, [("h", _MSG_ARRAY), ("p", np.uint8, (size,))])
+        head = out["h"]
+        head["op"], head["len"], head["ch"] = _MESSAGE, 22 + size, cid
+        head["seq"] = np.arange(seq, seq + m) & 0xFFFFFFFF
+        head["log"] = head["pub"] = lt
+        out["p"] = rows
+        entries = np.empty(2 * m, np.uint64)
+        entries[0::2] = lt
+        entries[1::2] = self._size + np.arange(m, dtype=np.uint64) * (31 + size)
+        first, last = int(lt.min()), int(lt.max())
+        if self._n_chunk:
+            self._start, self._end = min(self._start, first), max(self._end, last)
+        else:
+            self._start, self._end = first, last
+        index = self._index.get(cid)
+        if index is None:
+            index = self._index[cid] = []
+        self._parts.append(out.tobytes())
+        index += entries.tolist()
+        self._size += m * (31 + size)
+        self._n_chunk += m
+        self._counts[cid] += m
+
+    def attachment(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        """An Attachment record (written between chunks) and its summary index."""
+        body = struct.pack("<QQ", log_time, log_time) + _str(name) + _str(media_type)
+        body += _U64.pack(len(data)) + data
+        body += _U32.pack(zlib.crc32(body))
+        self._submit(
+            ("attachment", _record(_ATTACHMENT, body), (log_time, name, media_type, len(data)))
+        )
 
     def metadata(self, name: str, metadata: Mapping[str, str]) -> None:
         """A Metadata record (written between chunks) and its summary index."""
@@ -266,6 +362,14 @@ class McapFile:
         if kind == "chunk":
             self._write_chunk(data, *extra)
             return
+        if kind == "attachment":
+            log_time, name, media_type, size = extra
+            index = struct.pack("<QQQQQ", self._pos, len(data), log_time, log_time, size)
+            self._attachment_indexes.append(
+                _record(_ATTACHMENT_INDEX, index + _str(name) + _str(media_type))
+            )
+            self._write(data)
+            return
         if extra is not None:  # a metadata record: indexed in the summary
             index = _U64.pack(self._pos) + _U64.pack(len(data)) + _str(extra)
             self._metadata_indexes.append(_record(_METADATA_INDEX, index))
@@ -310,17 +414,17 @@ class McapFile:
     # -- lifetime
 
     def flush(self) -> None:
-        """Write the chunk in progress now; returns when everything so far is in the OS."""
-        self._finish_chunk()
+        """Write the chunks in progress now; returns when everything so far is in the OS."""
+        self._finish_lanes()
         if self._thread is not None:
             self._queue.join()
         if self._error is not None:
             raise self._error
 
     def finish(self) -> None:
-        """The last chunk, Data End, the summary and the footer; closes the file."""
+        """The last chunks, Data End, the summary and the footer; closes the file."""
         try:
-            self._finish_chunk()
+            self._finish_lanes()
         finally:
             if self._thread is not None:
                 self._queue.put(None)
@@ -342,7 +446,7 @@ class McapFile:
             self._n_messages,
             len(self._schemas),
             len(self._channels),
-            0,  # attachments
+            len(self._attachment_indexes),
             len(self._metadata_indexes),
             len(self._chunk_indexes),
         )
@@ -352,6 +456,7 @@ class McapFile:
             (_CHANNEL, b"".join(self._channels)),
             (_STATISTICS, _record(_STATISTICS, stats)),
             (_CHUNK_INDEX, b"".join(self._chunk_indexes)),
+            (_ATTACHMENT_INDEX, b"".join(self._attachment_indexes)),
             (_METADATA_INDEX, b"".join(self._metadata_indexes)),
         ]
         body, offsets, at = [], [], start
