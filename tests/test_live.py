@@ -116,7 +116,7 @@ def test_live_alarms_equal_replay_and_stalls_are_alarms(faulty, domain, tmp_path
     mon = _twin("--source", f"ros2:{dom}", *ARMS, "--rate", "100", "--out", str(out),
                 "--json", str(summary))  # fmt: skip
     try:
-        assert status.wait(lambda s: s["state"] == "waiting", 30), "no heartbeat"
+        assert status.wait(lambda s: s["state"] == "ready", 30), "no heartbeat"
         pub = _twin("--source", f"replay:{faulty}", "--domain", str(dom), *ARMS[2:],
                     "--speed", "2", "--wait", "30")  # fmt: skip
         text, _ = pub.communicate(timeout=60)
@@ -158,7 +158,7 @@ def test_sigterm_stops_publisher_and_monitor_cleanly(faulty, domain, tmp_path):
     mon = _twin("--source", f"ros2:{dom}", *ARMS, "--rate", "100", "--out", str(out))
     pub = None
     try:
-        assert status.wait(lambda s: s["state"] == "waiting", 30), "no heartbeat"
+        assert status.wait(lambda s: s["state"] == "ready", 30), "no heartbeat"
         pub = _twin("--source", f"replay:{faulty}", "--domain", str(dom), *ARMS[2:],
                     "--wait", "30")  # fmt: skip
         assert status.wait(lambda s: s["samples"] > 100, 30)

@@ -332,6 +332,17 @@ def raven_poses(pos_um: np.ndarray, ori: np.ndarray, arm: int) -> np.ndarray:
     return T
 
 
+RAVEN_FIELDS = ("jpos", "jpos_d", "pos", "ori")
+
+
+def raven_arm(field: dict[str, np.ndarray], arm: int) -> tuple[np.ndarray, ...]:
+    """One Raven arm's (q, jaw, setpoint q, [N, 4, 4] pose) from the [N, ...] `RAVEN_FIELDS`
+    of its raven_state messages (the importer's conversion; the live ROS 1 source's too)."""
+    q, jaw = raven_joints(field["jpos"], arm)
+    qd, _ = raven_joints(field["jpos_d"], arm)
+    return q, jaw, qd, raven_poses(field["pos"], field["ori"], arm)
+
+
 def _raven_arms(bag: Bag, mapping: dict[str, str]) -> dict[int, str]:
     mapping = mapping or {"gold": "left", "green": "right"}
     bad = sorted(set(mapping) - set(RAVEN_ARMS))
@@ -351,17 +362,15 @@ def _read_raven(bag: Bag, mapping: dict[str, str]) -> BagRecording:
     msgs = [msgs[i] for i in order]
     field = {
         name: np.array([np.asarray(getattr(m, name), dtype=float) for _, m in msgs])
-        for name in ("jpos", "jpos_d", "pos", "ori")
+        for name in RAVEN_FIELDS
     }
     for name, values in field.items():
         check_finite(values, f"{where} ({name})")
     arms, records = {}, {}
     for index, arm in _raven_arms(bag, mapping).items():
         name = RAVEN_ROBOTS[index]
-        q, jaw = raven_joints(field["jpos"], index)
-        qd, _ = raven_joints(field["jpos_d"], index)
+        q, jaw, qd, pose = raven_arm(field, index)
         arms[arm] = ArmJoints(name, q, jaw)
-        pose = raven_poses(field["pos"], field["ori"], index)
         source = "gold" if index == 0 else "green"
         topics = {"measured_js": topic, "setpoint_js": topic, "measured_cp": topic}
         records[arm] = ArmRecord(source, name, topics, setpoint_q=qd, measured_pose=pose)

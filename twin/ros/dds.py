@@ -185,6 +185,50 @@ def _decode_joint_state(data: bytes) -> JointState | None:
     return JointState(Header(Time(sec, nanosec), frame), names, *seqs)
 
 
+class CdrJointStates:
+    """JointStates of one publisher in bulk: the layout (frame id, names, sequence lengths)
+    read from its first message (`_decode_joint_state`), then a block of equal-length
+    messages [k, L] (uint8) is one numpy view. `fits` says which rows share the layout's
+    bytes between the stamp and the positions (names included)."""
+
+    def __init__(self, first: bytes) -> None:
+        m = _decode_joint_state(first)
+        if m is None:
+            m = JointState.deserialize(first)
+        self.names = list(m.name)
+        self.count = len(m.position)
+        raw = bytes(first)
+        self.length = len(raw)
+        # the positions: the last 8 * count bytes before velocity's sequence header
+        self.offset = self._position_offset(raw, m)
+        self._prefix = np.frombuffer(raw, np.uint8)[12 : self.offset].copy()
+
+    @staticmethod
+    def _position_offset(raw: bytes, m: JointState) -> int:
+        _, p = _cdr_string(raw, 12)
+        p = _align(p, 4) + 4
+        for _ in m.name:
+            _, p = _cdr_string(raw, p)
+        p = _align(p, 4) + 4
+        return _align(p, 8) if len(m.position) else p
+
+    def fits(self, block: np.ndarray) -> np.ndarray:
+        """[k] bool: the row has this layout (its length, encoding, names and counts)."""
+        if block.shape[1] != self.length:
+            return np.zeros(len(block), bool)
+        ok = (block[:, 12 : self.offset] == self._prefix).all(axis=1)
+        return ok & (block[:, 0] == 0) & (block[:, 1] == 1)  # XCDR1 little-endian
+
+    def read(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """([k] int64 header stamps in ns, [k, count] positions) of fitting rows."""
+        head = np.ascontiguousarray(block[:, 4:12]).view("<u4")
+        sec = head[:, 0].view("<i4").astype(np.int64)
+        stamps = sec * 1_000_000_000 + head[:, 1].astype(np.int64)
+        end = self.offset + 8 * self.count
+        pos = np.ascontiguousarray(block[:, self.offset : end]).view("<f8")
+        return stamps, pos.reshape(len(block), self.count)
+
+
 # ---------------------------------------------------------------- names, QoS, participant
 
 

@@ -3,9 +3,10 @@ twin samples, the JSON publisher of alarms and status, and the log publisher tha
 for a robot (docs/live.md).
 
 - `CrtkSubscriber` reads `/<ARM>/measured_js`, `/<ARM>/jaw/measured_js`, `setpoint_js` and
-  `measured_cp` of each arm. Its DDS listener converts each message at the edge (the bag
-  importer's joint-name matching and pose conversion, `twin.ros.bag_io`) and hands it to a
-  bounded queue without ever blocking: a full queue drops the message and counts it.
+  `measured_cp` of each arm. Its DDS listeners only queue raw samples (one list per
+  wake-up, bounded: a batch past the bound is dropped and counted); `take()` decodes them in
+  bulk and converts at the edge (the bag importer's joint-name matching and pose
+  conversion, `twin.ros.bag_io`).
 - `Pairer` is the bag importer's pairing made online: the first arm's measured_js is the
   timeline; the other arms' joints and the setpoints and poses pair by the nearest header stamp
   within one period, the jaw is interpolated at the stamp; a sample waits for its partners at
@@ -19,7 +20,6 @@ for a robot (docs/live.md).
 from __future__ import annotations
 
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from cyclonedds.core import Listener
+from cyclonedds._clayer import ddspy_take
+from cyclonedds.core import InstanceState, Listener, SampleState, ViewState
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
-from cyclonedds.sub import DataReader, InvalidSample
+from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 import robots
@@ -39,11 +40,13 @@ from robots.errors import InputError
 from twin import jsonio
 from twin.ros.bag_io import joint_columns, pose_matrix
 from twin.ros.dds import (
+    CdrJointStates,
     JointState,
     PoseStamped,
     String,
     dds_topic,
     joint_state,
+    pose_stamped,
     ros_qos,
     stamp_ns,
 )
@@ -55,6 +58,7 @@ KINDS = {  # kind -> (CRTK topic under /<ARM>/, message type)
     "cp": ("measured_cp", PoseStamped),
 }
 QUEUE_SIZE = 2000  # messages between the subscriber and the monitor (2 s of 1 kHz x 1 arm)
+ORDER = {"setpoint": 0, "cp": 1, "jaw": 2, "js": 3}  # a sample's messages: the timeline last
 DVRK_DEFAULT_ARMS = {"PSM1": "left", "PSM2": "right"}
 
 
@@ -85,8 +89,19 @@ class Msg:
 # ---------------------------------------------------------------- the subscriber
 
 
+ANY_SAMPLE = SampleState.Any | ViewState.Any | InstanceState.Any
+
+
 class CrtkSubscriber:
-    """DDS readers of each arm's CRTK topics feeding a bounded queue (never blocking)."""
+    """DDS readers of each arm's CRTK topics; their listeners only queue the raw samples.
+
+    A listener takes everything its reader holds as CDR bytes (`ddspy_take`, the binding's
+    own call beneath `DataReader.take`, without its per-sample decoding) and appends that one
+    list to an inbox: no Python work per message on DDS's thread. `take()` (the loop's
+    thread) decodes each topic's batch in bulk (`twin.ros.dds.CdrJointStates`: one numpy view
+    of equal-length JointStates) and converts at the edge as the bag importer does.
+    A batch that would push the inbox past `queue_size` messages is dropped and counted.
+    """
 
     def __init__(
         self,
@@ -95,14 +110,20 @@ class CrtkSubscriber:
         robots_by_arm: dict[str, str],
         queue_size: int = QUEUE_SIZE,
     ) -> None:
-        self.queue: queue.Queue[Msg] = queue.Queue(maxsize=queue_size)
-        self.dropped = 0  # queue full
+        self.queue_size = queue_size
+        self.dropped = 0  # inbox full
         self.received = 0
-        self.last_arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
+        self.wake = threading.Event()
         self.bad: dict[str, str] = {}  # topic -> first conversion problem (message skipped)
+        self._inbox: deque = deque()  # (arm, kind, [(cdr bytes, info)], perf s)
+        self._queued_in = 0  # written by the listeners only
+        self._queued_out = 0  # written by take() only
+        self._arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
         self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
-        self._cols: dict[tuple, list[int]] = {}
+        self._layouts: dict[tuple, CdrJointStates] = {}
+        self._cols: dict[tuple, list[int] | None] = {}
         self._readers = []
+        self._first = next(iter(namespaces.values()))
         self.topics: dict[tuple[str, str], str] = {}
         self.live: set[tuple[str, str]] = set()  # (arm, kind) with a matched publisher
         for ns, arm in namespaces.items():
@@ -111,28 +132,24 @@ class CrtkSubscriber:
                 self.topics[(arm, kind)] = name
                 topic = Topic(dp, dds_topic(name), msgtype, qos=ros_qos())
                 listener = Listener(
-                    on_data_available=self._callback(arm, kind, name),
+                    on_data_available=self._callback(arm, kind),
                     on_subscription_matched=self._matched(arm, kind),
                 )
                 self._readers.append(DataReader(dp, topic, qos=ros_qos(), listener=listener))
 
-    def _callback(self, arm: str, kind: str, name: str) -> Callable:
+    def _callback(self, arm: str, kind: str) -> Callable:
         def on_data(reader: DataReader) -> None:
-            for m in reader.take(N=256):
-                if isinstance(m, InvalidSample):  # a writer went away (dispose/unregister)
-                    continue
-                now = time.perf_counter()
-                self.received += 1
-                self.last_arrival[(arm, kind)] = now
-                try:
-                    msg = Msg(arm, kind, stamp_ns(m), self._convert(arm, kind, m, name), now)
-                except InputError as exc:
-                    self.bad.setdefault(name, str(exc))
-                    continue
-                try:
-                    self.queue.put_nowait(msg)
-                except queue.Full:
-                    self.dropped += 1
+            got = ddspy_take(reader._ref, ANY_SAMPLE, 1 << 16)
+            if isinstance(got, int) or not got:
+                return
+            now = time.perf_counter()
+            self._arrival[(arm, kind)] = now
+            if self._queued_in - self._queued_out + len(got) > self.queue_size:
+                self.dropped += len(got)
+            else:
+                self._queued_in += len(got)
+                self._inbox.append((arm, kind, got, now))
+            self.wake.set()
 
         return on_data
 
@@ -145,26 +162,104 @@ class CrtkSubscriber:
 
         return on_matched
 
-    def _convert(self, arm: str, kind: str, m, name: str) -> np.ndarray | float:
+    # ---- what the loop calls ----------------------------------------------------------------
+    def take(self) -> list[Msg]:
+        """Every message received since the last call, converted, in the pairer's order."""
+        out: list[Msg] = []
+        while self._inbox:
+            arm, kind, got, recv = self._inbox.popleft()
+            self._queued_out += len(got)
+            raws = [d for d, info in got if info.valid_data]  # not a writer going away
+            self.received += len(raws)
+            if raws:
+                self._decode(arm, kind, raws, recv, out)
+        out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
+        return out
+
+    def pending(self) -> bool:
+        return bool(self._inbox)
+
+    def arrival(self, arm: str, kind: str) -> float | None:
+        return self._arrival.get((arm, kind))
+
+    def warm(self) -> None:
+        """Decode one message of each kind (first-call costs before the first sample)."""
+        js = joint_state(1, ["a"], np.zeros(1)).serialize()
+        self._decode(self._first, "jaw", [js], 0.0, [])
+        self._decode(self._first, "cp", [pose_stamped(1, np.eye(4)).serialize()], 0.0, [])
+        self._layouts.clear()
+
+    def close(self) -> None:
+        pass
+
+    def _decode(self, arm: str, kind: str, raws: list[bytes], recv: float, out: list) -> None:
+        name = self.topics[(arm, kind)]
         if kind == "cp":
-            return pose_matrix(m)
-        pos = np.asarray(m.position, dtype=float)
+            for raw in raws:
+                m = PoseStamped.deserialize(raw)
+                T = pose_matrix(m)
+                if np.isfinite(T).all():
+                    out.append(Msg(arm, kind, stamp_ns(m), T, recv))
+                else:
+                    self.bad.setdefault(name, f"{name}: non-finite pose")
+            return
+        by_len: dict[int, list[bytes]] = {}
+        for raw in raws:  # one group in practice: a publisher keeps its names
+            by_len.setdefault(len(raw), []).append(raw)
+        for group in by_len.values():
+            block = np.frombuffer(b"".join(group), np.uint8).reshape(len(group), -1)
+            self._rows(arm, kind, name, block, recv, out)
+
+    def _rows(self, arm, kind, name, block: np.ndarray, recv: float, out: list) -> None:
+        key = (arm, kind, block.shape[1])
+        lay = self._layouts.get(key)
+        if lay is None or not lay.fits(block[:1])[0]:
+            lay = CdrJointStates(block[0].tobytes())
+            self._layouts[key] = lay
+        same = lay.fits(block)
+        if not same.all():  # other names in some messages: those one by one
+            for row in block[~same]:
+                self._rows(arm, kind, name, row[None], recv, out)
+            block = block[same]
+        stamps, pos = lay.read(block)
         if kind == "jaw":
-            if not len(pos) or not np.isfinite(pos[0]):
-                raise InputError(f"{name}: no finite jaw position")
-            return float(pos[0])
-        robot = self._robots[arm]
-        key = (arm, tuple(m.name))
+            if not lay.count:
+                self.bad.setdefault(name, f"{name}: no jaw position")
+                return
+            ok = np.isfinite(pos[:, 0])
+            self._note(name, ok, "no finite jaw position")
+            out += [
+                Msg(arm, kind, int(t), float(v), recv)
+                for t, v in zip(stamps[ok], pos[ok, 0], strict=True)
+            ]
+            return
+        if kind == "setpoint" and not lay.count:  # effort-mode setpoints: no positions
+            return
+        cols = self._columns(arm, lay, name)
+        if cols is None:
+            return
+        q = pos[:, cols]
+        ok = np.isfinite(q).all(axis=1)
+        self._note(name, ok, "non-finite value")
+        out += [Msg(arm, kind, int(t), v, recv) for t, v in zip(stamps[ok], q[ok], strict=True)]
+
+    def _columns(self, arm: str, lay: CdrJointStates, name: str) -> list[int] | None:
+        key = (arm, tuple(lay.names), lay.count)
         if key not in self._cols:
-            cols = joint_columns(list(m.name), robot, name) if m.name else list(range(robot.nq))
+            robot = self._robots[arm]
+            try:
+                cols = joint_columns(lay.names, robot, name) if lay.names else list(range(robot.nq))
+                if lay.count <= max(cols):
+                    raise InputError(f"{name}: {lay.count} positions for {len(cols)} joints")
+            except InputError as exc:
+                self.bad.setdefault(name, str(exc))
+                cols = None
             self._cols[key] = cols
-        cols = self._cols[key]
-        if len(pos) <= max(cols):
-            raise InputError(f"{name}: {len(pos)} positions for {len(cols)} joints")
-        q = pos[cols]
-        if not np.isfinite(q).all():
-            raise InputError(f"{name}: non-finite value")
-        return q
+        return self._cols[key]
+
+    def _note(self, name: str, ok: np.ndarray, why: str) -> None:
+        if not ok.all():
+            self.bad.setdefault(name, f"{name}: {why}")
 
 
 # ---------------------------------------------------------------- pairing
@@ -217,6 +312,11 @@ class Pairer:
         while self._pending and (len(self._pending) > self.wait or self._complete()):
             out += self._resolve(*self._pending.popleft())
         return out
+
+    @property
+    def waiting(self) -> int:
+        """Timeline samples waiting for their partners."""
+        return len(self._pending)
 
     def flush(self) -> list[Paired]:
         """Resolve every waiting sample with what has arrived (e.g. when the stream stalls)."""

@@ -1,18 +1,26 @@
-"""The live monitor loop (`twin monitor --source ros2`): CRTK messages from the subscriber's
-bounded queue -> online pairing -> `MonitorStream.step` per sample -> alarms on `/twin/alarm`,
-a heartbeat on `/twin/status` (10 Hz), the replay's MCAP writer and the browser view.
+"""The live monitor loop (`twin monitor --source ros1|ros2`), one for both: the robot's
+messages taken from the subscriber in batches (`take()`: everything that arrived since the
+last wake-up, decoded in bulk) -> online pairing -> `MonitorStream.step` per sample with the
+robot's own pose and setpoints (the `pose_consistency` / `tracking_error` rows, as `twin
+replay` of an imported bag has them) -> alarms on `/twin/alarm`, a heartbeat on
+`/twin/status` (10 Hz), the replay's MCAP writer and the browser view.
 
-The loop also watches its input: a timeline that stops for more than `stall_periods` periods
-raises a `stream_stalled` alarm (source "stream"), ended by the next sample. Per sample it
-measures the latency from the arrival of the last message the sample needs to the alarm
-decision (`MonitorStream.step` done), and, where the header stamps are wall-clock times,
-the age of the sample at its decision (transport + queue + monitor). Docs: docs/live.md.
+Before it announces itself (`/twin/status` state `ready`) the loop warms every stage: a
+throwaway stream of the same monitor runs a few seconds of synthetic samples (compiled
+kernels, model ticks, the robot checks past their fit window) and the subscriber decodes one
+message of each type, so the first real sample costs what the thousandth does.
+
+The loop watches its input: a timeline silent for longer than the larger of
+`stall_periods` periods and `stall_floor_s` raises `stream_stalled` (source "stream"), ended
+by the next sample. Per sample it measures the latency from the arrival of the last message
+the sample needs to the alarm decision (`MonitorStream.step` done), and, where the header
+stamps are wall-clock times, the age of the sample at its decision. Docs: docs/live.md.
 """
 
 from __future__ import annotations
 
+import gc
 import math
-import queue
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,15 +29,19 @@ from types import SimpleNamespace
 
 import numpy as np
 
+import robots as robot_models
 from monitors.alarms.fusion import Alarm
 from monitors.monitor import Monitor, Sample
-from twin.ros.ros2_client import CrtkSubscriber, JsonPublisher, Paired, Pairer
+from twin.ros.ros2_client import Paired, Pairer
 from viz.loops.outputs import STATUS_HZ, ReplayWriter, describe_alarm
 
 STALL_PERIODS = 3.0
+STALL_FLOOR_S = 0.020  # publisher jitter of a few ms at 1 kHz is not a stall
+FLUSH_S, FLUSH_PERIODS = 0.25, 10  # silence after which waiting samples go unpaired
 WARMUP = 10  # samples before the period is trusted for stall detection
+WARM_S = 0.5  # synthetic stream time beyond the robot checks' fit window
 VIEW_HZ = 30.0
-POLL_S = 0.005  # queue wait while idle: bounds how late a stall or a heartbeat is noticed
+POLL_S = 0.005  # wait while idle: bounds how late a stall or a heartbeat is noticed
 
 
 class _Never:
@@ -96,31 +108,37 @@ class LiveStats:
 
 
 class LiveMonitor:
-    """The loop: queue -> Pairer -> MonitorStream -> alarm/status topics, writer, view."""
+    """The loop: subscriber batches -> Pairer -> MonitorStream -> alarm/status topics,
+    writer, view. `subscriber` is a `twin.ros.ros2_client.CrtkSubscriber` or a
+    `twin.ros.ros1_client.Ros1Subscriber` (the same methods: take, pending, arrival, warm);
+    the publishers have `publish(dict)`."""
 
     def __init__(
         self,
         monitor: Monitor,
-        subscriber: CrtkSubscriber,
-        alarm_pub: JsonPublisher,
-        status_pub: JsonPublisher,
+        subscriber,
+        alarm_pub,
+        status_pub,
         source: LiveSource,
         *,
         out: str | Path | None = None,
         pose_rate_hz: float | None = 100.0,
         view=None,
         stall_periods: float = STALL_PERIODS,
+        stall_floor_s: float = STALL_FLOOR_S,
     ) -> None:
         self.monitor, self.sub, self.source = monitor, subscriber, source
         self.alarm_pub, self.status_pub = alarm_pub, status_pub
         self.out, self.pose_rate_hz, self.view = out, pose_rate_hz, view
-        self.stall_periods = stall_periods
+        self.stall_periods, self.stall_floor_s = stall_periods, stall_floor_s
         self.pairer = Pairer(source.arms, subscriber.live)
         self.stream = monitor.stream()
+        self.ready = False
         self.stats = LiveStats()
         self.writer: LiveWriter | None = None
         self._open: list[Alarm] = []
         self._stall: Alarm | None = None
+        self._stall_since = 0.0  # perf s when the open stall was raised
         self._t0: int | None = None
         self._last: tuple[float, int] | None = None  # (receive perf s, stamp) of the newest
         self._t = 0.0
@@ -130,14 +148,15 @@ class LiveMonitor:
 
     # ---- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> LiveStats:
-        """Until `stop` is set; the output file is closed and complete whatever ends it."""
+        """Warm up, announce `ready`, then run until `stop` is set; the output file is closed
+        and complete whatever ends it."""
+        wake = self.sub.wake
         try:
+            self.warm()
             while not stop.is_set():
-                try:
-                    msg = self.sub.queue.get(timeout=POLL_S)
-                except queue.Empty:
-                    msg = None
-                if msg is not None:
+                wake.wait(POLL_S)
+                wake.clear()
+                for msg in self.sub.take():
                     for p in self.pairer.push(msg):
                         self._step(p)
                 now = time.perf_counter()
@@ -148,15 +167,26 @@ class LiveMonitor:
             self._finish()
         return self.stats
 
+    def warm(self) -> None:
+        """Every stage run once before the first sample (see the module doc), then `ready`."""
+        self.sub.warm()
+        stream = self.monitor.stream()
+        for s in warm_samples(self.source, self.monitor):
+            stream.step(s)
+        gc.collect()
+        gc.freeze()  # what the warm-up built is never collected: no long pause at sample 1
+        self.ready = True
+        self._heartbeat(time.perf_counter())
+
     def _step(self, p: Paired) -> None:
-        if self._t0 is None:
+        first = self._t0 is None
+        if first:
             self._t0 = p.stamp
-            self._open_writer(p)
         t = (p.stamp - self._t0) * 1e-9
         period = self.pairer.period_ns
         if self._last is not None and period and p.stamp - self._last[1] > 1.5 * period:
             self.stats.gaps += 1
-        s = Sample(t, q=p.q, jaw=p.jaw)
+        s = live_sample(t, p)
         out = self.stream.step(s)
         done = time.perf_counter()
         st = self.stats
@@ -164,7 +194,9 @@ class LiveMonitor:
         st.latency_us.append((done - p.recv) * 1e6)
         st.age_us.append((time.time_ns() - p.stamp) * 1e-3)
         self._last, self._t, self._out = (p.recv, p.stamp), t, out
-        if self._stall is not None:
+        if first:  # after the decision: opening the file is not the first sample's latency
+            self._open_writer(p)
+        if self._stall is not None and p.recv > self._stall_since:  # the stream is back
             self._end_stall(t)
         if self.writer is not None:
             self.writer.sample(0, s, out)
@@ -179,21 +211,27 @@ class LiveMonitor:
             self._next_view = done + 1.0 / VIEW_HZ
 
     def _watch(self, now: float) -> None:
-        """A timeline silent for > stall_periods periods: flush waiting samples, alarm."""
+        """A timeline silent for longer than the stall limit: alarm; longer than `FLUSH_S`:
+        the samples still waiting for partners go without them (a publisher that stalls
+        mid-sample sends the partners when it resumes: they are waited for until then)."""
         period = self.pairer.period_ns * 1e-9
-        if self.stats.samples < WARMUP or not period or self._stall is not None:
+        if self.stats.samples < WARMUP or not period or self.sub.pending():
             return
-        key = (self.source.arms[0], "js")
-        silent = now - self.sub.last_arrival.get(key, now)  # arrivals, not our progress
-        if silent <= self.stall_periods * period or not self.sub.queue.empty():
+        arrival = self.sub.arrival(self.source.arms[0], "js")  # arrivals, not our progress
+        silent = now - (arrival or now)
+        if silent > max(FLUSH_PERIODS * period, FLUSH_S) and self.pairer.waiting:
+            for p in self.pairer.flush():
+                self._step(p)
+        limit = max(self.stall_periods * period, self.stall_floor_s)
+        if silent <= limit or self._stall is not None:
             return
-        for p in self.pairer.flush():  # samples still waiting for partners that never came
-            self._step(p)
+        self._stall_since = now
         topic = self.sub.topics[(self.source.arms[0], "js")]
         t = self._t  # on the stream's clock: silent since its last sample
         reason = (
-            f"stream_stalled: no {topic} for {silent * 1e3:.0f} ms "
-            f"(> {self.stall_periods:g} periods of {period * 1e3:.2f} ms)"
+            f"stream_stalled: no {topic} for {silent * 1e3:.0f} ms (> {limit * 1e3:.1f} ms: "
+            f"{self.stall_periods:g} periods of {period * 1e3:.2f} ms, at least "
+            f"{self.stall_floor_s * 1e3:g} ms)"
         )
         gesture = self._out.gesture if self._out is not None else ""
         self._stall = Alarm(t, gesture, "stream", reason, float(silent), self.source.arms[0])
@@ -222,7 +260,7 @@ class LiveMonitor:
     def status(self) -> dict:
         """The heartbeat's content (also the end of the summary)."""
         lat = self.stats.latency_us[-1000:]
-        state = "waiting" if self._t0 is None else "ok"
+        state = ("ready" if self.ready else "starting") if self._t0 is None else "ok"
         if self._open:
             state = "alarm"
         if self._stall is not None:
@@ -236,7 +274,7 @@ class LiveMonitor:
             "alarms": sum(1 for a in self.stats.alarms if a["event"] == "start"),
             "latency_us_p50": float(np.median(lat)) if lat else None,
             "latency_us_max": float(np.max(lat)) if lat else None,
-            "queue": self.sub.queue.qsize(),
+            "queue": int(self.sub.pending()),
             "dropped": self.sub.dropped,
             "unpaired": self.pairer.unpaired,
             "backward": self.pairer.backward,
@@ -281,6 +319,7 @@ class LiveMonitor:
         )
 
     def _finish(self) -> None:
+        gc.unfreeze()
         for p in self.pairer.flush():
             self._step(p)
         if self.writer is not None:
@@ -288,6 +327,37 @@ class LiveMonitor:
             self.writer.close()
         final = self.status() | {"state": "stopped"}
         self.status_pub.publish(final)
+
+
+def live_sample(t: float, p: Paired) -> Sample:
+    """The monitor's sample of a paired message set: joints, jaw, and where the robot sends
+    them its own tool pose and joint setpoints; arms without a jaw topic marked unknown."""
+    pose = {a: v for a, v in p.pose.items() if v is not None} or None
+    setpoint = {a: v for a, v in p.setpoint.items() if v is not None} or None
+    unknown = tuple(a for a, k in p.jaw_known.items() if not k)
+    return Sample(t, q=p.q, jaw=p.jaw, pose=pose, setpoint=setpoint, jaw_unknown=unknown)
+
+
+def warm_samples(source: LiveSource, monitor: Monitor) -> list[Sample]:
+    """Synthetic samples that run every stage of a stream once: a slow motion inside the
+    joint limits at the input rate, with a pose and a setpoint, for the robot checks' fit
+    window and `WARM_S` beyond it (model ticks included)."""
+    rate = float(source.rate_hz or 1000.0)
+    env = getattr(monitor.envelope, "config", None)
+    fit = float(getattr(env, "pose_fit_seconds", 2.0))
+    n = int((fit + WARM_S) * rate) + 2
+    arms = {a: robot_models.load(r) for a, r in source.robots.items()}
+    out = []
+    for i in range(n):
+        t = i / rate
+        q, jaw = {}, {}
+        for a, r in arms.items():
+            lo, hi = np.nan_to_num(r.lower, neginf=-1.0), np.nan_to_num(r.upper, posinf=1.0)
+            q[a] = 0.5 * (lo + hi) + 0.05 * (hi - lo) * math.sin(t)
+            jaw[a] = 0.5 * (r.jaw_lower + r.jaw_upper)
+        pose = {a: np.eye(4) for a in arms}
+        out.append(Sample(t, q=q, jaw=jaw, pose=pose, setpoint=dict(q)))
+    return out
 
 
 def live_summary(loop: LiveMonitor, wall_s: float) -> dict:
@@ -312,7 +382,9 @@ def live_summary(loop: LiveMonitor, wall_s: float) -> dict:
         "wall_s": wall_s,
         "rate_hz": loop.status()["rate_hz"],
         "latency_us": stats(st.latency_us),
+        "first_latency_us": float(st.latency_us[0]) if st.latency_us else None,
         "age_us": stats(st.age_us),
+        "stall_limit_ms": {"periods": loop.stall_periods, "floor_ms": loop.stall_floor_s * 1e3},
         "received": loop.sub.received,
         "dropped": loop.sub.dropped,
         "unpaired": loop.pairer.unpaired,
@@ -344,6 +416,7 @@ def summary_lines(s: dict) -> list[str]:
         lines.append(
             f"  age stamp->decision: median {age['median']:.0f} us, p99 {age['p99']:.0f} us"
         )
+        lines.append(f"  first sample decided {s['first_latency_us']:.0f} us after it arrived")
     for topic, why in s["bad_messages"].items():
         lines.append(f"  skipped messages on {topic}: {why}")
     if s["out"]:
