@@ -230,7 +230,7 @@ def test_pairer_pairs_like_the_bag_importer():
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--source", "kafka:x"], "ros2[:DOMAIN] or replay:LOG.mcap"),
+        (["--source", "kafka:x"], "ros2[:DOMAIN], ros1[:MASTER_URI] or replay:LOG.mcap"),
         (["--source", "ros2:999"], "outside 0..232"),
         (["--source", "ros2:abc"], "not an integer"),
         (["--source", "replay:/nonexistent.mcap"], "no such file"),

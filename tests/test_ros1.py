@@ -229,7 +229,8 @@ def _monitor_rospy_robot(master, bag: Path, tmp_path: Path, *argv: str) -> tuple
                 p.kill()
         listener.send_signal(signal.SIGINT)
         listener.wait(timeout=20)
-    ours = [n for kind in after for _t, nodes in kind for n in nodes if n.startswith("/twin_monitor_")]
+    mine = "/twin_monitor_"
+    ours = [n for kind in after for _t, nodes in kind for n in nodes if n.startswith(mine)]
     assert ours == [], after  # our node unregistered everything
     assert any(n.startswith("/twin_monitor_") for kind in before for _t, ns in kind for n in ns)
     s = json.loads(summary.read_text())

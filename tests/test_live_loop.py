@@ -1,0 +1,227 @@
+"""The live loop's parts without a network: bulk decoders against the reference decoders
+(rosbags' ROS 1 `deserialize_ros1`, the DDS binding's CDR), the stall rule's floor, the
+warm-up before `ready` (the first real sample compiles nothing), and the live samples'
+setpoint / pose rows against the bag importer's (`twin replay` of the same recording)."""
+
+from __future__ import annotations
+
+import struct
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monitors.monitor import Sample
+from twin.ros import messages as M
+from twin.ros.bag import raven_arm
+from twin.ros.bag_io import pose_matrix
+from twin.ros.ros1_decode import (
+    BASE,
+    FixedLayout,
+    JointStateLayout,
+    header_frame_len,
+    quat_matrices,
+    split_frames,
+    stamps,
+)
+from twin.ros.ros2_client import Msg, Paired
+from viz.loops.live_loop import LiveMonitor, LiveSource, live_sample, warm_samples
+from viz.loops.replay_loop import envelope_monitor
+
+JS = "sensor_msgs/msg/JointState"
+
+
+def _frames(raws: list[bytes]) -> bytearray:
+    return bytearray(b"".join(struct.pack("<I", len(r)) + r for r in raws))
+
+
+def _raven(store, rng, frame_id: str = ""):
+    T = store.types
+    f = {}
+    for name, (kind, spec) in store.fielddefs[M.RAVEN_TYPE][1]:
+        if kind == 3:
+            f[name] = rng.normal(size=spec[1]).astype(BASE[spec[0][1][0]])
+        elif kind == 1:
+            f[name] = 3
+    stamp = T["builtin_interfaces/msg/Time"](int(rng.integers(1, 9)), int(rng.integers(0, 9)))
+    f["hdr"] = T["std_msgs/msg/Header"](1, stamp, frame_id)
+    f["dt"] = T["builtin_interfaces/msg/Duration"](0, 1000)
+    return T[M.RAVEN_TYPE](**f)
+
+
+@pytest.mark.parametrize("variant", M.RAVEN_VARIANTS)
+def test_raven_state_bulk_decode_is_rosbags(variant):
+    store = M.typestore(1, variant)
+    rng = np.random.default_rng(1)
+    msgs = [_raven(store, rng, "base") for _ in range(5)]
+    raws = [bytes(store.serialize_ros1(m, M.RAVEN_TYPE)) for m in msgs]
+    buf = _frames(raws) + b"\x07\x00"  # and the start of a frame still on its way
+    blocks, used = split_frames(buf)
+    assert used == len(buf) - 2 and [len(b) for b in blocks] == [5]
+    rows = FixedLayout(store, M.RAVEN_TYPE, header_frame_len(blocks[0][0])).rows(blocks[0])
+    ref = [store.deserialize_ros1(r, M.RAVEN_TYPE) for r in raws]
+    for name in ("jpos", "jpos_d", "pos", "ori"):
+        np.testing.assert_array_equal(rows[name], [getattr(m, name) for m in ref])
+    assert stamps(rows["hdr"]).tolist() == [
+        m.hdr.stamp.sec * 10**9 + m.hdr.stamp.nanosec for m in ref
+    ]
+    # the conversion is the importer's function on the decoded columns
+    field = {n: rows[n].astype(float) for n in ("jpos", "jpos_d", "pos", "ori")}
+    q, jaw, qd, pose = raven_arm(field, 1)
+    assert q.shape == (5, 6) and pose.shape == (5, 4, 4) and np.isfinite(jaw).all()
+
+
+def test_joint_state_bulk_decode_and_a_layout_change():
+    store = M.typestore(1)
+    T = store.types
+
+    def js(names, pos, sec=1):
+        head = T["std_msgs/msg/Header"](0, T["builtin_interfaces/msg/Time"](sec, 5), "f")
+        m = T[JS](head, names, np.asarray(pos, float), np.zeros(0), np.ones(len(pos)))
+        return bytes(store.serialize_ros1(m, JS))
+
+    raws = [js(["a", "b"], [i, -i], sec=i + 1) for i in range(4)] + [js(["a", "c"], [9, 8])]
+    blocks, _ = split_frames(_frames(raws))
+    assert [len(b) for b in blocks] == [5]  # same length, other names in the last one
+    lay = JointStateLayout(store, raws[0])
+    rows, same = lay.rows(blocks[0])
+    assert same.tolist() == [True] * 4 + [False]
+    assert rows["position"][:4].tolist() == [[i, -i] for i in range(4)]
+    assert lay.stamps(rows)[:4].tolist() == [(i + 1) * 10**9 + 5 for i in range(4)]
+    assert lay.names == ["a", "b"]
+
+
+def test_pose_and_quaternions_are_the_importers():
+    store = M.typestore(1)
+    T = store.types
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(6, 4))
+    ref, raws = [], []
+    for x, y, z, w in q:
+        P = "geometry_msgs/msg/"
+        pose = T[P + "Pose"](T[P + "Point"](1.0, 2.0, 3.0), T[P + "Quaternion"](x, y, z, w))
+        head = T["std_msgs/msg/Header"](0, T["builtin_interfaces/msg/Time"](1, 2), "")
+        m = T[P + "PoseStamped"](head, pose)
+        ref.append(pose_matrix(m))
+        raws.append(bytes(store.serialize_ros1(m, P + "PoseStamped")))
+    np.testing.assert_allclose(quat_matrices(q), np.stack(ref)[:, :3, :3], atol=1e-15)
+
+
+def test_dds_joint_states_in_bulk_are_the_bindings():
+    from cyclonedds.idl import IdlStruct
+
+    from twin.ros.dds import CdrJointStates, joint_state
+
+    names = ["outer_yaw", "outer_pitch", "jaw_x"]
+    msgs = [joint_state(10**9 * i + 7, names, np.array([i, 0.5, -i])) for i in range(1, 5)]
+    raws = [IdlStruct.serialize(m) for m in msgs]  # the binding's encoder
+    block = np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), -1)
+    lay = CdrJointStates(raws[0])
+    assert lay.fits(block).all() and lay.names == names
+    t, pos = lay.read(block)
+    assert t.tolist() == [10**9 * i + 7 for i in range(1, 5)]
+    assert pos.tolist() == [list(m.position) for m in msgs]
+    other = IdlStruct.serialize(joint_state(1, ["a", "b", "c_xyzab"], np.zeros(3)))
+    if len(other) == block.shape[1]:
+        assert not lay.fits(np.frombuffer(other, np.uint8)[None])[0]
+
+
+class _Quiet:
+    """A subscriber with nothing to say, whose first arm's js last arrived at `arrival`."""
+
+    def __init__(self) -> None:
+        self.wake = threading.Event()
+        self.live: set = set()
+        self.topics = {("left", "js"): "/PSM1/measured_js"}
+        self.received = self.dropped = 0
+        self.bad: dict = {}
+        self.t: float | None = None
+
+    def take(self):
+        return []
+
+    def pending(self) -> bool:
+        return False
+
+    def arrival(self, arm, kind):
+        return self.t
+
+    def warm(self) -> None:
+        pass
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.items: list[dict] = []
+
+    def publish(self, obj: dict) -> None:
+        self.items.append(obj)
+
+
+def _loop(floor_s: float = 0.020, rate: float = 1000.0):
+    src = LiveSource(Path("x"), {"left": "dvrk_psm"}, ("left",), rate)
+    sub, alarms, status = _Quiet(), _Sink(), _Sink()
+    loop = LiveMonitor(envelope_monitor(src), sub, alarms, status, src, stall_floor_s=floor_s)
+    loop.warm()
+    q = np.full(len(loop.monitor.envelope.robots["left"].joint_names), 0.1)
+    for i in range(20):  # 20 samples at 1 kHz
+        for p in loop.pairer.push(Msg("left", "js", 10**9 + i * 10**6, q.copy(), float(i))):
+            loop._step(p)
+    loop.pairer.flush()
+    return loop, sub, alarms
+
+
+def test_stall_needs_the_floor_and_three_periods():
+    loop, sub, alarms = _loop()
+    sub.t = 100.0  # the last arrival
+    loop._watch(100.0 + 0.015)  # 15 ms: 15 periods, but under the 20 ms floor
+    assert loop.stats.stalls == 0
+    loop._watch(100.0 + 0.021)
+    assert loop.stats.stalls == 1 and alarms.items[-1]["rule"] == "stream_stalled"
+    loop, sub, _ = _loop(floor_s=0.0)  # the flag set to 0: three periods decide
+    sub.t = 100.0
+    loop._watch(100.0 + 0.0029)
+    assert loop.stats.stalls == 0
+    loop._watch(100.0 + 0.0031)
+    assert loop.stats.stalls == 1
+
+
+def test_warm_up_compiles_everything_before_ready():
+    """After `warm()` (status `ready`), a fresh stream's first samples with poses and
+    setpoints compile no numba kernel: the first sample costs what later ones do."""
+    from numba.core.registry import CPUDispatcher
+
+    import monitors.envelope.kernel as ek
+    import twin.fk_kernel as fk
+
+    loop, _, _ = _loop()
+    status = loop.status_pub.items
+    assert status[0]["state"] == "ready"  # announced once warm, before any sample
+    kernels = [f for m in (ek, fk) for f in vars(m).values() if isinstance(f, CPUDispatcher)]
+    assert kernels
+    before = {id(k): len(k.signatures) for k in kernels}
+    fresh = loop.monitor.stream()
+    for s in warm_samples(loop.source, loop.monitor)[:5]:
+        fresh.step(Sample(s.t, s.q, s.jaw, pose=s.pose, setpoint=s.setpoint))
+    assert {id(k): len(k.signatures) for k in kernels} == before
+
+
+def test_live_samples_carry_the_importers_robot_rows():
+    """A paired sample with the robot's pose and setpoints steps the envelope exactly as
+    `twin replay` steps an imported bag's frame: the same tracking_error alarm."""
+    src = LiveSource(Path("x"), {"left": "dvrk_psm"}, ("left",), 100.0)
+    mon = envelope_monitor(src)
+    live, replay = mon.stream(), mon.stream()
+    nq = len(mon.envelope.robots["left"].joint_names)
+    fired = []
+    for i in range(400):
+        q = np.full(nq, 0.1)
+        sp = q + (0.3 if 250 <= i < 260 else 0.0)
+        p = Paired(i * 10**7, {"left": q}, {"left": 0.2}, {"left": True}, {"left": sp},
+                   {"left": None}, 0.0)  # fmt: skip
+        a = live.step(live_sample(i * 0.01, p))
+        b = replay.step(Sample(i * 0.01, {"left": q}, {"left": 0.2}, setpoint={"left": sp}))
+        assert a.alarm == b.alarm
+        fired += [x.reason for x in a.new_alarms]
+    assert fired and fired[0].startswith("tracking_error")
