@@ -25,7 +25,7 @@ from twin.ros.ros1_decode import (
     split_frames,
     stamps,
 )
-from twin.ros.ros2_client import Msg, Paired
+from twin.ros.ros2_client import Msg, Paired, Pairer
 from viz.loops.live_loop import LiveMonitor, LiveSource, live_sample, warm_samples
 from viz.loops.replay_loop import envelope_monitor
 
@@ -150,6 +150,9 @@ class _Quiet:
     def warm(self) -> None:
         pass
 
+    def start(self) -> None:
+        pass
+
 
 class _Sink:
     def __init__(self) -> None:
@@ -225,3 +228,20 @@ def test_live_samples_carry_the_importers_robot_rows():
         assert a.alarm == b.alarm
         fired += [x.reason for x in a.new_alarms]
     assert fired and fired[0].startswith("tracking_error")
+
+
+def test_a_sample_waits_for_a_late_arm_then_goes_without_it():
+    """Topics on separate connections arrive with skew: a sample waits for the other arm's
+    joints up to `wait_s` of arrival time, then is dropped as unpaired (as the importer)."""
+    p = Pairer(("left", "right"))
+    q = np.zeros(6)
+    ms = 1_000_000
+    out = []
+    for k in range(5):  # left runs 5 ms ahead of right: all still wait (within 100 ms)
+        out += p.push(Msg("left", "js", 10 * ms + k * ms, q, 0.001 * k))
+    assert out == [] and p.waiting == 5
+    out += p.push(Msg("right", "js", 10 * ms, q, 0.005))  # the late partner of the first
+    assert [x.stamp for x in out] == [10 * ms]
+    out += p.push(Msg("left", "js", 15 * ms, q, 0.105))  # 104 ms after 11 ms arrived
+    assert [x.stamp for x in out] == [10 * ms, 11 * ms]  # 11 ms: right's 10 ms is nearest
+    assert p.unpaired == 3 and p.waiting == 1  # 12..14 ms gave up on their partner

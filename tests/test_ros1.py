@@ -215,7 +215,8 @@ def _monitor_rospy_robot(master, bag: Path, tmp_path: Path, *argv: str) -> tuple
         text, _ = robot.communicate(timeout=90)
         assert robot.returncode == 0 and "sent" in text, text
         done = _wait(lambda: any(s["samples"] >= N for s in _lines(heard, "/twin/status")), 20)
-        assert done, (_lines(heard, "/twin/status")[-1], text)
+        last = _lines(heard, "/twin/status")[-1]
+        assert done, ({k: last[k] for k in ("samples", "unpaired", "gaps", "backward")}, text)
         before = _system_state(master)
         mon.send_signal(signal.SIGTERM)
         out, _ = mon.communicate(timeout=30)

@@ -144,11 +144,18 @@ class Ros1Subscriber:
                         self._add((arm, kind), topic, msgtype, self._crtk(arm, kind, topic))
 
     def _add(self, key, topic: str, msgtype: str, decode: Callable) -> None:
-        sub = self.node.subscribe(topic, msgtype)
+        sub = self.node.subscribe(topic, msgtype, start=False)  # `start` registers it
         sub.wake = self.wake
         self._inputs.setdefault(key, []).append(_Input(sub, decode))
 
     # ---- what the loop calls ----------------------------------------------------------------
+    def start(self) -> None:
+        """Register with the master and connect to the publishers (after the warm-up, so a
+        publisher that waits for subscribers waits for a monitor that is ready)."""
+        for inputs in self._inputs.values():
+            for inp in inputs:
+                self.node.register(inp.sub)
+
     def take(self) -> list[Msg]:
         """Every message received since the last call, converted, in the pairer's order."""
         out: list[Msg] = []

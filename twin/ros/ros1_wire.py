@@ -41,8 +41,9 @@ class Ros1Error(InputError):
 
 
 def master_uri(spec: str = "ros1") -> str:
-    """`ros1` -> ROS_MASTER_URI or http://127.0.0.1:11311; `ros1:http://host:port` as given."""
-    _, _, uri = spec.partition(":")
+    """`ros1` -> ROS_MASTER_URI or http://127.0.0.1:11311; `ros1:http://host:port` (or the
+    URI alone) as given."""
+    uri = spec if spec.startswith("http") else spec.partition(":")[2]
     uri = uri or os.environ.get("ROS_MASTER_URI") or DEFAULT_MASTER
     if not uri.startswith("http://"):
         raise Ros1Error(f"--source {spec}: the master URI must be http://HOST:PORT, got {uri!r}")
@@ -133,12 +134,17 @@ class Node:
             raise Ros1Error(f"ROS master {self.master_uri}: {method} refused ({msg})")
         return value
 
-    def subscribe(self, topic: str, msgtype: str, md5sum: str = "*") -> Subscription:
+    def subscribe(self, topic: str, msgtype: str, md5sum: str = "*", start=True) -> Subscription:
+        """A subscription of `topic`; registered with the master (and connected to the
+        publishers it names) now, or by `register` later."""
         sub = Subscription(self, topic, msgtype, md5sum)
         self.subscriptions[topic] = sub
-        pubs = self.call_master("registerSubscriber", topic, msgtype, self.uri)
-        sub.update(pubs)
+        if start:
+            self.register(sub)
         return sub
+
+    def register(self, sub: Subscription) -> None:
+        sub.update(self.call_master("registerSubscriber", sub.topic, sub.msgtype, self.uri))
 
     def advertise(self, topic: str, msgtype: str, md5sum: str, definition: str) -> Publication:
         pub = Publication(self, topic, msgtype, md5sum, definition)

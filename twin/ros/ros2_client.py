@@ -9,9 +9,11 @@ for a robot (docs/live.md).
   conversion, `twin.ros.bag_io`).
 - `Pairer` is the bag importer's pairing made online: the first arm's measured_js is the
   timeline; the other arms' joints and the setpoints and poses pair by the nearest header stamp
-  within one period, the jaw is interpolated at the stamp; a sample waits for its partners at
-  most `wait` newer timeline messages, then goes without them (an arm missing: dropped and
-  counted, as the importer does). Repeated or backward stamps are dropped and counted.
+  within one period, the jaw is interpolated at the stamp; a sample waits for its partners
+  until every arm's joints (and every jaw with a publisher) have arrived up to its stamp, or
+  at most `wait_s` (100 ms) of arrival time, then goes without them (an arm missing: dropped
+  and counted, as the importer does): topics on separate connections arrive with some skew.
+  Repeated or backward stamps are dropped and counted.
 - `JsonPublisher` writes std_msgs/String JSON (`/twin/alarm`, `/twin/status`).
 - `LogPublisher` publishes a project log's joints as CRTK measured_js + jaw/measured_js at
   the recorded rate (times `rate_scale`), header stamps on the log's timeline.
@@ -122,7 +124,9 @@ class CrtkSubscriber:
         self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
         self._layouts: dict[tuple, CdrJointStates] = {}
         self._cols: dict[tuple, list[int] | None] = {}
-        self._readers = []
+        self._readers: list = []
+        self._specs: list = []  # (topic, listener): the readers `start` creates
+        self._dp = dp
         self._first = next(iter(namespaces.values()))
         self.topics: dict[tuple[str, str], str] = {}
         self.live: set[tuple[str, str]] = set()  # (arm, kind) with a matched publisher
@@ -135,7 +139,7 @@ class CrtkSubscriber:
                     on_data_available=self._callback(arm, kind),
                     on_subscription_matched=self._matched(arm, kind),
                 )
-                self._readers.append(DataReader(dp, topic, qos=ros_qos(), listener=listener))
+                self._specs.append((topic, listener))
 
     def _callback(self, arm: str, kind: str) -> Callable:
         def on_data(reader: DataReader) -> None:
@@ -175,6 +179,12 @@ class CrtkSubscriber:
                 self._decode(arm, kind, raws, recv, out)
         out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
         return out
+
+    def start(self) -> None:
+        """Create the readers (after the warm-up: a publisher waiting for subscribers then
+        waits for a monitor that is ready)."""
+        for topic, listener in self._specs:
+            self._readers.append(DataReader(self._dp, topic, qos=ros_qos(), listener=listener))
 
     def pending(self) -> bool:
         return bool(self._inbox)
@@ -284,7 +294,7 @@ class Pairer:
 
     arms: tuple[str, ...]
     expected: set = field(default_factory=set)  # (arm, kind) with a publisher: wait for it
-    wait: int = 2
+    wait_s: float = 0.100  # how long (arrival time) a sample waits for missing partners
     period_ns: float = 0.0  # median step of the timeline (0 until known)
     unpaired: int = 0  # timeline samples dropped: an arm had no partner
     backward: int = 0  # repeated or backward stamps dropped
@@ -292,6 +302,7 @@ class Pairer:
     _pending: deque = field(default_factory=deque)
     _steps: deque = field(default_factory=lambda: deque(maxlen=64))
     _last: int = -1
+    _n_steps: int = 0
 
     def push(self, m: Msg) -> list[Paired]:
         """Take one message; return the samples it completes (in time order)."""
@@ -304,12 +315,13 @@ class Pairer:
         if ref:
             if self._last >= 0:
                 self._steps.append(m.stamp - self._last)
-                if len(self._steps) < 16 or len(self._steps) % 16 == 0:  # a median is ~10 us
+                self._n_steps += 1
+                if self._n_steps < 16 or self._n_steps % 16 == 0:  # a median is ~10 us
                     self.period_ns = float(np.median(self._steps))
             self._last = m.stamp
             self._pending.append((m.stamp, m.recv))
         out = []
-        while self._pending and (len(self._pending) > self.wait or self._complete()):
+        while self._pending and (self._complete() or m.recv - self._pending[0][1] > self.wait_s):
             out += self._resolve(*self._pending.popleft())
         return out
 

@@ -110,7 +110,8 @@ class LiveStats:
 class LiveMonitor:
     """The loop: subscriber batches -> Pairer -> MonitorStream -> alarm/status topics,
     writer, view. `subscriber` is a `twin.ros.ros2_client.CrtkSubscriber` or a
-    `twin.ros.ros1_client.Ros1Subscriber` (the same methods: take, pending, arrival, warm);
+    `twin.ros.ros1_client.Ros1Subscriber` (the same methods: warm, start, take, pending,
+    arrival);
     the publishers have `publish(dict)`."""
 
     def __init__(
@@ -175,6 +176,7 @@ class LiveMonitor:
             stream.step(s)
         gc.collect()
         gc.freeze()  # what the warm-up built is never collected: no long pause at sample 1
+        self.sub.start()
         self.ready = True
         self._heartbeat(time.perf_counter())
 
