@@ -43,7 +43,7 @@ from twin.ros.ros1_decode import (
     stamps,
 )
 from twin.ros.ros1_wire import Node, Publication, Subscription
-from twin.ros.ros2_client import Msg
+from twin.ros.ros2_client import Msg, Paired
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
@@ -156,15 +156,21 @@ class Ros1Subscriber:
             for inp in inputs:
                 self.node.register(inp.sub)
 
-    def take(self) -> list[Msg]:
-        """Every message received since the last call, converted, in the pairer's order."""
-        out: list[Msg] = []
+    def take(self) -> list[Msg | Paired]:
+        """Every message received since the last call, converted, in the pairer's order
+        (a ravenstate message is a whole sample: a `Paired`)."""
+        out: list = []
         for inputs in self._inputs.values():
             for inp in inputs:
                 self.received += inp.drain(out)
         self._update_live()
-        out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
+        out.sort(key=self._order)
         return out
+
+    def _order(self, m: Msg | Paired) -> tuple:
+        if isinstance(m, Paired):
+            return (m.stamp, 0, False)
+        return (m.stamp, ORDER[m.kind], m.arm == self._first)
 
     def pending(self) -> bool:
         return any(inp.sub.inbox for inputs in self._inputs.values() for inp in inputs)
@@ -329,15 +335,13 @@ class Ros1Subscriber:
             ok &= np.isfinite(values.reshape(len(t), -1)).all(axis=1)
         self._note_bad(sub.topic, ok, "non-finite value")
         per_arm = {arm: raven_arm(field, index) for index, arm in self._raven_arms.items()}
-        for i in np.flatnonzero(ok):
-            s = int(t[i])
-            for arm, (_q, jaw, qd, pose) in per_arm.items():
-                out += [
-                    Msg(arm, "setpoint", s, qd[i], recv),
-                    Msg(arm, "cp", s, pose[i], recv),
-                    Msg(arm, "jaw", s, float(jaw[i]), recv),
-                ]
-            out += [Msg(arm, "js", s, per_arm[arm][0][i], recv) for arm in per_arm]
+        known = dict.fromkeys(per_arm, True)
+        for i in np.flatnonzero(ok):  # one message is one whole sample: no pairing to wait for
+            q = {arm: v[0][i] for arm, v in per_arm.items()}
+            jaw = {arm: float(v[1][i]) for arm, v in per_arm.items()}
+            sp = {arm: v[2][i] for arm, v in per_arm.items()}
+            pose = {arm: v[3][i] for arm, v in per_arm.items()}
+            out.append(Paired(int(t[i]), q, jaw, known, sp, pose, recv))
 
     def _raven_store(self, header: dict[str, str]):
         """The type store of a publisher's raven_state: a shipped variant with its md5sum,

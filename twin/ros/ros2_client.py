@@ -60,6 +60,7 @@ KINDS = {  # kind -> (CRTK topic under /<ARM>/, message type)
     "cp": ("measured_cp", PoseStamped),
 }
 QUEUE_SIZE = 2000  # messages between the subscriber and the monitor (2 s of 1 kHz x 1 arm)
+BUFFER = 1024  # messages kept per topic for pairing (> wait_s of a 1 kHz topic, 10x over)
 ORDER = {"setpoint": 0, "cp": 1, "jaw": 2, "js": 3}  # a sample's messages: the timeline last
 DVRK_DEFAULT_ARMS = {"PSM1": "left", "PSM2": "right"}
 
@@ -307,23 +308,37 @@ class Pairer:
     def push(self, m: Msg) -> list[Paired]:
         """Take one message; return the samples it completes (in time order)."""
         ref = m.arm == self.arms[0] and m.kind == "js"
-        buf = self._buf.setdefault((m.arm, m.kind), deque(maxlen=64))
+        buf = self._buf.get((m.arm, m.kind))
+        if buf is None:  # deep enough for the messages that arrive while a sample waits
+            buf = self._buf[(m.arm, m.kind)] = deque(maxlen=BUFFER)
         if buf and m.stamp <= buf[-1][0]:
             self.backward += ref
             return []
         buf.append((m.stamp, m.values, m.recv))
         if ref:
-            if self._last >= 0:
-                self._steps.append(m.stamp - self._last)
-                self._n_steps += 1
-                if self._n_steps < 16 or self._n_steps % 16 == 0:  # a median is ~10 us
-                    self.period_ns = float(np.median(self._steps))
-            self._last = m.stamp
+            self._step_period(m.stamp)
             self._pending.append((m.stamp, m.recv))
         out = []
         while self._pending and (self._complete() or m.recv - self._pending[0][1] > self.wait_s):
             out += self._resolve(*self._pending.popleft())
         return out
+
+    def push_sample(self, p: Paired) -> list[Paired]:
+        """A message that is a whole sample (Raven II's ravenstate: both arms, pose and
+        setpoints at one stamp): the timeline's checks, nothing to pair."""
+        if p.stamp <= self._last:
+            self.backward += 1
+            return []
+        self._step_period(p.stamp)
+        return [p]
+
+    def _step_period(self, stamp: int) -> None:
+        if self._last >= 0:
+            self._steps.append(stamp - self._last)
+            self._n_steps += 1
+            if self._n_steps < 16 or self._n_steps % 16 == 0:  # a median is ~10 us
+                self.period_ns = float(np.median(self._steps))
+        self._last = stamp
 
     @property
     def waiting(self) -> int:

@@ -158,6 +158,10 @@ class LiveMonitor:
                 wake.wait(POLL_S)
                 wake.clear()
                 for msg in self.sub.take():
+                    if isinstance(msg, Paired):  # a whole sample (ravenstate)
+                        for p in self.pairer.push_sample(msg):
+                            self._step(p)
+                        continue
                     for p in self.pairer.push(msg):
                         self._step(p)
                 now = time.perf_counter()
