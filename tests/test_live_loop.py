@@ -141,6 +141,9 @@ class _Quiet:
     def take(self):
         return []
 
+    def wait(self, timeout_s: float) -> None:
+        pass
+
     def pending(self) -> bool:
         return False
 

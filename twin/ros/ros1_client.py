@@ -172,6 +172,11 @@ class Ros1Subscriber:
             return (m.stamp, 0, False)
         return (m.stamp, ORDER[m.kind], m.arm == self._first)
 
+    def wait(self, timeout_s: float) -> None:
+        """Until bytes arrive on a connection, or timeout_s."""
+        self.wake.wait(timeout_s)
+        self.wake.clear()
+
     def pending(self) -> bool:
         return any(inp.sub.inbox for inputs in self._inputs.values() for inp in inputs)
 

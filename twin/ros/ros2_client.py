@@ -3,10 +3,9 @@ twin samples, the JSON publisher of alarms and status, and the log publisher tha
 for a robot (docs/live.md).
 
 - `CrtkSubscriber` reads `/<ARM>/measured_js`, `/<ARM>/jaw/measured_js`, `setpoint_js` and
-  `measured_cp` of each arm. Its DDS listeners only queue raw samples (one list per
-  wake-up, bounded: a batch past the bound is dropped and counted); `take()` decodes them in
-  bulk and converts at the edge (the bag importer's joint-name matching and pose
-  conversion, `twin.ros.bag_io`).
+  `measured_cp` of each arm. The loop's thread waits on a DDS WaitSet and takes every
+  reader's samples as raw bytes at each wake-up; `take()` decodes them in bulk and converts
+  at the edge (the bag importer's joint-name matching and pose conversion, `twin.ros.bag_io`).
 - `Pairer` is the bag importer's pairing made online: the first arm's measured_js is the
   timeline; the other arms' joints and the setpoints and poses pair by the nearest header stamp
   within one period, the jaw is interpolated at the stamp; a sample waits for its partners
@@ -31,11 +30,21 @@ from pathlib import Path
 
 import numpy as np
 from cyclonedds._clayer import ddspy_take
-from cyclonedds.core import InstanceState, Listener, SampleState, ViewState
+from cyclonedds.core import (
+    InstanceState,
+    Listener,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
+from cyclonedds.util import duration
 
 import robots
 from robots.errors import InputError
@@ -96,14 +105,17 @@ ANY_SAMPLE = SampleState.Any | ViewState.Any | InstanceState.Any
 
 
 class CrtkSubscriber:
-    """DDS readers of each arm's CRTK topics; their listeners only queue the raw samples.
+    """DDS readers of each arm's CRTK topics, read in batches by the loop's own thread.
 
-    A listener takes everything its reader holds as CDR bytes (`ddspy_take`, the binding's
-    own call beneath `DataReader.take`, without its per-sample decoding) and appends that one
-    list to an inbox: no Python work per message on DDS's thread. `take()` (the loop's
-    thread) decodes each topic's batch in bulk (`twin.ros.dds.CdrJointStates`: one numpy view
-    of equal-length JointStates) and converts at the edge as the bag importer does.
-    A batch that would push the inbox past `queue_size` messages is dropped and counted.
+    No listener touches the data: the loop waits on a DDS WaitSet (`wait`, the GIL released),
+    then `take()` takes everything each reader holds as CDR bytes (`ddspy_take`, the binding's
+    call beneath `DataReader.take`, without its per-sample decoding), decodes each topic's
+    batch in bulk (`twin.ros.dds.CdrJointStates`: one numpy view of equal-length
+    JointStates) and converts at the edge as the bag importer does. Each reader keeps up to
+    `queue_size` samples while the loop is busy (a local history depth: QoS matching with ROS
+    2 nodes is unchanged); older ones are overwritten there, seen as `gaps`/`unpaired`.
+    A message's receive time is the writer's source timestamp where it is on this machine's
+    clock (it then also counts the transport), else the wake-up that took it.
     """
 
     def __init__(
@@ -114,20 +126,18 @@ class CrtkSubscriber:
         queue_size: int = QUEUE_SIZE,
     ) -> None:
         self.queue_size = queue_size
-        self.dropped = 0  # inbox full
+        self.dropped = 0  # DDS overwrites the oldest itself: kept for the loop's status
         self.received = 0
-        self.wake = threading.Event()
         self.bad: dict[str, str] = {}  # topic -> first conversion problem (message skipped)
-        self._inbox: deque = deque()  # (arm, kind, [(cdr bytes, info)], perf s)
-        self._queued_in = 0  # written by the listeners only
-        self._queued_out = 0  # written by take() only
         self._arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
         self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
         self._layouts: dict[tuple, CdrJointStates] = {}
         self._cols: dict[tuple, list[int] | None] = {}
-        self._readers: list = []
-        self._specs: list = []  # (topic, listener): the readers `start` creates
+        self._readers: list = []  # (arm, kind, reader)
+        self._specs: list = []  # (arm, kind, topic): the readers `start` creates
         self._dp = dp
+        self._ws = WaitSet(dp)
+        self._conditions: list = []
         self._first = next(iter(namespaces.values()))
         self.topics: dict[tuple[str, str], str] = {}
         self.live: set[tuple[str, str]] = set()  # (arm, kind) with a matched publisher
@@ -136,27 +146,27 @@ class CrtkSubscriber:
                 name = f"/{ns}/{crtk}"
                 self.topics[(arm, kind)] = name
                 topic = Topic(dp, dds_topic(name), msgtype, qos=ros_qos())
-                listener = Listener(
-                    on_data_available=self._callback(arm, kind),
-                    on_subscription_matched=self._matched(arm, kind),
-                )
-                self._specs.append((topic, listener))
+                self._specs.append((arm, kind, topic))
 
-    def _callback(self, arm: str, kind: str) -> Callable:
-        def on_data(reader: DataReader) -> None:
-            got = ddspy_take(reader._ref, ANY_SAMPLE, 1 << 16)
-            if isinstance(got, int) or not got:
-                return
-            now = time.perf_counter()
-            self._arrival[(arm, kind)] = now
-            if self._queued_in - self._queued_out + len(got) > self.queue_size:
-                self.dropped += len(got)
-            else:
-                self._queued_in += len(got)
-                self._inbox.append((arm, kind, got, now))
-            self.wake.set()
+    def start(self) -> None:
+        """Create the readers (after the warm-up: a publisher waiting for subscribers then
+        waits for a monitor that is ready)."""
+        qos = Qos(
+            Policy.Reliability.Reliable(duration(seconds=1)),
+            Policy.History.KeepLast(self.queue_size),
+            Policy.Durability.Volatile,
+        )
+        for arm, kind, topic in self._specs:
+            listener = Listener(on_subscription_matched=self._matched(arm, kind))
+            reader = DataReader(self._dp, topic, qos=qos, listener=listener)
+            cond = ReadCondition(reader, ANY_SAMPLE)
+            self._ws.attach(cond)
+            self._conditions.append(cond)
+            self._readers.append((arm, kind, reader))
 
-        return on_data
+    def wait(self, timeout_s: float) -> None:
+        """Until a reader has data, or timeout_s."""
+        self._ws.wait(int(timeout_s * 1e9))
 
     def _matched(self, arm: str, kind: str) -> Callable:
         def on_matched(_reader: DataReader, status) -> None:
@@ -169,26 +179,27 @@ class CrtkSubscriber:
 
     # ---- what the loop calls ----------------------------------------------------------------
     def take(self) -> list[Msg]:
-        """Every message received since the last call, converted, in the pairer's order."""
+        """Every message the readers hold, converted, in the pairer's order."""
         out: list[Msg] = []
-        while self._inbox:
-            arm, kind, got, recv = self._inbox.popleft()
-            self._queued_out += len(got)
+        now_perf, now_ns = time.perf_counter(), time.time_ns()
+        for arm, kind, reader in self._readers:
+            got = ddspy_take(reader._ref, ANY_SAMPLE, self.queue_size)
+            if isinstance(got, int) or not got:
+                continue
             raws = [d for d, info in got if info.valid_data]  # not a writer going away
+            if not raws:
+                continue
+            self._arrival[(arm, kind)] = now_perf
+            src = got[-1][1].source_timestamp  # the newest: the batch's receive time
+            age = (now_ns - src) * 1e-9
+            recv = now_perf - age if 0 <= age < 1.0 else now_perf
             self.received += len(raws)
-            if raws:
-                self._decode(arm, kind, raws, recv, out)
+            self._decode(arm, kind, raws, recv, out)
         out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
         return out
 
-    def start(self) -> None:
-        """Create the readers (after the warm-up: a publisher waiting for subscribers then
-        waits for a monitor that is ready)."""
-        for topic, listener in self._specs:
-            self._readers.append(DataReader(self._dp, topic, qos=ros_qos(), listener=listener))
-
     def pending(self) -> bool:
-        return bool(self._inbox)
+        return False  # what DDS holds is taken at each wake-up
 
     def arrival(self, arm: str, kind: str) -> float | None:
         return self._arrival.get((arm, kind))

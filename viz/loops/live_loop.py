@@ -110,8 +110,8 @@ class LiveStats:
 class LiveMonitor:
     """The loop: subscriber batches -> Pairer -> MonitorStream -> alarm/status topics,
     writer, view. `subscriber` is a `twin.ros.ros2_client.CrtkSubscriber` or a
-    `twin.ros.ros1_client.Ros1Subscriber` (the same methods: warm, start, take, pending,
-    arrival);
+    `twin.ros.ros1_client.Ros1Subscriber` (the same methods: warm, start, wait,
+    take, pending, arrival);
     the publishers have `publish(dict)`."""
 
     def __init__(
@@ -151,12 +151,10 @@ class LiveMonitor:
     def run(self, stop: threading.Event) -> LiveStats:
         """Warm up, announce `ready`, then run until `stop` is set; the output file is closed
         and complete whatever ends it."""
-        wake = self.sub.wake
         try:
             self.warm()
             while not stop.is_set():
-                wake.wait(POLL_S)
-                wake.clear()
+                self.sub.wait(POLL_S)
                 for msg in self.sub.take():
                     if isinstance(msg, Paired):  # a whole sample (ravenstate)
                         for p in self.pairer.push_sample(msg):
