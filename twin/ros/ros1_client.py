@@ -5,8 +5,8 @@ JSON publisher of alarms and status, and the log publisher that stands in for a 
 - `Ros1Subscriber` subscribes per arm namespace to `measured_js`, `jaw/measured_js`,
   `setpoint_js` and `measured_cp` under their CRTK and dVRK 1.x names (`/<NS>/` and
   `/dvrk/<NS>/`, the bag importer's aliases), or to `/ravenstate` for Raven arms (`gold`,
-  `green`). Its connections' threads only queue the bytes they receive; `take()` (the loop's
-  thread) splits and decodes them in bulk (`twin.ros.ros1_decode`) and converts at the edge
+  `green`). `wait` reads every connection's bytes (one selector, the loop's thread);
+  `take()` splits and decodes them in bulk (`twin.ros.ros1_decode`) and converts at the edge
   exactly as `twin import-rosbag` does: joint names by `joint_columns`, Raven fields by
   `raven_arm` (degrees, micrometres, the gold/green arm mapping, the jaw from the grasp
   joints). A raven_state publisher's md5sum picks one of the shipped variants; an unknown one
@@ -116,7 +116,6 @@ class Ros1Subscriber:
         self.received = 0
         self.dropped = 0  # TCP loses nothing on the way; kept for the loop's status
         self.bad: dict[str, str] = {}
-        self.wake = threading.Event()
         self.live: set[tuple[str, str]] = set()
         self.topics: dict[tuple[str, str], str] = {}
         self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
@@ -145,7 +144,6 @@ class Ros1Subscriber:
 
     def _add(self, key, topic: str, msgtype: str, decode: Callable) -> None:
         sub = self.node.subscribe(topic, msgtype, start=False)  # `start` registers it
-        sub.wake = self.wake
         self._inputs.setdefault(key, []).append(_Input(sub, decode))
 
     # ---- what the loop calls ----------------------------------------------------------------
@@ -173,9 +171,8 @@ class Ros1Subscriber:
         return (m.stamp, ORDER[m.kind], m.arm == self._first)
 
     def wait(self, timeout_s: float) -> None:
-        """Until bytes arrive on a connection, or timeout_s."""
-        self.wake.wait(timeout_s)
-        self.wake.clear()
+        """Until bytes arrive on a connection (read then), or timeout_s."""
+        self.node.poll(timeout_s)
 
     def pending(self) -> bool:
         return any(inp.sub.inbox for inputs in self._inputs.values() for inp in inputs)

@@ -9,9 +9,10 @@ little-endian length and the serialised message (ROS 1 serialisation: rosbags' t
 `twin.ros.messages`). This module knows nothing of message contents:
 
 - `Node`: the node's XML-RPC server, master calls, and the lists of its topics.
-- `Subscription`: connections to every publisher of one topic; each connection's reader
-  thread only appends what `recv` returns to the subscription's inbox (no per-message work:
-  the consumer splits and decodes frames in bulk, `twin.ros.ros1_decode`).
+- `Subscription`: connections to every publisher of one topic; `Node.poll` (the caller's
+  thread, one selector over every connection) appends what `recv` returns to the
+  subscription's inbox (no per-message work: the consumer splits and decodes frames in
+  bulk, `twin.ros.ros1_decode`).
 - `Publication`: a TCPROS server socket; `publish(raw)` sends one frame to every subscriber.
 
 Everything binds and advertises 127.0.0.1 unless ROS_IP or ROS_HOSTNAME say otherwise.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import selectors
 import socket
 import struct
 import threading
@@ -104,6 +106,8 @@ class Node:
         self.host = own_host()
         self._master = xmlrpc.client.ServerProxy(master, allow_none=True)
         self.subscriptions: dict[str, Subscription] = {}
+        self.selector = selectors.DefaultSelector()  # every subscribed connection
+        self._drained = 0.0  # perf s when `poll` last read everything
         self.publications: dict[str, Publication] = {}
         self._check_master()
         self._server = SimpleXMLRPCServer(
@@ -152,6 +156,31 @@ class Node:
         self.call_master("registerPublisher", topic, msgtype, self.uri)
         return pub
 
+    def poll(self, timeout_s: float) -> None:
+        """Read what every subscribed connection has received, waiting up to timeout_s for
+        something (in the caller's thread: no reader threads, no per-message thread hand-off).
+
+        A chunk's receive time is the wake-up that saw it; a chunk already waiting when the
+        call began (the caller was busy) gets the end of the previous poll: it arrived since."""
+        t0 = time.perf_counter()
+        events = self.selector.select(timeout_s)
+        now = time.perf_counter()
+        recv = now if now - t0 > 50e-6 or not self._drained else self._drained
+        for key, _ in events:
+            sub, cid, uri = key.data
+            try:
+                data = key.fileobj.recv(RECV_BYTES)
+            except BlockingIOError:
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                sub.ended(cid, uri, key.fileobj)
+                continue
+            sub.inbox.append((cid, data, recv))
+            sub.last_arrival = now
+        self._drained = time.perf_counter()
+
     def close(self) -> None:
         """Unregister everything from the master (it is left as it was) and close sockets."""
         for topic in list(self.subscriptions):
@@ -164,6 +193,7 @@ class Node:
             self.publications.pop(topic).close()
         self._server.shutdown()
         self._server.server_close()
+        self.selector.close()
 
 
 class _SlaveApi:
@@ -219,7 +249,6 @@ class Subscription:
         self.inbox: deque[tuple[int, bytes, float]] = deque()  # (connection, bytes, perf s)
         self.headers: dict[int, dict[str, str]] = {}  # connection id -> publisher's header
         self.errors: dict[str, str] = {}  # publisher URI -> why it could not be read
-        self.wake: threading.Event | None = None  # set when bytes arrive
         self.last_arrival = 0.0
         self._uris: dict[str, socket.socket] = {}
         self._lock = threading.Lock()
@@ -269,32 +298,25 @@ class Subscription:
             self._next_id += 1
             self._uris[uri] = sock
             self.headers[cid] = header
-        threading.Thread(target=self._read, args=(cid, uri, sock), daemon=True).start()
+        sock.setblocking(False)
+        self.node.selector.register(sock, selectors.EVENT_READ, (self, cid, uri))
 
-    def _read(self, cid: int, uri: str, sock: socket.socket) -> None:
-        inbox, recv = self.inbox, sock.recv
-        try:
-            while True:
-                data = recv(RECV_BYTES)
-                if not data:
-                    break
-                now = time.perf_counter()
-                inbox.append((cid, data, now))  # deque.append: thread-safe, no copy
-                self.last_arrival = now
-                if self.wake is not None:
-                    self.wake.set()
-        except OSError:
-            pass
-        finally:
-            with self._lock:
-                self._uris.pop(uri, None)
-            inbox.append((cid, b"", time.perf_counter()))  # end of this connection
+    def ended(self, cid: int, uri: str, sock: socket.socket) -> None:
+        """A publisher's connection closed (its partial frame is lost with it)."""
+        with self._lock:
+            self._uris.pop(uri, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self.node.selector.unregister(sock)
+        sock.close()
+        self.inbox.append((cid, b"", time.perf_counter()))
 
     def close(self) -> None:
         with self._lock:
             self._closed = True
             socks = [s for s in self._uris.values() if s is not None]
         for s in socks:
+            with contextlib.suppress(KeyError, ValueError):
+                self.node.selector.unregister(s)
             with contextlib.suppress(OSError):
                 s.shutdown(socket.SHUT_RDWR)
             s.close()
