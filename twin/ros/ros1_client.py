@@ -175,6 +175,8 @@ class Ros1Subscriber:
         self.node.poll(timeout_s)
 
     def pending(self) -> bool:
+        """Bytes received and not taken yet (what the sockets hold is read first)."""
+        self.node.poll(0.0)
         return any(inp.sub.inbox for inputs in self._inputs.values() for inp in inputs)
 
     def arrival(self, arm: str, kind: str) -> float | None:

@@ -108,6 +108,7 @@ class Node:
         self.subscriptions: dict[str, Subscription] = {}
         self.selector = selectors.DefaultSelector()  # every subscribed connection
         self._drained = 0.0  # perf s when `poll` last read everything
+        self._closed = False
         self.publications: dict[str, Publication] = {}
         self._check_master()
         self._server = SimpleXMLRPCServer(
@@ -162,6 +163,8 @@ class Node:
 
         A chunk's receive time is the wake-up that saw it; a chunk already waiting when the
         call began (the caller was busy) gets the end of the previous poll: it arrived since."""
+        if self._closed:
+            return
         t0 = time.perf_counter()
         events = self.selector.select(timeout_s)
         now = time.perf_counter()
@@ -193,6 +196,7 @@ class Node:
             self.publications.pop(topic).close()
         self._server.shutdown()
         self._server.server_close()
+        self._closed = True
         self.selector.close()
 
 

@@ -199,7 +199,8 @@ class CrtkSubscriber:
         return out
 
     def pending(self) -> bool:
-        return False  # what DDS holds is taken at each wake-up
+        """A reader holds samples not taken yet."""
+        return self._ws.wait(0) > 0
 
     def arrival(self, arm: str, kind: str) -> float | None:
         return self._arrival.get((arm, kind))

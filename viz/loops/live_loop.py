@@ -219,10 +219,12 @@ class LiveMonitor:
         the samples still waiting for partners go without them (a publisher that stalls
         mid-sample sends the partners when it resumes: they are waited for until then)."""
         period = self.pairer.period_ns * 1e-9
-        if self.stats.samples < WARMUP or not period or self.sub.pending():
+        if self.stats.samples < WARMUP or not period:
             return
         arrival = self.sub.arrival(self.source.arms[0], "js")  # arrivals, not our progress
         silent = now - (arrival or now)
+        if silent <= self.stall_floor_s or self.sub.pending():  # input not taken yet: no stall
+            return
         if silent > max(FLUSH_PERIODS * period, FLUSH_S) and self.pairer.waiting:
             for p in self.pairer.flush():
                 self._step(p)
