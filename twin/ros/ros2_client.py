@@ -3,14 +3,16 @@ twin samples, the JSON publisher of alarms and status, and the log publisher tha
 for a robot (docs/live.md).
 
 - `CrtkSubscriber` reads `/<ARM>/measured_js`, `/<ARM>/jaw/measured_js`, `setpoint_js` and
-  `measured_cp` of each arm. Its DDS listener converts each message at the edge (the bag
-  importer's joint-name matching and pose conversion, `twin.ros.bag_io`) and hands it to a
-  bounded queue without ever blocking: a full queue drops the message and counts it.
+  `measured_cp` of each arm. The loop's thread waits on a DDS WaitSet and takes every
+  reader's samples as raw bytes at each wake-up; `take()` decodes them in bulk and converts
+  at the edge (the bag importer's joint-name matching and pose conversion, `twin.ros.bag_io`).
 - `Pairer` is the bag importer's pairing made online: the first arm's measured_js is the
   timeline; the other arms' joints and the setpoints and poses pair by the nearest header stamp
-  within one period, the jaw is interpolated at the stamp; a sample waits for its partners at
-  most `wait` newer timeline messages, then goes without them (an arm missing: dropped and
-  counted, as the importer does). Repeated or backward stamps are dropped and counted.
+  within one period, the jaw is interpolated at the stamp; a sample waits for its partners
+  until every arm's joints (and every jaw with a publisher) have arrived up to its stamp, or
+  at most `wait_s` (100 ms) of arrival time, then goes without them (an arm missing: dropped
+  and counted, as the importer does): topics on separate connections arrive with some skew.
+  Repeated or backward stamps are dropped and counted.
 - `JsonPublisher` writes std_msgs/String JSON (`/twin/alarm`, `/twin/status`).
 - `LogPublisher` publishes a project log's joints as CRTK measured_js + jaw/measured_js at
   the recorded rate (times `rate_scale`), header stamps on the log's timeline.
@@ -19,7 +21,6 @@ for a robot (docs/live.md).
 from __future__ import annotations
 
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -28,22 +29,35 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from cyclonedds.core import Listener
+from cyclonedds._clayer import ddspy_take
+from cyclonedds.core import (
+    InstanceState,
+    Listener,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
-from cyclonedds.sub import DataReader, InvalidSample
+from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
+from cyclonedds.util import duration
 
 import robots
 from robots.errors import InputError
 from twin import jsonio
 from twin.ros.bag_io import joint_columns, pose_matrix
 from twin.ros.dds import (
+    CdrJointStates,
     JointState,
     PoseStamped,
     String,
     dds_topic,
     joint_state,
+    pose_stamped,
     ros_qos,
     stamp_ns,
 )
@@ -55,6 +69,8 @@ KINDS = {  # kind -> (CRTK topic under /<ARM>/, message type)
     "cp": ("measured_cp", PoseStamped),
 }
 QUEUE_SIZE = 2000  # messages between the subscriber and the monitor (2 s of 1 kHz x 1 arm)
+BUFFER = 1024  # messages kept per topic for pairing (> wait_s of a 1 kHz topic, 10x over)
+ORDER = {"setpoint": 0, "cp": 1, "jaw": 2, "js": 3}  # a sample's messages: the timeline last
 DVRK_DEFAULT_ARMS = {"PSM1": "left", "PSM2": "right"}
 
 
@@ -85,8 +101,22 @@ class Msg:
 # ---------------------------------------------------------------- the subscriber
 
 
+ANY_SAMPLE = SampleState.Any | ViewState.Any | InstanceState.Any
+
+
 class CrtkSubscriber:
-    """DDS readers of each arm's CRTK topics feeding a bounded queue (never blocking)."""
+    """DDS readers of each arm's CRTK topics, read in batches by the loop's own thread.
+
+    No listener touches the data: the loop waits on a DDS WaitSet (`wait`, the GIL released),
+    then `take()` takes everything each reader holds as CDR bytes (`ddspy_take`, the binding's
+    call beneath `DataReader.take`, without its per-sample decoding), decodes each topic's
+    batch in bulk (`twin.ros.dds.CdrJointStates`: one numpy view of equal-length
+    JointStates) and converts at the edge as the bag importer does. Each reader keeps up to
+    `queue_size` samples while the loop is busy (a local history depth: QoS matching with ROS
+    2 nodes is unchanged); older ones are overwritten there, seen as `gaps`/`unpaired`.
+    A message's receive time is the writer's source timestamp where it is on this machine's
+    clock (it then also counts the transport), else the wake-up that took it.
+    """
 
     def __init__(
         self,
@@ -95,14 +125,20 @@ class CrtkSubscriber:
         robots_by_arm: dict[str, str],
         queue_size: int = QUEUE_SIZE,
     ) -> None:
-        self.queue: queue.Queue[Msg] = queue.Queue(maxsize=queue_size)
-        self.dropped = 0  # queue full
+        self.queue_size = queue_size
+        self.dropped = 0  # DDS overwrites the oldest itself: kept for the loop's status
         self.received = 0
-        self.last_arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
         self.bad: dict[str, str] = {}  # topic -> first conversion problem (message skipped)
+        self._arrival: dict[tuple[str, str], float] = {}  # (arm, kind) -> perf s
         self._robots = {a: robots.load(r) for a, r in robots_by_arm.items()}
-        self._cols: dict[tuple, list[int]] = {}
-        self._readers = []
+        self._layouts: dict[tuple, CdrJointStates] = {}
+        self._cols: dict[tuple, list[int] | None] = {}
+        self._readers: list = []  # (arm, kind, reader)
+        self._specs: list = []  # (arm, kind, topic): the readers `start` creates
+        self._dp = dp
+        self._ws = WaitSet(dp)
+        self._conditions: list = []
+        self._first = next(iter(namespaces.values()))
         self.topics: dict[tuple[str, str], str] = {}
         self.live: set[tuple[str, str]] = set()  # (arm, kind) with a matched publisher
         for ns, arm in namespaces.items():
@@ -110,31 +146,27 @@ class CrtkSubscriber:
                 name = f"/{ns}/{crtk}"
                 self.topics[(arm, kind)] = name
                 topic = Topic(dp, dds_topic(name), msgtype, qos=ros_qos())
-                listener = Listener(
-                    on_data_available=self._callback(arm, kind, name),
-                    on_subscription_matched=self._matched(arm, kind),
-                )
-                self._readers.append(DataReader(dp, topic, qos=ros_qos(), listener=listener))
+                self._specs.append((arm, kind, topic))
 
-    def _callback(self, arm: str, kind: str, name: str) -> Callable:
-        def on_data(reader: DataReader) -> None:
-            for m in reader.take(N=256):
-                if isinstance(m, InvalidSample):  # a writer went away (dispose/unregister)
-                    continue
-                now = time.perf_counter()
-                self.received += 1
-                self.last_arrival[(arm, kind)] = now
-                try:
-                    msg = Msg(arm, kind, stamp_ns(m), self._convert(arm, kind, m, name), now)
-                except InputError as exc:
-                    self.bad.setdefault(name, str(exc))
-                    continue
-                try:
-                    self.queue.put_nowait(msg)
-                except queue.Full:
-                    self.dropped += 1
+    def start(self) -> None:
+        """Create the readers (after the warm-up: a publisher waiting for subscribers then
+        waits for a monitor that is ready)."""
+        qos = Qos(
+            Policy.Reliability.Reliable(duration(seconds=1)),
+            Policy.History.KeepLast(self.queue_size),
+            Policy.Durability.Volatile,
+        )
+        for arm, kind, topic in self._specs:
+            listener = Listener(on_subscription_matched=self._matched(arm, kind))
+            reader = DataReader(self._dp, topic, qos=qos, listener=listener)
+            cond = ReadCondition(reader, ANY_SAMPLE)
+            self._ws.attach(cond)
+            self._conditions.append(cond)
+            self._readers.append((arm, kind, reader))
 
-        return on_data
+    def wait(self, timeout_s: float) -> None:
+        """Until a reader has data, or timeout_s."""
+        self._ws.wait(int(timeout_s * 1e9))
 
     def _matched(self, arm: str, kind: str) -> Callable:
         def on_matched(_reader: DataReader, status) -> None:
@@ -145,26 +177,112 @@ class CrtkSubscriber:
 
         return on_matched
 
-    def _convert(self, arm: str, kind: str, m, name: str) -> np.ndarray | float:
+    # ---- what the loop calls ----------------------------------------------------------------
+    def take(self) -> list[Msg]:
+        """Every message the readers hold, converted, in the pairer's order."""
+        out: list[Msg] = []
+        now_perf, now_ns = time.perf_counter(), time.time_ns()
+        for arm, kind, reader in self._readers:
+            got = ddspy_take(reader._ref, ANY_SAMPLE, self.queue_size)
+            if isinstance(got, int) or not got:
+                continue
+            raws = [d for d, info in got if info.valid_data]  # not a writer going away
+            if not raws:
+                continue
+            self._arrival[(arm, kind)] = now_perf
+            src = got[-1][1].source_timestamp  # the newest: the batch's receive time
+            age = (now_ns - src) * 1e-9
+            recv = now_perf - age if 0 <= age < 1.0 else now_perf
+            self.received += len(raws)
+            self._decode(arm, kind, raws, recv, out)
+        out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
+        return out
+
+    def pending(self) -> bool:
+        """A reader holds samples not taken yet."""
+        return self._ws.wait(0) > 0
+
+    def arrival(self, arm: str, kind: str) -> float | None:
+        return self._arrival.get((arm, kind))
+
+    def warm(self) -> None:
+        """Decode one message of each kind (first-call costs before the first sample)."""
+        js = joint_state(1, ["a"], np.zeros(1)).serialize()
+        self._decode(self._first, "jaw", [js], 0.0, [])
+        self._decode(self._first, "cp", [pose_stamped(1, np.eye(4)).serialize()], 0.0, [])
+        self._layouts.clear()
+
+    def close(self) -> None:
+        pass
+
+    def _decode(self, arm: str, kind: str, raws: list[bytes], recv: float, out: list) -> None:
+        name = self.topics[(arm, kind)]
         if kind == "cp":
-            return pose_matrix(m)
-        pos = np.asarray(m.position, dtype=float)
+            for raw in raws:
+                m = PoseStamped.deserialize(raw)
+                T = pose_matrix(m)
+                if np.isfinite(T).all():
+                    out.append(Msg(arm, kind, stamp_ns(m), T, recv))
+                else:
+                    self.bad.setdefault(name, f"{name}: non-finite pose")
+            return
+        by_len: dict[int, list[bytes]] = {}
+        for raw in raws:  # one group in practice: a publisher keeps its names
+            by_len.setdefault(len(raw), []).append(raw)
+        for group in by_len.values():
+            block = np.frombuffer(b"".join(group), np.uint8).reshape(len(group), -1)
+            self._rows(arm, kind, name, block, recv, out)
+
+    def _rows(self, arm, kind, name, block: np.ndarray, recv: float, out: list) -> None:
+        key = (arm, kind, block.shape[1])
+        lay = self._layouts.get(key)
+        if lay is None or not lay.fits(block[:1])[0]:
+            lay = CdrJointStates(block[0].tobytes())
+            self._layouts[key] = lay
+        same = lay.fits(block)
+        if not same.all():  # other names in some messages: those one by one
+            for row in block[~same]:
+                self._rows(arm, kind, name, row[None], recv, out)
+            block = block[same]
+        stamps, pos = lay.read(block)
         if kind == "jaw":
-            if not len(pos) or not np.isfinite(pos[0]):
-                raise InputError(f"{name}: no finite jaw position")
-            return float(pos[0])
-        robot = self._robots[arm]
-        key = (arm, tuple(m.name))
+            if not lay.count:
+                self.bad.setdefault(name, f"{name}: no jaw position")
+                return
+            ok = np.isfinite(pos[:, 0])
+            self._note(name, ok, "no finite jaw position")
+            out += [
+                Msg(arm, kind, int(t), float(v), recv)
+                for t, v in zip(stamps[ok], pos[ok, 0], strict=True)
+            ]
+            return
+        if kind == "setpoint" and not lay.count:  # effort-mode setpoints: no positions
+            return
+        cols = self._columns(arm, lay, name)
+        if cols is None:
+            return
+        q = pos[:, cols]
+        ok = np.isfinite(q).all(axis=1)
+        self._note(name, ok, "non-finite value")
+        out += [Msg(arm, kind, int(t), v, recv) for t, v in zip(stamps[ok], q[ok], strict=True)]
+
+    def _columns(self, arm: str, lay: CdrJointStates, name: str) -> list[int] | None:
+        key = (arm, tuple(lay.names), lay.count)
         if key not in self._cols:
-            cols = joint_columns(list(m.name), robot, name) if m.name else list(range(robot.nq))
+            robot = self._robots[arm]
+            try:
+                cols = joint_columns(lay.names, robot, name) if lay.names else list(range(robot.nq))
+                if lay.count <= max(cols):
+                    raise InputError(f"{name}: {lay.count} positions for {len(cols)} joints")
+            except InputError as exc:
+                self.bad.setdefault(name, str(exc))
+                cols = None
             self._cols[key] = cols
-        cols = self._cols[key]
-        if len(pos) <= max(cols):
-            raise InputError(f"{name}: {len(pos)} positions for {len(cols)} joints")
-        q = pos[cols]
-        if not np.isfinite(q).all():
-            raise InputError(f"{name}: non-finite value")
-        return q
+        return self._cols[key]
+
+    def _note(self, name: str, ok: np.ndarray, why: str) -> None:
+        if not ok.all():
+            self.bad.setdefault(name, f"{name}: {why}")
 
 
 # ---------------------------------------------------------------- pairing
@@ -189,7 +307,7 @@ class Pairer:
 
     arms: tuple[str, ...]
     expected: set = field(default_factory=set)  # (arm, kind) with a publisher: wait for it
-    wait: int = 2
+    wait_s: float = 0.100  # how long (arrival time) a sample waits for missing partners
     period_ns: float = 0.0  # median step of the timeline (0 until known)
     unpaired: int = 0  # timeline samples dropped: an arm had no partner
     backward: int = 0  # repeated or backward stamps dropped
@@ -197,26 +315,47 @@ class Pairer:
     _pending: deque = field(default_factory=deque)
     _steps: deque = field(default_factory=lambda: deque(maxlen=64))
     _last: int = -1
+    _n_steps: int = 0
 
     def push(self, m: Msg) -> list[Paired]:
         """Take one message; return the samples it completes (in time order)."""
         ref = m.arm == self.arms[0] and m.kind == "js"
-        buf = self._buf.setdefault((m.arm, m.kind), deque(maxlen=64))
+        buf = self._buf.get((m.arm, m.kind))
+        if buf is None:  # deep enough for the messages that arrive while a sample waits
+            buf = self._buf[(m.arm, m.kind)] = deque(maxlen=BUFFER)
         if buf and m.stamp <= buf[-1][0]:
             self.backward += ref
             return []
         buf.append((m.stamp, m.values, m.recv))
         if ref:
-            if self._last >= 0:
-                self._steps.append(m.stamp - self._last)
-                if len(self._steps) < 16 or len(self._steps) % 16 == 0:  # a median is ~10 us
-                    self.period_ns = float(np.median(self._steps))
-            self._last = m.stamp
+            self._step_period(m.stamp)
             self._pending.append((m.stamp, m.recv))
         out = []
-        while self._pending and (len(self._pending) > self.wait or self._complete()):
+        while self._pending and (self._complete() or m.recv - self._pending[0][1] > self.wait_s):
             out += self._resolve(*self._pending.popleft())
         return out
+
+    def push_sample(self, p: Paired) -> list[Paired]:
+        """A message that is a whole sample (Raven II's ravenstate: both arms, pose and
+        setpoints at one stamp): the timeline's checks, nothing to pair."""
+        if p.stamp <= self._last:
+            self.backward += 1
+            return []
+        self._step_period(p.stamp)
+        return [p]
+
+    def _step_period(self, stamp: int) -> None:
+        if self._last >= 0:
+            self._steps.append(stamp - self._last)
+            self._n_steps += 1
+            if self._n_steps < 16 or self._n_steps % 16 == 0:  # a median is ~10 us
+                self.period_ns = float(np.median(self._steps))
+        self._last = stamp
+
+    @property
+    def waiting(self) -> int:
+        """Timeline samples waiting for their partners."""
+        return len(self._pending)
 
     def flush(self) -> list[Paired]:
         """Resolve every waiting sample with what has arrived (e.g. when the stream stalls)."""
