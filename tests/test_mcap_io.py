@@ -389,13 +389,16 @@ def test_cli_info_truncated_warns(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_tool_poses_and_foreign_topics(tmp_path: Path) -> None:
-    traj = make_traj(200)
-    r = robots.load("raven2_left")
-    poses = np.stack([r.tool_pose(q) for q in traj.arms["left"].q])
-    path = write_trajectory(tmp_path / "p.mcap", traj, tool_poses={"left": poses})
+    traj = make_traj(2500)  # more than one writing block, both arms on the one /tf topic
+    poses = {}
+    for arm, j in traj.arms.items():
+        r = robots.load(j.robot)
+        poses[arm] = np.stack([r.tool_pose(q) for q in j.q])
+    path = write_trajectory(tmp_path / "p.mcap", traj, tool_poses=poses)
     log = read_log(path)
-    t, T = log.tool_poses["left"]
-    assert np.allclose(t, traj.t, atol=1e-9, rtol=0) and np.allclose(T, poses, atol=1e-12)
+    for arm, P in poses.items():
+        t, T = log.tool_poses[arm]
+        assert np.allclose(t, traj.t, atol=1e-9, rtol=0) and np.allclose(T, P, atol=1e-12)
     other = raw_log(
         tmp_path / "o.mcap", "/camera/whatever", [b'"anything"'], "vendor.Thing", schema_data=b"{}"
     )

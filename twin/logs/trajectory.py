@@ -111,10 +111,12 @@ def write_frames(
             i = ticks[(traj.t[ticks] >= lo) & (traj.t[ticks] < hi)]
             arms = {arm: (j.robot, j.q[i], j.jaw[i]) for arm, j in traj.arms.items()}
             blocks.robot_poses(w, traj.t[i], arms)
-        for arm, T in (poses or {}).items():
-            keep = np.flatnonzero(np.isfinite(T[:, 3, 3]) & (traj.t >= lo) & (traj.t < hi))
-            for i in keep.tolist():
-                w.tool_pose(float(traj.t[i]), arm, T[i])
+        if poses:  # sample by sample, every arm at each (one /tf topic in time order)
+            ok = {arm: np.isfinite(T[:, 3, 3]) for arm, T in poses.items()}
+            for i in np.flatnonzero((traj.t >= lo) & (traj.t < hi)).tolist():
+                for arm, T in poses.items():
+                    if ok[arm][i]:
+                        w.tool_pose(float(traj.t[i]), arm, T[i])
     for _, _, call in events[k:]:
         call(w)
 
