@@ -4,14 +4,14 @@
 # that carries the release more than the receptacle radius (15 mm) from its axis is a
 # wrong-place drop, one that drives the carried block into the table a table collision, a jaw
 # that creeps past the demonstration's drop threshold while carrying a block-drop; the small
-# ones are meant to be harmless. Demonstrations neither the paper grid (simulate seed 0) nor
-# the generalisation campaign (seed 1) saw: 8 scenarios x 10 demonstrations = 80 runs.
+# ones are meant to be harmless. Demonstrations no other campaign saw (simulate seed 3; the
+# paper grid uses 0, generalisation 1, fault_free 2): 8 scenarios x 10 demonstrations = 80 runs.
 # Run: twin campaign scenarios/library/subtle.yaml --out DIR --workers 2
 id: subtle
 description: slow Cartesian drifts, jaw creep and a slow joint offset (context-dependent faults)
 seed: 21
 demos:
-  simulate: {robot: raven2, subjects: 2, demos: 10, seed: 2, rate_hz: 1000}
+  simulate: {robot: raven2, subjects: 2, demos: 10, seed: 3, rate_hz: 1000}
 grid:
   - name: drift into the release
     columns: {fault: Cartesian drift (world) at 10 mm/s, window: "3 s before G11 to its end"}
