@@ -236,6 +236,13 @@ def _fa(s: dict) -> str:
     return f"{text} ({num(ub, '.2f')})" if _finite(ub) else text
 
 
+def _only(s: dict) -> str:
+    env, learned = s.get("only_envelope"), s.get("only_learned")
+    if not (_finite(env) and _finite(learned)):
+        return "n/a"
+    return f"{env:.0f} / {learned:.0f}"
+
+
 def causal_line(d: dict) -> str:
     cb = d.get("causal_bound") or {}
     if not _finite(cb.get("tpr_bound")):
@@ -320,6 +327,7 @@ def block_col(r: Results, name: str) -> str:
         ("median latency ms", _col("latency_ms_median", ".0f")),
         ("false alarms / min (95 % bound)", _fa),
         ("alarms before fault %", _col("alarms_before_fault_rate", ".1f", 100.0)),
+        ("runs only the envelope / only the learned part caught", _only),
         ("`f1_weighted_trial`", _col("f1_weighted_trial")),
     ]
     hyb = ((d.get("setups") or {}).get("hybrid") or {}).get("safety") or {}
@@ -565,6 +573,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "demo-eval": lambda r: block_evaluation(r, "demo_eval"),
     "demo-eval-safety": lambda r: block_col(r, "demo_eval"),
     "np-loso": lambda r: block_evaluation(r, "np_loso"),
+    "np-loso-safety": lambda r: block_col(r, "np_loso"),
     "kt-loso": lambda r: block_evaluation(r, "kt_loso", detection=False),
     "jigsaws": block_jigsaws,
     "bench": block_bench,
