@@ -94,6 +94,31 @@ def test_one_event_per_episode_and_a_new_episode_resets():
     np.testing.assert_array_equal(np.flatnonzero(event), [0, 4])
 
 
+def test_every_envelope_violation_is_an_event_and_the_budget_counts_them():
+    # one G5 episode, the envelope violated at samples 3-5 and again at 12-13: two events
+    # (a flicker before a fault must not swallow the violation the fault causes)
+    t, g = np.arange(20) / RATE, np.full(20, "G5")
+    env = np.zeros(20, bool)
+    env[3:6] = env[12:14] = True
+    for off_ratio in (0.8, 0.0):  # an infinite level clears when the violation ends
+        envelope = AlarmPolicy(off_ratio=off_ratio, min_duration_s=0.0).envelope_policy()
+        alarm, event = envelope.run(t, g, None, env)
+        np.testing.assert_array_equal(alarm, env)
+        np.testing.assert_array_equal(np.flatnonzero(event), [3, 12])
+        stream = envelope.stream()
+        steps = [stream.step(float(x), "G5", None, bool(v)) for x, v in zip(t, env, strict=True)]
+        np.testing.assert_array_equal([e for _, e in steps], event)
+    # the learned source keeps one event per episode
+    learned = AlarmPolicy(min_duration_s=0.0)
+    learned.thresholds_ = {"G5": 0.5}
+    _, event = learned.run(t, g, env.astype(float))
+    np.testing.assert_array_equal(np.flatnonzero(event), [3])
+    # fit spends both envelope events of the episode
+    fitted = AlarmPolicy(fa_per_min=30.0, min_duration_s=0.0)
+    fitted.fit(np.zeros(20), g, t, np.zeros(20, int), env)
+    assert fitted.report_["G5"]["envelope_events"] == 2
+
+
 def test_the_budget_is_split_between_the_sources_so_the_total_holds():
     """The hybrid's two sources raise their own events (the fusion runs the envelope's policy
     and the learned one side by side): the envelope's validation events are spent first and
@@ -110,8 +135,8 @@ def test_the_budget_is_split_between_the_sources_so_the_total_holds():
     _, env_event = joint.envelope_policy().run(t, g, None, env, rid)
     _, learned_event = joint.run(t, g, s, None, rid)
     minutes = len(t) / RATE / 60
-    fired = len(set(rid[starts]))  # one gesture per recording: one episode each
-    assert env_event.sum() == fired  # one envelope event per episode where a rule held
+    fired = len(starts)  # every violation is an envelope event (one sample each, apart)
+    assert env_event.sum() == fired
     total = (env_event.sum() + learned_event.sum()) / minutes
     assert abs(total - 1.0) < 0.15  # both sources together meet the budget
     assert joint.report_["G5"]["envelope_events"] == fired

@@ -50,7 +50,9 @@ def _prefix_scores(cfg: TrainConfig, demos, runs) -> tuple[float, float, float]:
     p_demo = bundle.trace(demo).p["truth"]
     prefix = run.erroneous & ~run.unsafe
     assert prefix.sum() > 100  # 1.5 s at 100 Hz
-    other = demo.gesture != "G5"
+    # (the demo's own G5 prefix is the same motion, so a causal detector scores it exactly
+    # as the run's prefix: the fault-free level is that of its other, labelled gestures)
+    other = (demo.gesture != "G5") & (demo.gesture != "")
     return float(p_run[prefix].mean()), float(p_run[run.unsafe].mean()), float(p_demo[other].mean())
 
 
@@ -63,7 +65,6 @@ def test_the_default_detector_keeps_fault_free_prefixes_at_the_fault_free_level(
     m_prefix, _, m_fault_free = _prefix_scores(
         TrainConfig(**small, target_mode="method"), demos, runs
     )
-    print(prefix, unsafe, fault_free, m_prefix, m_fault_free)
     assert prefix <= fault_free + 0.05  # the prefix scores as fault-free motion does
     assert unsafe > prefix + 0.3  # and the fault itself is what the detector learned
     assert m_prefix > m_fault_free + 0.2  # the method's labels teach the prefix as erroneous

@@ -1,15 +1,18 @@
 """Alarm logic budgeted on false alarms: per-gesture thresholds, hysteresis, minimum duration.
 
-A score (p_unsafe of the learned detector) and, for the hybrid, the envelope's verdict become
-alarms per *episode* (a maximal run of one gesture in one recording) by these rules:
+A score becomes alarms per *episode* (a maximal run of one gesture in one recording) by
+these rules; the product runs one policy per source (monitors/alarms/fusion.py): the learned
+one on p_unsafe, the envelope's (`envelope_policy`) on +inf while a rule is violated:
 
-- the raw condition is `envelope_violated or score >= on`, `on` the episode gesture's level;
+- the raw condition is `score >= on`, `on` the episode gesture's level (`run` and `fit` also
+  take the OR with `envelope_violated`, an infinite score);
 - the alarm is raised once the raw condition has held for `min_duration_s` (by timestamp:
   t - first raw sample >= min_duration_s; 0 raises at once), and stays on, hysteresis, until
-  the effective score falls below `off = off_ratio * on` (a violated envelope counts as an
-  infinite score);
-- at most one alarm *event* per episode: the first raise is the event, later raises in the
-  same episode only hold the flag; a new episode (gesture change) resets everything.
+  the score falls below `off = off_ratio * on` (an infinite level: until the violation ends);
+- the learned source raises at most one alarm *event* per episode: the first raise is the
+  event, later raises in the same episode only hold the flag; the envelope's policy
+  (`every_raise`) makes each raise an event, so a violation after an earlier one cleared is
+  new evidence, never swallowed; a new episode (gesture change) resets everything.
 
 `AlarmPolicy.fit` chooses the `on` levels on fault-free validation recordings for a target rate
 `fa_per_min`. An episode raises an event iff its *sustained level* — the highest level the
@@ -61,6 +64,9 @@ class AlarmPolicy:
     fa_per_min: float = 0.2
     off_ratio: float = 0.8
     min_duration_s: float = 0.1
+    # every raise is an event (the envelope source: a violation after the last one cleared is
+    # new evidence); False: one event per episode (the learned source)
+    every_raise: bool = False
     thresholds_: dict[str, float] = field(default_factory=dict, init=False)  # learned by fit
     # the gestures whose learned score may raise an alarm (None: every gesture)
     learned_gestures_: frozenset[str] | None = field(default=None, init=False)
@@ -96,10 +102,11 @@ class AlarmPolicy:
         gestures = np.asarray(gestures).astype(str)
         dt = _sample_minutes(t, np.asarray(recording_ids))
         by_gesture: dict[str, list[tuple[float, float, bool]]] = {}
+        envelope = self.envelope_policy()
         for a, b in episodes(gestures, recording_ids):
             level = sustained_level(t[a:b], s[a:b], self.min_duration_s)
-            fired = env is not None and sustained_level(t[a:b], env[a:b], self.min_duration_s) > 0
-            item = (level, float(dt[a:b].sum()), bool(fired))
+            fired = 0 if env is None else envelope.episode_events(t[a:b], env[a:b])
+            item = (level, float(dt[a:b].sum()), fired)
             by_gesture.setdefault(str(gestures[a]), []).append(item)
         pooled = [x for v in by_gesture.values() for x in v]
         spread = episode_spread(by_gesture)
@@ -118,10 +125,10 @@ class AlarmPolicy:
         return self.thresholds_.get(gesture, self.thresholds_.get(POOLED, math.inf))
 
     def _level(
-        self, items: list[tuple[float, float, bool]], allowed: bool, spread: float
+        self, items: list[tuple[float, float, int]], allowed: bool, spread: float
     ) -> tuple[float, dict]:
-        """The learned `on` level of one gesture's episodes (sustained level, minutes,
-        whether the envelope raised an event there) and its report row; infinite where the
+        """The learned `on` level of one gesture's episodes (sustained level, minutes, the
+        envelope's events there) and its report row; infinite where the
         learned score may not raise an alarm (`allowed` False)."""
         levels = np.array([x[0] for x in items])
         minutes = sum(x[1] for x in items)
@@ -155,10 +162,19 @@ class AlarmPolicy:
     def envelope_policy(self) -> AlarmPolicy:
         """The same rules (minimum duration, hysteresis) with no learned level: what the
         envelope source of a setup runs (a violated rule is an infinite score)."""
-        return AlarmPolicy(self.fa_per_min, self.off_ratio, self.min_duration_s)
+        return AlarmPolicy(self.fa_per_min, self.off_ratio, self.min_duration_s, every_raise=True)
+
+    def episode_events(self, t: np.ndarray, s: np.ndarray) -> int:
+        """How many events this policy raises on one episode's effective scores."""
+        alarm, event = np.zeros(len(t), bool), np.zeros(len(t), bool)
+        self._episode(np.asarray(t, float), s, self.threshold(""), alarm, event)
+        return int(event.sum())
 
     def off_level(self, on: float) -> float:
-        """Hysteresis: the level below which a raised alarm clears."""
+        """Hysteresis: the level below which a raised alarm clears (an infinite level, the
+        envelope's, clears when the violation ends, whatever the ratio)."""
+        if not math.isfinite(on):
+            return on
         return on * self.off_ratio if on > 0 else on
 
     # ------------------------------------------------------------ running
@@ -207,7 +223,7 @@ class AlarmPolicy:
             stop = np.flatnonzero(below[r + 1 :])
             j = r + 1 + int(stop[0]) if len(stop) else n
             alarm[r:j] = True
-            if not event.any():
+            if self.every_raise or not event.any():
                 event[r] = True
             p = j
 
@@ -252,7 +268,8 @@ class AlarmStream:
     def step(
         self, t: float, gesture: str, score: float | None, envelope_violated: bool = False
     ) -> tuple[bool, bool]:
-        """(alarm, new_event) after this sample; new_event only on an episode's first raise."""
+        """(alarm, new_event) after this sample; new_event on an episode's first raise (on
+        every raise with `every_raise`)."""
         if gesture != self._gesture:  # a new episode: the alarm and its event budget reset
             self._gesture, self._on_level = gesture, self.policy.threshold(gesture)
             self._pending, self._on, self._event_done = None, False, False
@@ -265,7 +282,8 @@ class AlarmStream:
             self._pending = t if self._pending is None else self._pending
             if t - self._pending >= self.policy.min_duration_s - TIME_EPS_S:
                 self._on = True
-                new_event, self._event_done = not self._event_done, True
+                new_event = self.policy.every_raise or not self._event_done
+                self._event_done = True
         else:
             self._pending = None
         return self._on, new_event

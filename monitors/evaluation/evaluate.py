@@ -239,7 +239,9 @@ def evaluate_fold(
 
 def event_spans(t: np.ndarray, events) -> np.ndarray:
     """[k, 3] int64 per alarm event: its first sample, the sample after its last (the end of
-    the recording while still open) and its source's index in `SOURCES`."""
+    the recording while still open) and its source's index in `SOURCES`; alarms of other
+    sources (a live stream's "stream" alarms) are left out."""
+    events = [a for a in events if a.source in SOURCES]
     out = np.zeros((len(events), 3), dtype=np.int64)
     for i, a in enumerate(events):
         start = int(np.searchsorted(t, a.start))

@@ -168,7 +168,7 @@ def run_result(run: RunView) -> RunResult:
             first = float(np.min(t[starts[ok]]))
             by = frozenset(sources[i] for i in np.flatnonzero(ok))
     before = 0 if before_ref is None else int(np.sum(events < before_ref))
-    after = onset is not None and bool(np.any(edges >= onset))
+    after = onset is not None and bool(np.any(events >= onset))
     return RunResult(run.kind, onset, causal, _error_time(run), first, len(events), before,
                      after, by)  # fmt: skip
 
@@ -225,6 +225,7 @@ def safety_summary(runs: Sequence[RunView]) -> dict[str, float | None]:
     k = sum(x.alarms for x, _ in free)
     minutes = sum(r.minutes for _, r in free)
     f1, auc = trial_means(runs)
+    known = all("" not in x.detected_by for x in hits)  # sources known (events given)
     out = {
         "run_detection_rate": _rate(len(hits), len(err)),
         "early_rate": _rate(sum(x.lead > 0 for x in hits), len(err)),
@@ -236,8 +237,8 @@ def safety_summary(runs: Sequence[RunView]) -> dict[str, float | None]:
             sum(x.alarms_before_fault > 0 for x in faulty), len(faulty)
         ),
         "benign_fault_alarm_rate": _rate(sum(x.alarm_after_fault for x in benign), len(benign)),
-        "only_envelope": _only(hits, "envelope") if err else None,
-        "only_learned": _only(hits, "learned") if err else None,
+        "only_envelope": _only(hits, "envelope") if err and known else None,
+        "only_learned": _only(hits, "learned") if err and known else None,
         "f1_weighted_trial": f1,
         "auc_trial_mean": auc,
     }

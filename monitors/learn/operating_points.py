@@ -52,7 +52,12 @@ def fit_setup_policies(
         warnings.warn(msg, stacklevel=4)  # (the caller of train())
         clean = list(val)
     traces = [bundle.trace(full_recording(rec)) for rec in clean]  # one per recording
-    allowed = None if erred is None else learned_gestures(bundle, val, traces, erred)
+    # (without fault-free recordings there is no fault-free score to tell an unseen
+    # gesture's errors from: only the gestures that erred in training)
+    rescue = bool(fault_free(val))
+    allowed = None if erred is None else set(erred)
+    if erred is not None and rescue:
+        allowed = learned_gestures(bundle, val, traces, erred)
     out: dict[str, AlarmPolicy] = {}
     for setup in bundle.setups:
         learned = setup in USES_LEARNED and detector_key(setup) in traces[0].p
