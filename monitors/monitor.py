@@ -16,9 +16,9 @@ Two loops (`monitors.ticks`): at high input rates (>= 200 Hz) a tick's work is s
 the samples after it and its result is used from sample i + `Monitor.handover` on (fixed by
 the models' structure: 15 samples = 15 ms for the bench's models at 1 kHz), so no sample
 carries a whole tick; `Monitor.run` and `trace(..., handover=)` model the same hand-over.
-A live stream (`stream(overload_s=monitors.ticks.OVERLOAD_S)`) skips ticks under overload
-(behind its input's clock) and counts them (`MonitorStream.tick_stats`); the envelope runs
-on every sample regardless.
+A live stream (`stream(overload_s=monitors.ticks.OVERLOAD_S)`, as `twin monitor` runs it)
+skips ticks under overload (a tick's sample waited too long since it arrived) and counts
+them (`MonitorStream.tick_stats`); the envelope runs on every sample regardless.
 
 Setups (`MonitorConfig.setup`, names in `monitors.alarms.fusion.SETUPS`): `envelope` (rules only;
 learned envelope bounds follow the estimated gesture when a classifier is present), `learned`
@@ -226,9 +226,11 @@ class MonitorStream:
         """Model ticks run and skipped, the hand-over, the largest lag behind the input."""
         return self.ticks.stats()
 
-    def step(self, s: Sample) -> MonitorOutput:
+    def step(self, s: Sample, received: float | None = None) -> MonitorOutput:
         """One input sample through every stage: the per-sample path (twin, envelope, fusion
-        with the newest model outputs), then one piece of a pending model tick."""
+        with the newest model outputs), then one piece of a pending model tick. `received`
+        (perf_counter seconds, live sources): when the sample arrived, from which a stream
+        with `overload_s` measures how far behind it is (`monitors.ticks`)."""
         kin = self._kin_sample(s)
         if self._t0 is None:
             self._t0 = s.t
@@ -239,7 +241,7 @@ class MonitorStream:
         if model_tick:
             self._clock = k
             if self._models:
-                ticks.start(n, s.t, self._tick_job(s, kin, ticks.handover > 0))
+                ticks.start(n, s.t, self._tick_job(s, kin, ticks.handover > 0), received)
         if self._models:
             tick, result = ticks.take(n)  # a tick's result handed over at this sample
             if tick:

@@ -17,11 +17,13 @@ the tick's result. Two schedules:
 
 Overload (live streams: `overload_s`, e.g. `OVERLOAD_S`; None never skips, the default of
 `Monitor.stream`, so that replays and tests do not depend on the machine's load): when a
-tick is due while the stream is behind the input's clock by more than
-`overload_s` (wall clock minus sample time, over the smallest such lag seen: a stream fed
-faster than real time, e.g. `replay --fast`, is never behind), the tick is skipped: the
-models hold their last output and the envelope still runs on every sample. `skipped`
-counts them; a stream that skipped nothing agrees exactly with the trace.
+tick is due while the stream is behind its input by more than `overload_s`, the tick is
+skipped: the models hold their last output and the envelope still runs on every sample.
+Behind is how long the tick's sample has waited since it arrived, where the caller says when
+that was (`received`, the live loop's receive time), else the wall clock minus the sample
+time over the smallest such lag seen (a stream fed faster than real time, e.g. `replay
+--fast`, is never behind). `skipped` counts them; a stream that skipped nothing agrees
+exactly with the trace.
 """
 
 from __future__ import annotations
@@ -54,18 +56,24 @@ class TickSchedule:
         self._due = -1  # the sample whose start takes the pending result
         self._base = math.inf  # smallest (wall clock - sample time) seen at a tick
 
-    def behind(self, t: float) -> float:
-        """Seconds this stream is behind its input's clock now (0 when keeping up)."""
-        lag = time.perf_counter() - t
-        self._base = min(self._base, lag)
-        behind = lag - self._base
+    def behind(self, t: float, received: float | None = None) -> float:
+        """Seconds this stream is behind its input now (0 when keeping up): since the
+        sample arrived (`received`, perf_counter seconds), else against the input's clock."""
+        now = time.perf_counter()
+        if received is not None:
+            behind = max(0.0, now - received)
+        else:
+            lag = now - t
+            self._base = min(self._base, lag)
+            behind = lag - self._base
         self.max_behind_s = max(self.max_behind_s, behind)
         return behind
 
-    def start(self, n: int, t: float, job: TickJob) -> bool:
-        """A tick at sample n (time t): run it inline, schedule it, or skip it under
-        overload (False). A tick still pending from before is finished first."""
-        if self.overload_s is not None and self.behind(t) > self.overload_s:
+    def start(self, n: int, t: float, job: TickJob, received: float | None = None) -> bool:
+        """A tick at sample n (time t, arrived at `received` if known): run it inline,
+        schedule it, or skip it under overload (False). A tick still pending from before is
+        finished first."""
+        if self.overload_s is not None and self.behind(t, received) > self.overload_s:
             self.skipped += 1
             job.close()
             return False

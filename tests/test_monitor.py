@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -295,3 +297,90 @@ def test_model_ticks_are_skipped_under_overload_and_the_envelope_runs_on(bundle,
     assert sum(o.tick for o in slow_outs) == stats["ticks_run"]  # a skipped tick hands over nothing
     assert stats["max_behind_ms"] > 1e3 * 0.02
     assert ref_st.tick_stats()["ticks_skipped"] == 0
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.items: list[dict] = []
+
+    def publish(self, obj: dict) -> None:
+        self.items.append(obj)
+
+
+class _Burst:
+    """A live subscriber that hands the loop every sample at once (a batch arriving after a
+    hiccup), then asks the loop to stop: `twin.ros.ros2_client.CrtkSubscriber`'s methods."""
+
+    def __init__(self, paired: list, stop) -> None:
+        self.paired, self.stop = paired, stop
+        self.live: set = set()
+        self.topics = {("left", "js"): "/ravenstate"}
+        self.received = len(paired)
+        self.dropped = 0
+        self.bad: dict = {}
+
+    def warm(self) -> None:
+        pass
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, timeout_s: float) -> None:
+        pass
+
+    def take(self) -> list:
+        now, batch, self.paired = time.perf_counter(), self.paired, []
+        self.stop.set()
+        return [replace(p, recv=now) for p in batch]
+
+    def pending(self) -> bool:
+        return False
+
+    def arrival(self, arm, kind):
+        return None
+
+
+def test_a_live_loop_behind_its_input_skips_ticks_and_says_so(bundle, recordings):
+    """`twin monitor`'s loop with a model whose tick takes longer than OVERLOAD_S, on 1.5 s
+    of samples that arrive at once: the envelope decides every sample, the ticks whose
+    sample has waited > OVERLOAD_S since it arrived are skipped, and the status, the
+    summary and its printed lines count them."""
+    import threading
+
+    from twin.ros.ros2_client import Paired
+    from viz.loops.live_loop import LiveMonitor, LiveSource, live_summary, summary_lines
+
+    rec = recordings[7]
+    m = bundle.monitor("envelope")  # the envelope with the estimated gesture's bounds
+    slow = Monitor(m.config, m.envelope, SlowClassifier(m.classifier, OVERLOAD_S + 0.005),
+                   m.prior, m.detectors, m.fusion)  # fmt: skip
+    tr, n = rec.traj, 150
+    paired = [
+        Paired(
+            int(round(rec.t[i] * 1e9)) + 10**9,
+            {a: tr.arms[a].q[i] for a in tr.arms},
+            {a: float(tr.arms[a].jaw[i]) for a in tr.arms},
+            {a: True for a in tr.arms},
+            {a: None for a in tr.arms},
+            {a: None for a in tr.arms},
+            0.0,
+        )
+        for i in range(n)
+    ]
+    src = LiveSource(Path("live"), dict(m.config.robots), tuple(tr.arms), RATE)
+    stop, sink = threading.Event(), _Sink()
+    loop = LiveMonitor(slow, _Burst(paired, stop), _Sink(), sink, src)
+    loop.run(stop)
+    summary, status = live_summary(loop, 1.0), sink.items
+    assert loop.stats.samples == n == summary["samples"]  # every sample decided
+    assert len(loop.stats.latency_us) == n
+    ticks = summary["ticks"]
+    n_ticks = int(tick_mask(rec.t[:n], m.config.model_rate_hz).sum())
+    assert ticks["ticks_skipped"] > 0 and ticks["ticks_run"] > 0
+    assert ticks["ticks_run"] + ticks["ticks_skipped"] == n_ticks
+    assert status[0]["state"] == "ready" and status[0]["ticks_skipped"] == 0
+    assert status[-1]["state"] == "stopped"
+    assert status[-1]["ticks_skipped"] == ticks["ticks_skipped"]
+    assert status[-1]["ticks_run"] == ticks["ticks_run"]
+    text = "\n".join(summary_lines(summary))
+    assert f"{ticks['ticks_skipped']} skipped" in text and "every sample" in text

@@ -12,9 +12,12 @@ message of each type, so the first real sample costs what the thousandth does.
 
 The loop watches its input: a timeline silent for longer than the larger of
 `stall_periods` periods and `stall_floor_s` raises `stream_stalled` (source "stream"), ended
-by the next sample. Per sample it measures the latency from the arrival of the last message
-the sample needs to the alarm decision (`MonitorStream.step` done), and, where the header
-stamps are wall-clock times, the age of the sample at its decision. Docs: docs/live.md.
+by the next sample. Its stream skips model ticks while it is behind its input (a tick's sample
+waited more than `overload_s`, default `monitors.ticks.OVERLOAD_S`, since it arrived; the
+envelope still decides every sample): counted in the status and the summary. Per sample it
+measures the latency from the arrival of the last message the sample needs to the alarm
+decision (`MonitorStream.step` done), and, where the header stamps are wall-clock times, the
+age of the sample at its decision. Docs: docs/live.md.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import numpy as np
 import robots as robot_models
 from monitors.alarms.fusion import Alarm
 from monitors.monitor import Monitor, Sample
+from monitors.ticks import OVERLOAD_S
 from twin.ros.ros2_client import Paired, Pairer
 from viz.loops.outputs import STATUS_HZ, ReplayWriter, describe_alarm
 
@@ -127,13 +131,14 @@ class LiveMonitor:
         view=None,
         stall_periods: float = STALL_PERIODS,
         stall_floor_s: float = STALL_FLOOR_S,
+        overload_s: float | None = OVERLOAD_S,
     ) -> None:
         self.monitor, self.sub, self.source = monitor, subscriber, source
         self.alarm_pub, self.status_pub = alarm_pub, status_pub
         self.out, self.pose_rate_hz, self.view = out, pose_rate_hz, view
         self.stall_periods, self.stall_floor_s = stall_periods, stall_floor_s
         self.pairer = Pairer(source.arms, subscriber.live)
-        self.stream = monitor.stream()
+        self.stream = monitor.stream(overload_s=overload_s)
         self.ready = False
         self.stats = LiveStats()
         self.writer: LiveWriter | None = None
@@ -191,7 +196,7 @@ class LiveMonitor:
         if self._last is not None and period and p.stamp - self._last[1] > 1.5 * period:
             self.stats.gaps += 1
         s = live_sample(t, p)
-        out = self.stream.step(s)
+        out = self.stream.step(s, p.recv)
         done = time.perf_counter()
         st = self.stats
         st.samples += 1
@@ -285,6 +290,8 @@ class LiveMonitor:
             "unpaired": self.pairer.unpaired,
             "backward": self.pairer.backward,
             "gaps": self.stats.gaps,
+            "ticks_run": self.stream.ticks.run,
+            "ticks_skipped": self.stream.ticks.skipped,
             "wall_ns": time.time_ns(),
         }
 
@@ -398,6 +405,7 @@ def live_summary(loop: LiveMonitor, wall_s: float) -> dict:
         "bad_messages": dict(loop.sub.bad),
         "gaps": st.gaps,
         "stalls": st.stalls,
+        "ticks": loop.stream.tick_stats() | {"overload_s": loop.stream.ticks.overload_s},
         "alarms": st.alarms,
         "out": str(loop.out) if loop.writer is not None else None,
     }
@@ -414,6 +422,13 @@ def summary_lines(s: dict) -> list[str]:
         f"{s['unpaired']} unpaired, {s['gaps']} gaps, {s['stalls']} stalls",
         f"  alarms: {n}",
     ]
+    ticks = s["ticks"]
+    if ticks["ticks_run"] or ticks["ticks_skipped"]:
+        line = f"  model ticks: {ticks['ticks_run']} run, {ticks['ticks_skipped']} skipped"
+        if ticks["overload_s"] is not None:
+            line += f" (behind the input by > {ticks['overload_s'] * 1e3:g} ms"
+            line += "; the envelope decided every sample)" if ticks["ticks_skipped"] else ")"
+        lines.append(line)
     if lat["median"] is not None:
         lines.append(
             f"  latency receive->decision: median {lat['median']:.0f} us, "
