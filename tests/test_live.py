@@ -227,6 +227,25 @@ def test_pairer_pairs_like_the_bag_importer():
     np.testing.assert_allclose([x.jaw["left"] for x in out], jaw[idx >= 0])
 
 
+def test_stall_flags_set_the_loops_limit(domain, tmp_path):
+    """`--stall-periods` / `--stall-floor` reach the live loop (its summary says the limit);
+    their defaults are the loop's: 3 periods, 20 ms."""
+    from twin.cli import build_parser
+    from viz.loops.live_loop import STALL_FLOOR_S, STALL_PERIODS
+
+    args = build_parser().parse_args(["monitor", "--source", "ros2"])
+    assert (args.stall_periods, args.stall_floor * 1e-3) == (STALL_PERIODS, STALL_FLOOR_S)
+    dom, _dp = domain
+    js = tmp_path / "s.json"
+    mon = _twin("--source", f"ros2:{dom}", *ARMS, "--duration", "0.2", "--stall-periods", "5",
+                "--stall-floor", "2.5", "--json", str(js))  # fmt: skip
+    out, _ = mon.communicate(timeout=60)
+    assert mon.returncode == 0, out
+    s = json.loads(js.read_text())
+    assert s["stall_limit_ms"] == {"periods": 5.0, "floor_ms": 2.5}
+    assert s["samples"] == 0 and s["stalls"] == 0
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

@@ -165,10 +165,12 @@ class _Sink:
         self.items.append(obj)
 
 
-def _loop(floor_s: float = 0.020, rate: float = 1000.0):
+def _loop(floor_s: float | None = None, rate: float = 1000.0):
+    """A warm loop on 20 samples at 1 kHz; `floor_s` None: the loop's default floor."""
     src = LiveSource(Path("x"), {"left": "dvrk_psm"}, ("left",), rate)
     sub, alarms, status = _Quiet(), _Sink(), _Sink()
-    loop = LiveMonitor(envelope_monitor(src), sub, alarms, status, src, stall_floor_s=floor_s)
+    kw = {} if floor_s is None else {"stall_floor_s": floor_s}
+    loop = LiveMonitor(envelope_monitor(src), sub, alarms, status, src, **kw)
     loop.warm()
     q = np.full(len(loop.monitor.envelope.robots["left"].joint_names), 0.1)
     for i in range(20):  # 20 samples at 1 kHz
@@ -179,7 +181,10 @@ def _loop(floor_s: float = 0.020, rate: float = 1000.0):
 
 
 def test_stall_needs_the_floor_and_three_periods():
+    """The default limit is the larger of 3 periods and 20 ms (1 kHz: 20 ms); a floor of 0
+    leaves the 3 periods."""
     loop, sub, alarms = _loop()
+    assert (loop.stall_periods, loop.stall_floor_s) == (3.0, 0.020)
     sub.t = 100.0  # the last arrival
     loop._watch(100.0 + 0.015)  # 15 ms: 15 periods, but under the 20 ms floor
     assert loop.stats.stalls == 0
