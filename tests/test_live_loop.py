@@ -5,6 +5,7 @@ setpoint / pose rows against the bag importer's (`twin replay` of the same recor
 
 from __future__ import annotations
 
+import json
 import struct
 import threading
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import robots
 from monitors.monitor import Sample
 from twin.ros import messages as M
 from twin.ros.bag import raven_arm
@@ -25,7 +27,7 @@ from twin.ros.ros1_decode import (
     split_frames,
     stamps,
 )
-from twin.ros.ros2_client import Msg, Paired, Pairer
+from twin.ros.ros2_client import Msg, Paired, Pairer, batch_order
 from viz.loops.live_loop import LiveMonitor, LiveSource, live_sample, warm_samples
 from viz.loops.replay_loop import envelope_monitor
 
@@ -253,3 +255,84 @@ def test_a_sample_waits_for_a_late_arm_then_goes_without_it():
     out += p.push(Msg("left", "js", 15 * ms, q, 0.105))  # 104 ms after 11 ms arrived
     assert [x.stamp for x in out] == [10 * ms, 11 * ms]  # 11 ms: right's 10 ms is nearest
     assert p.unpaired == 3 and p.waiting == 1  # 12..14 ms gave up on their partner
+
+
+class _Cycles(_Quiet):
+    """A subscriber that hands the loop one robot cycle's messages per wake-up (in
+    `batch_order`, as `CrtkSubscriber.take` does), then asks the loop to stop."""
+
+    def __init__(self, cycles: list[list[Msg]], stop: threading.Event) -> None:
+        super().__init__()
+        self.cycles, self.stop = cycles, stop
+        self.topics = {("right", "js"): "/PSM2/measured_js"}
+
+    def take(self):
+        if not self.cycles:
+            self.stop.set()
+            return []
+        self.received += len(self.cycles[0])
+        return batch_order(self.cycles.pop(0), "right")
+
+
+def _bag_cycles(path: Path) -> list[list[Msg]]:
+    """A dVRK bag's PSM2 messages as the robot sends them: per 10 ms cycle its measured_js,
+    setpoint_js (stamped 0.2 ms later) and measured_cp (~3 ms later)."""
+    from twin.ros.bag_io import Bag, joint_rows
+
+    robot = robots.load("dvrk_psm")
+    bag = Bag(path)
+    msgs: list[Msg] = []
+    for kind, crtk in (("js", "measured_js"), ("setpoint", "setpoint_js")):
+        got = bag.messages(f"/PSM2/{crtk}", ())
+        q = joint_rows(got, robot, crtk)
+        msgs += [Msg("right", kind, s, q[i], 0.0) for i, (s, _m) in enumerate(got)]
+    msgs += [
+        Msg("right", "cp", s, pose_matrix(m), 0.0) for s, m in bag.messages("/PSM2/measured_cp", ())
+    ]
+    bag.close()
+    t0 = min(m.stamp for m in msgs if m.kind == "js")
+    cycles: dict[int, list[Msg]] = {}
+    for m in msgs:  # the cycle a message belongs to: its joints' stamp, rounded to 10 ms
+        cycles.setdefault(round((m.stamp - t0) / 1e7), []).append(m)
+    return [cycles[k] for k in sorted(cycles)]
+
+
+def test_live_pose_and_setpoint_rows_and_alarms_are_the_imported_bags(tmp_path, capsys):
+    """A dVRK bag whose measured joint leaves the robot's pose and setpoint at 3 s, sent
+    cycle by cycle through the live loop's input: each sample's setpoint and pose are the
+    ones `twin import-rosbag` pairs with its joints (so tracking_error and pose_consistency
+    see what they see in a replay: test_live_samples_carry_the_importers_robot_rows), and
+    the loop raises exactly `twin replay`'s alarms on the bag, pose_consistency among them."""
+    from tests.test_rosbag import dvrk_bag
+    from twin.cli import main
+    from twin.logs import read_log
+
+    bag, _t, _q = dvrk_bag(tmp_path / "psm", "ros1", seconds=4.0, diverge=(1, 0.15, 3.0))
+    assert main(["import-rosbag", str(bag), "--out", str(tmp_path / "log.mcap")]) == 0
+    arm = read_log(tmp_path / "log.mcap").require_trajectory().arms["right"]
+    assert main(["replay", str(bag), "--fast", "--quiet", "--json", str(tmp_path / "r.json")]) == 0
+    capsys.readouterr()
+    expected = json.loads((tmp_path / "r.json").read_text())["alarms"]
+    assert any(a["reason"].startswith("pose_consistency") for a in expected), expected
+
+    pairer = Pairer(("right",))
+    paired = [p for c in _bag_cycles(bag) for m in batch_order(c, "right") for p in pairer.push(m)]
+    paired += pairer.flush()
+    assert len(paired) == len(arm.q) and pairer.unpaired == 0
+    np.testing.assert_array_equal(np.stack([p.q["right"] for p in paired]), arm.q)
+    np.testing.assert_allclose(np.stack([p.setpoint["right"] for p in paired]), arm.setpoint_q)
+    np.testing.assert_allclose(np.stack([p.pose["right"] for p in paired]), arm.measured_pose,
+                               atol=1e-12)  # fmt: skip
+
+    src = LiveSource(Path("live"), {"right": "dvrk_psm"}, ("right",), 100.0)
+    stop = threading.Event()
+    alarms = _Sink()
+    loop = LiveMonitor(envelope_monitor(src), _Cycles(_bag_cycles(bag), stop), alarms, _Sink(), src)
+    loop.run(stop)
+    assert loop.stats.samples == len(arm.q)
+    starts = [a for a in alarms.items if a["event"] == "start" and a["source"] != "stream"]
+    assert [(a["reason"], a["source"]) for a in starts] == [
+        (e["reason"], e["source"]) for e in expected
+    ]
+    for a, e in zip(starts, expected, strict=True):
+        assert abs(a["start"] - e["start"]) <= 1e-6

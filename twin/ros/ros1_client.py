@@ -166,9 +166,10 @@ class Ros1Subscriber:
         return out
 
     def _order(self, m: Msg | Paired) -> tuple:
-        if isinstance(m, Paired):
-            return (m.stamp, 0, False)
-        return (m.stamp, ORDER[m.kind], m.arm == self._first)
+        """`twin.ros.ros2_client.batch_order`'s order: partners first, the timeline last."""
+        if isinstance(m, Paired):  # a whole sample (ravenstate): timeline
+            return (True, m.stamp, 0)
+        return (m.arm == self._first and m.kind == "js", m.stamp, ORDER[m.kind])
 
     def wait(self, timeout_s: float) -> None:
         """Until bytes arrive on a connection (read then), or timeout_s."""

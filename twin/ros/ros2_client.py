@@ -98,6 +98,16 @@ class Msg:
     recv: float
 
 
+def batch_order(msgs: list[Msg], first: str) -> list[Msg]:
+    """One wake-up's messages in the order the `Pairer` takes them: every partner (the other
+    arms' joints, jaws, setpoints, poses) by stamp, then the timeline (the first arm's
+    measured_js) by stamp. A timeline sample then pairs with the nearest partner among all
+    that have arrived, as the importer pairs a whole bag: a setpoint or pose stamped a little
+    after its joints (dVRK's measured_cp: a cycle later) is not passed over for the one
+    before it when both are in the batch."""
+    return sorted(msgs, key=lambda m: (m.arm == first and m.kind == "js", m.stamp, ORDER[m.kind]))
+
+
 # ---------------------------------------------------------------- the subscriber
 
 
@@ -195,8 +205,7 @@ class CrtkSubscriber:
             recv = now_perf - age if 0 <= age < 1.0 else now_perf
             self.received += len(raws)
             self._decode(arm, kind, raws, recv, out)
-        out.sort(key=lambda m: (m.stamp, ORDER[m.kind], m.arm == self._first))
-        return out
+        return batch_order(out, self._first)
 
     def pending(self) -> bool:
         """A reader holds samples not taken yet."""
