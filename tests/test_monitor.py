@@ -384,3 +384,36 @@ def test_a_live_loop_behind_its_input_skips_ticks_and_says_so(bundle, recordings
     assert status[-1]["ticks_run"] == ticks["ticks_run"]
     text = "\n".join(summary_lines(summary))
     assert f"{ticks['ticks_skipped']} skipped" in text and "every sample" in text
+
+
+def test_a_warm_live_loop_with_models_compiles_nothing_at_its_first_samples(bundle, recordings):
+    """After the live loop's warm-up (status `ready`) on the live backend ("fast"), the loop's
+    own stream runs its first samples and model ticks without compiling a numba kernel:
+    the first sample costs what later ones do."""
+    import importlib
+    import threading
+
+    from numba.core.registry import CPUDispatcher
+
+    from viz.loops.live_loop import LiveMonitor, LiveSource
+
+    names = ("monitors.envelope.kernel", "monitors.context.nets", "monitors.context.duration",
+             "monitors.context.classifier_inputs", "monitors.detect.detector_inputs",
+             "monitors.context.calibration", "twin.fk_kernel")  # fmt: skip
+    kernels = [
+        f
+        for n in names
+        for f in vars(importlib.import_module(n)).values()
+        if isinstance(f, CPUDispatcher)
+    ]
+    m = bundle.monitor("hybrid")
+    fast = Monitor(m.config, m.envelope, m.classifier, m.prior, m.detectors, m.fusion, "fast")
+    src = LiveSource(Path("live"), dict(m.config.robots), tuple(m.config.robots), RATE)
+    status = _Sink()
+    loop = LiveMonitor(fast, _Burst([], threading.Event()), _Sink(), status, src)
+    loop.warm()
+    assert status.items[-1]["state"] == "ready"
+    before = {id(k): len(k.signatures) for k in kernels}
+    outs = [loop.stream.step(s) for s in samples(recordings[7])[:40]]
+    assert sum(o.model_tick for o in outs) >= 4
+    assert {id(k): len(k.signatures) for k in kernels} == before
