@@ -234,6 +234,11 @@ def _monitor_rospy_robot(master, bag: Path, tmp_path: Path, *argv: str) -> tuple
     ours = [n for kind in after for _t, nodes in kind for n in nodes if n.startswith(mine)]
     assert ours == [], after  # our node unregistered everything
     assert any(n.startswith("/twin_monitor_") for kind in before for _t, ns in kind for n in ns)
+    status = _lines(heard, "/twin/status")
+    running = [x for x in status if x["state"] in ("ok", "alarm", "stalled")]
+    assert len(running) >= 10, len(running)  # the heartbeat (10 Hz) ran while the robot did
+    for key in ("wall_ns", "samples"):
+        assert [x[key] for x in status] == sorted(x[key] for x in status), key
     s = json.loads(summary.read_text())
     return s, _lines(heard, "/twin/alarm")
 
@@ -287,6 +292,35 @@ def test_own_ros1_publisher_feeds_the_monitor(master, tmp_path):
     assert mon.returncode == 0, out
     s = json.loads(summary.read_text())
     assert s["samples"] == 1001 and s["unpaired"] == 0 and s["bad_messages"] == {}, s
+    left = [n for kind in _system_state(master) for _t, ns in kind for n in ns]
+    assert not [n for n in left if n.startswith("/twin_")], left  # both unregistered
+
+
+@needs_ros
+def test_node_binds_and_advertises_ros_hostname(master, monkeypatch):
+    """Without ROS_IP the node advertises ROS_HOSTNAME (what other nodes connect to) and
+    binds it; it unregisters from the master when closed."""
+    from twin.ros.ros1_client import STRING, definition, ros1_type
+    from twin.ros.ros1_wire import Node
+
+    monkeypatch.delenv("ROS_IP", raising=False)
+    monkeypatch.setenv("ROS_HOSTNAME", "localhost")
+    name = f"/twin_hosttest_{os.getpid()}"
+    node = Node(name, master)
+    try:
+        assert node.uri.startswith("http://localhost:")
+        text, md5 = definition(M.typestore(1), STRING)
+        pub = node.advertise("/twin/hosttest", ros1_type(STRING), md5, text)
+        assert pub._server.getsockname()[0] == "127.0.0.1"  # localhost: the loopback
+        master_api = xmlrpc.client.ServerProxy(master)
+        assert master_api.lookupNode("/test", name)[2] == node.uri
+        reply = xmlrpc.client.ServerProxy(node.uri).requestTopic(
+            "/test", "/twin/hosttest", [["TCPROS"]]
+        )
+        assert reply[2] == ["TCPROS", "localhost", pub.port]
+    finally:
+        node.close()
+    assert master_api.lookupNode("/test", name)[0] != 1  # gone from the master
 
 
 def test_no_master_is_one_line_exit_2(capsys):
