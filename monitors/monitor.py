@@ -222,6 +222,11 @@ class MonitorStream:
             raise ValueError("this monitor takes kinematics samples (it has no robot models)")
         return ArmRows(self._arm_index, self._twin.step_rows(s.t, s.q, s.jaw or {}).copy())
 
+    def envelope_margin(self) -> tuple[float, str, str] | None:
+        """(margin, rule, arm) of the last sample's envelope (`EnvelopeSample.margin`); None
+        without an envelope or a rule with a bound. Built when asked (a display rate)."""
+        return self._env.sample().margin() if self._env is not None and self._n else None
+
     def tick_stats(self) -> dict[str, Any]:
         """Model ticks run and skipped, the hand-over, the largest lag behind the input."""
         return self.ticks.stats()

@@ -280,6 +280,26 @@ class EnvelopeSample:
     def violations(self) -> list[Verdict]:
         return self.table.verdicts(self.values, self.lower, self.upper, self.gesture, True)
 
+    def margin(self) -> tuple[float, str, str] | None:
+        """(margin, rule, arm) of the enabled rule nearest its bound: the distance to the
+        nearer bound over the band's half-width (one-sided bounds: over the bound's size),
+        1 at the band's middle (or at zero), 0 at the bound, < 0 violated; None when no
+        enabled rule has a value and a bound (plotted in Foxglove, viz/foxglove_layout.json)."""
+        v, lo, hi = self.values, self.lower, self.upper
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+            both = fin_lo & fin_hi
+            half = np.where(both, 0.5 * (hi - lo), np.where(fin_hi, np.abs(hi), np.abs(lo)))
+            half = np.where(half > 0, half, 1.0)
+            dist = np.minimum(np.where(fin_lo, v - lo, np.inf), np.where(fin_hi, hi - v, np.inf))
+            m = dist / half
+        ok = self.table.enabled & np.isfinite(m)
+        if not ok.any():
+            return None
+        k = int(np.flatnonzero(ok)[np.argmin(m[ok])])
+        row = self.table.rows[k]
+        return float(m[k]), row.rule + (f"[{row.item}]" if row.item else ""), row.arm
+
     def first_violation(self) -> str | None:
         """The first violated rule's explanation (table order), None when all hold."""
         if not self.violated.any():

@@ -9,7 +9,7 @@ Every tool pose goes out twice, as a PoseInFrame on /robot/<arm>/tool_pose and o
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -91,6 +91,7 @@ MARKER_COLORS = {  # r, g, b, a of the arm marker per state
     "alarm": (0.95, 0.15, 0.1, 0.95),
     "stalled": (1.0, 0.65, 0.0, 0.95),
 }
+PATH_COLOR = (0.85, 0.85, 0.85, 0.7)  # the tool path's line
 
 
 class PoseTopics:
@@ -245,29 +246,75 @@ class PoseTopics:
         q_by_arm = {a: np.asarray(q, dtype=float) for a, q in q_by_arm.items()}
         self._joints(SETPOINTS, t, q_by_arm, dict.fromkeys(q_by_arm, 0.0), robots)
 
-    def scene(self, t: float, arm: str, state: str, text: str) -> None:
+    def scene(
+        self,
+        t: float,
+        arm: str,
+        state: str,
+        text: str,
+        path: Sequence[Sequence[float]] | np.ndarray | None = None,
+    ) -> None:
         """The arm's marker on /monitor/<arm>/scene (foxglove.SceneUpdate): a sphere at the
         tool tip coloured by `state` (ok / alarm / stalled) and a text (the active rule or
-        the gesture), drawn in the frame '<arm>_tool' of /tf."""
+        the gesture), drawn in the frame '<arm>_tool' of /tf; with `path` (the recent tool
+        positions [K, 3] in '<arm>_base'), the tool's path as a line strip beside it."""
         if state not in MARKER_COLORS:
             raise LogError(f"{self.path}: marker state {state!r} (ok, alarm, stalled)")
         t = float(t)
         color = dict(zip("rgba", MARKER_COLORS[state], strict=True))
-        at = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY["orientation"]}
-        above = {**at, "position": {"x": 0.0, "y": 0.0, "z": 0.012}}
-        entity = {
+        entities = [self._marker(t, arm, state, text, color)]
+        if path is not None and len(path) >= 2:
+            entities.append(self._path_entity(t, arm, np.asarray(path, dtype=float)))
+        data = orjson.dumps({"deletions": [], "entities": entities})
+        self._emit(scene_topic(arm), "foxglove.SceneUpdate", t, data, False)
+
+    def _path_entity(self, t: float, arm: str, path: np.ndarray) -> dict[str, Any]:
+        """The tool path: a line strip of tool positions in the arm's base frame."""
+        if path.ndim != 2 or path.shape[1] != 3 or not np.isfinite(path).all():
+            raise LogError(f"{self.path}: {scene_topic(arm)}: tool path must be finite [K, 3]")
+        line = {
+            "type": 0,  # LINE_STRIP
+            "pose": _IDENTITY,
+            "thickness": 2.0,
+            "scale_invariant": True,  # pixels
+            "points": [{"x": x, "y": y, "z": z} for x, y, z in path.tolist()],
+            "color": dict(zip("rgba", PATH_COLOR, strict=True)),
+            "colors": [],
+            "indices": [],
+        }
+        return {
+            **self._entity(t, f"{arm}_base", f"{arm}/path"),
+            "metadata": [{"key": "what", "value": "tool path"}],
+            "lines": [line],
+        }
+
+    def _entity(self, t: float, frame: str, eid: str) -> dict[str, Any]:
+        """An empty foxglove.SceneEntity (every field Foxglove's JSON Schema requires)."""
+        return {
             "timestamp": stamp(t, self.epoch_ns),
-            "frame_id": f"{arm}_tool",
-            "id": f"{arm}/state",
+            "frame_id": frame,
+            "id": eid,
             "lifetime": {"sec": 0, "nsec": 0},
             "frame_locked": True,
-            "metadata": [{"key": "state", "value": state}],
+            "metadata": [],
             "arrows": [],
             "cubes": [],
-            "spheres": [{"pose": at, "size": {"x": 0.008, "y": 0.008, "z": 0.008}, "color": color}],
+            "spheres": [],
             "cylinders": [],
             "lines": [],
             "triangles": [],
+            "texts": [],
+            "models": [],
+        }
+
+    def _marker(self, t: float, arm: str, state: str, text: str, color: dict) -> dict[str, Any]:
+        """The state marker: a sphere at the tool tip and the text above it."""
+        at = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY["orientation"]}
+        above = {**at, "position": {"x": 0.0, "y": 0.0, "z": 0.012}}
+        return {
+            **self._entity(t, f"{arm}_tool", f"{arm}/state"),
+            "metadata": [{"key": "state", "value": state}],
+            "spheres": [{"pose": at, "size": {"x": 0.008, "y": 0.008, "z": 0.008}, "color": color}],
             "texts": [
                 {
                     "pose": above,
@@ -278,7 +325,4 @@ class PoseTopics:
                     "text": str(text),
                 }
             ],
-            "models": [],
         }
-        data = orjson.dumps({"deletions": [], "entities": [entity]})
-        self._emit(scene_topic(arm), "foxglove.SceneUpdate", t, data, False)

@@ -27,6 +27,7 @@ VERSIONS: dict[str, int] = {
     "twin.ErrorLabel": 1,
     "twin.Fault": 1,
     "twin.Context": 1,
+    "twin.EnvelopeMargin": 1,
     "twin.Alarm": 1,
     "foxglove.PoseInFrame": 1,
     "foxglove.Log": 1,
@@ -148,6 +149,19 @@ _BODIES: dict[str, dict[str, Any]] = {
             "p_unsafe": {**_NUM, "description": "detector probability of unsafe (optional)"},
         },
         "required": ["t", "gesture", "posterior"],
+    },
+    "twin.EnvelopeMargin": {
+        "description": (
+            "The safety envelope's margin: the smallest normalised distance of any enabled "
+            "rule to its bound (1: far inside, 0: at the bound, < 0: violated)"
+        ),
+        "properties": {
+            "t": _T,
+            "margin": _NUM,
+            "rule": {**_STR, "description": "the rule nearest its bound, e.g. jaw_angle[...]"},
+            "arm": _STR,
+        },
+        "required": ["t", "margin", "rule", "arm"],
     },
     "twin.Alarm": {
         "description": "A monitor alarm event (further keys allowed)",

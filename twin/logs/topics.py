@@ -22,6 +22,7 @@ GESTURE = "/labels/gesture"
 ERROR = "/labels/error"
 FAULTS = "/faults"
 CONTEXT = "/monitor/context"
+ENVELOPE = "/monitor/envelope"  # the envelope margin (a display rate, for plots)
 ALARM = "/monitor/alarm"
 LOG = "/monitor/log"
 TF = "/tf"
@@ -75,6 +76,7 @@ def schema_for_topic(topic: str) -> str | None:
         ERROR: "twin.ErrorLabel",
         FAULTS: "twin.Fault",
         CONTEXT: "twin.Context",
+        ENVELOPE: "twin.EnvelopeMargin",
         ALARM: "twin.Alarm",
         LOG: "foxglove.Log",
         TF: "foxglove.FrameTransforms",

@@ -41,6 +41,7 @@ from twin.logs.topics import (
     CHUNK_SIZE,
     COMPRESSION,
     CONTEXT,
+    ENVELOPE,
     ERROR,
     FAULTS,
     FORMAT_VERSION,
@@ -438,6 +439,17 @@ class LogWriter(PoseTopics):
         if p_unsafe is not None:
             msg["p_unsafe"] = float(p_unsafe)
         self._emit(CONTEXT, "twin.Context", t, orjson.dumps(msg), False)
+
+    def envelope_margin(self, t: float, margin: float, rule: str, arm: str) -> None:
+        """The envelope's margin at t (`EnvelopeSample.margin`: 1 far inside, 0 at the bound,
+        < 0 violated) and the rule nearest its bound; plotted by viz/foxglove_layout.json."""
+        t, margin = float(t), float(margin)
+        if not math.isfinite(margin):
+            raise LogError(
+                f"{_where(self.path, ENVELOPE, self._count.get(ENVELOPE, 0))}: margin {margin}"
+            )
+        msg = {"t": t, "margin": margin, "rule": str(rule), "arm": str(arm)}
+        self._emit(ENVELOPE, "twin.EnvelopeMargin", t, orjson.dumps(msg), False)
 
     def alarm(self, t: float, alarm: Mapping[str, Any] | Any) -> None:
         """A monitor alarm event: a dict or dataclass (start, gesture, source, reason, score...)."""

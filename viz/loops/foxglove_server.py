@@ -24,6 +24,7 @@ from twin.logs.cdr import HEADER
 from twin.logs.topics import (
     ALARM,
     CONTEXT,
+    ENVELOPE,
     JOINT_STATES,
     LOG,
     SIM_EPOCH_NS,
@@ -124,6 +125,7 @@ def live_topics(source: Any) -> list[tuple[str, str]]:
         *[(robot_description_topic(a), "std_msgs/msg/String") for a in source.arms],
         *[(scene_topic(a), "foxglove.SceneUpdate") for a in source.arms],
         (CONTEXT, "twin.Context"),
+        (ENVELOPE, "twin.EnvelopeMargin"),
         (ALARM, "twin.Alarm"),
         (LOG, "foxglove.Log"),
     ]
@@ -159,6 +161,10 @@ class Writers:
 
     def sample(self, *args: Any, **kw: Any) -> bool:
         return any([w.sample(*args, **kw) for w in self.writers])
+
+    def watch(self, stream: Any) -> None:
+        for w in self.writers:
+            w.watch(stream)
 
     def alarm(self, *args: Any) -> None:
         for w in self.writers:

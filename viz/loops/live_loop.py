@@ -300,6 +300,7 @@ class LiveMonitor:
         )
         if self.out:
             self.writer = LiveWriter(self.out, self.source, self.monitor, self.pose_rate_hz)
+            self.writer.watch(self.stream)
 
     def _publish_view(self, s: Sample, out) -> None:
         from viz.view import ViewFrame

@@ -23,7 +23,7 @@ from twin.logs import (
 )
 from twin.logs.blocks import robot_poses
 from twin.logs.robot_frames import link_tree
-from viz.loops.markers import AlarmMarkers
+from viz.loops.markers import MARGIN_HZ, AlarmMarkers, Clock, ToolPaths
 
 if TYPE_CHECKING:
     from viz.loops.replay_loop import LogSource, ReplayResult
@@ -87,7 +87,14 @@ class ReplayWriter:
         self._poses_t: list[float] = []  # pose times of the block, with (q, jaw) per arm
         self._poses_q: list[tuple[dict, dict]] = []
         self.markers = AlarmMarkers(list(source.arms))  # Foxglove: a marker per arm
+        self.paths = ToolPaths(list(source.arms))  # and the tool's recent path
+        self._margin_clock = Clock(MARGIN_HZ)
+        self._margin_of: Any = None  # () -> (margin, rule, arm) | None: `watch`
         self._gesture = ""
+
+    def watch(self, stream: Any) -> None:
+        """The monitor stream whose envelope margin goes on /monitor/envelope (`MARGIN_HZ`)."""
+        self._margin_of = getattr(stream, "envelope_margin", None)
 
     def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> LogWriter:
         """Where the messages go: an MCAP file (viz.loops.foxglove_server overrides it: a live
@@ -128,7 +135,13 @@ class ReplayWriter:
                     w.kinematics_pose(s.t, arm, k)
         if out.tick and self.classes is not None and out.posterior is not None:
             post = dict(zip(self.classes, np.asarray(out.posterior).tolist(), strict=True))
-            w.context(s.t, out.gesture, post)
+            p = float(out.p_unsafe)
+            w.context(s.t, out.gesture, post, p if math.isfinite(p) else None)
+        if self._margin_of is not None and self._margin_clock.due(s.t):
+            m = self._margin_of()
+            if m is not None:
+                w.envelope_margin(s.t, *m)
+        self.paths.push(s.t, out.kin)
         if self.classes is not None and out.gesture:
             self._gesture = out.gesture
         if self.markers.due(s.t):
@@ -145,7 +158,7 @@ class ReplayWriter:
 
     def _markers(self, t: float) -> None:
         for arm, (state, text) in self.markers.states(self._gesture).items():
-            self.w.scene(t, arm, state, text)
+            self.w.scene(t, arm, state, text, self.paths.points(arm))
 
     def _write_frames(self) -> None:
         """The buffered input frames, one block per topic (time order per topic holds), and

@@ -302,6 +302,8 @@ class Replay:
     # ---- the stream ----------------------------------------------------------------------
     def _restart(self) -> None:
         self._stream = self.monitor.stream()  # all of the replay's monitor state
+        if self.writer is not None and hasattr(self.writer, "watch"):
+            self.writer.watch(self._stream)  # the envelope margin for Foxglove's plot
         self._it = self.source.samples()
         # the frames' input messages, copied verbatim into the output
         self._raw = self.source.payloads() if self.writer is not None else None
