@@ -377,6 +377,32 @@ def test_replay_quiet_drops_the_status_line_and_keeps_the_alarm_lines(
     assert alarms and all(line in printed[False] for line in alarms)
 
 
+def test_replay_with_models_writes_every_series_the_foxglove_layout_shows(
+    data, default_model, tmp_path
+):
+    """A replay with a model folder writes p_unsafe with every context and the envelope
+    margin (the layout's plot), and, read by Foxglove's reader (tests/test_node.py's
+    check_layout.mjs, where node is installed), holds everything viz/foxglove_layout.json names."""
+    from mcap.reader import make_reader
+    from test_node import check_layout
+
+    out = tmp_path / "fox.mcap"
+    argv = ["replay", str(data / "runs" / "S1_T1_fault.mcap"), "--fast", "--quiet"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*argv, "--models", str(default_model), "--out", str(out)]) == 0
+    series: dict[str, list] = {"/monitor/context": [], "/monitor/envelope": []}
+    with out.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=list(series)):
+            series[channel.topic].append(json.loads(message.data))
+    assert series["/monitor/context"] and all(
+        0.0 <= m["p_unsafe"] <= 1.0 for m in series["/monitor/context"]
+    )
+    margins = [m["margin"] for m in series["/monitor/envelope"]]
+    assert len(margins) > 100 and all(np.isfinite(margins)) and max(margins) <= 1.0
+    got = check_layout(out)
+    assert got is None or got[str(out)]["missing"] == [], got
+
+
 # ---------------------------------------------------------------- one surface, one name
 
 

@@ -2,15 +2,20 @@
 @mcap/core opens the logs of `twin simulate` (write_trajectory), `twin replay --out` and
 `twin import-rosbag` (CRCs validated), every message decodes (ROS 2 CDR with @foxglove/rosmsg2-
 serialization), every foxglove.* message is valid against @foxglove/schemas' JSON Schemas,
-every URDF link is a child frame on /tf; @foxglove/ws-protocol connects to `twin replay
---foxglove` under each subprotocol. Needs node (CI has it); the packages come from
-tests/node/package-lock.json (`npm ci`, run here when node_modules is missing)."""
+every URDF link is a child frame on /tf; every topic, message path and frame that
+viz/foxglove_layout.json names is in the replay's output (check_layout.mjs);
+@foxglove/ws-protocol connects to `twin replay --foxglove` and to `twin monitor --foxglove`
+(a ROS 2 stream over DDS on the loopback) under each subprotocol. Needs node (.ci/run
+installs it, and with CI set a missing node fails instead of skipping); the packages come
+from tests/node/package-lock.json (`npm ci`, run here when node_modules is missing)."""
 
 from __future__ import annotations
 
 import json
 import os
+import random
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -24,14 +29,17 @@ from twin.logs.mcap_file import McapFile
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_DIR = ROOT / "tests" / "node"
+LAYOUT = ROOT / "viz" / "foxglove_layout.json"
+REQUIRED = bool(os.environ.get("TWIN_REQUIRE_NODE"))  # .ci/run sets it: no silent skip there
 pytestmark = pytest.mark.skipif(
-    shutil.which("node") is None,
-    reason="node is not installed (CI installs it): Foxglove's checks skipped",
+    shutil.which("node") is None and not REQUIRED,
+    reason="node is not installed (.ci/run installs it): Foxglove's checks skipped",
 )
 
 
-@pytest.fixture(scope="module")
-def node_modules() -> Path:
+def install_node_modules() -> Path:
+    """tests/node/node_modules (`npm ci` when missing); node must be installed."""
+    assert shutil.which("node"), "TWIN_REQUIRE_NODE is set but node is not installed"
     if not (NODE_DIR / "node_modules").is_dir():
         npm = shutil.which("npm")
         assert npm, "node is installed but npm is not: cannot install tests/node's packages"
@@ -39,6 +47,22 @@ def node_modules() -> Path:
             [npm, "ci", "--no-audit", "--no-fund"], cwd=NODE_DIR, check=True, timeout=600
         )
     return NODE_DIR / "node_modules"
+
+
+@pytest.fixture(scope="module")
+def node_modules() -> Path:
+    return install_node_modules()
+
+
+def check_layout(*logs: Path, layout: Path = LAYOUT) -> dict | None:
+    """check_layout.mjs: per log the layout's references found and missing (None where node
+    is absent and not required: the caller's other checks still run)."""
+    if shutil.which("node") is None and not REQUIRED:
+        return None
+    install_node_modules()
+    r = run_node("check_layout.mjs", str(layout), *map(str, logs))
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(r.stdout)
 
 
 def run_node(script: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -112,3 +136,91 @@ def test_foxglove_client_connects_under_each_subprotocol(node_modules, sim_logs)
     finally:
         proc.kill()
         proc.wait()
+
+
+def _live_url(proc: subprocess.Popen) -> str:
+    """The ws:// URL a `--foxglove 0` command prints first."""
+    line = ""
+    while not line.startswith("foxglove:"):
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read() if proc.stderr else "no foxglove: line"
+    return line.split()[1]
+
+
+def test_foxglove_client_connects_to_the_live_monitor(node_modules, sim_logs, tmp_path) -> None:
+    """`twin monitor --source ros2 --foxglove 0` on the stream that `--source replay:` publishes
+    over DDS: Foxglove's client under each subprotocol gets /tf with every link of both arms;
+    the monitor's --out log passes the same checks as the replay's."""
+    env = os.environ | {"PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    dom = str(random.randint(201, 230))  # a DDS domain of its own
+    arms = ["--robot", "raven2", "--arms", "PSM1=left,PSM2=right"]
+    out = tmp_path / "live.mcap"
+    twin = [sys.executable, "-m", "twin.cli", "monitor"]
+    mon = subprocess.Popen(
+        [*twin, "--source", f"ros2:{dom}", *arms, "--rate", "100", "--foxglove", "0"]
+        + ["--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )  # fmt: skip
+    pub = None
+    try:
+        url = _live_url(mon)
+        pub = subprocess.Popen(
+            [*twin, "--source", f"replay:{sim_logs['faulty']}", "--domain", dom, *arms[2:]]
+            + ["--speed", "1", "--wait", "30"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        )  # fmt: skip
+        r = run_node("check_live.mjs", url, "foxglove.websocket.v1", "foxglove.sdk.v1", timeout=90)
+        assert r.returncode == 0, r.stdout + r.stderr
+        results = [json.loads(x) for x in r.stdout.splitlines()]
+        assert [x["selected"] for x in results] == ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+        for x in results:
+            assert x["valid"]
+            arm = x["frames"][0][1].removesuffix("_base")
+            assert arm in ("left", "right") and [f"{arm}_base", f"{arm}_tool"] in x["frames"]
+            assert [f"{arm}/base", f"{arm}/shoulder_link"] in x["frames"]  # the links, live
+            topics = {c[0] for c in x["channels"]}
+            assert {"/robot/left/robot_description", "/monitor/right/scene"} <= topics
+    finally:
+        for p in (pub, mon):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        text = mon.communicate(timeout=30)[0]
+        if pub is not None:
+            pub.communicate(timeout=30)
+    assert mon.returncode == 0, text
+    r = run_node("check_logs.mjs", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    got = json.loads(r.stdout)[str(out)]
+    assert sorted(got["urdfs"]) == ["left.urdf", "right.urdf"] and got["links"] > 0
+    assert got["validated"]["FrameTransforms"] > 0 and got["validated"]["SceneUpdate"] > 0
+
+
+MODEL_ONLY = {"/monitor/context.p_unsafe", "/monitor/context.gesture"}  # need --models
+
+
+def test_the_layout_finds_what_it_names_in_the_logs(
+    node_modules, sim_logs, clean_envelope_monitor, tmp_path: Path
+) -> None:
+    """Every topic, message path and frame of viz/foxglove_layout.json is in a replay's
+    output (the gesture estimate and p_unsafe need a model: tests/test_cli_surface.py checks
+    those); the 3D panel's are in the simulated log too; a misspelt path is reported."""
+    from viz.loops.outputs import ReplayWriter
+    from viz.loops.replay_loop import LogSource, Replay
+
+    source = LogSource.open(sim_logs["faulty"])  # alarms from the learned envelope bounds
+    replayed = tmp_path / "replayed.mcap"
+    writer = ReplayWriter(replayed, source, clean_envelope_monitor)
+    Replay(source, clean_envelope_monitor, fast=True, writer=writer).run()
+    bad = json.loads(LAYOUT.read_text())
+    bad["configById"]["Plot!twin-p-unsafe"]["paths"][1]["value"] = "/monitor/envelope.margn"
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    got = check_layout(replayed, sim_logs["faulty"])
+    assert set(got[str(replayed)]["missing"]) == MODEL_ONLY, got[str(replayed)]
+    found = set(got[str(replayed)]["found"])
+    assert {"/monitor/alarm.score", "/monitor/log", "/monitor/envelope.margin"} <= found
+    assert {"frame left_tool (a SceneUpdate entity)", "frame world (display frame)"} <= found
+    sim = got[str(sim_logs["faulty"])]
+    assert "/robot/left/robot_description.data" in sim["found"] and "/tf" in sim["found"]
+    assert "frame world (display frame)" in sim["found"]
+    wrong = check_layout(replayed, layout=tmp_path / "bad.json")[str(replayed)]
+    assert "/monitor/envelope.margn" in wrong["missing"]

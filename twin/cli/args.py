@@ -263,3 +263,16 @@ def labels_arg(labels: list[str] | None) -> tuple[str | None, str | None]:
 
 def add_labels(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--labels", nargs="+", metavar=("KIND", "PATH"), help=help)
+
+
+def pose_rate(text: str) -> float:
+    """--pose-rate: Hz >= 0, or 'all' (= 0: a tool pose for every sample)."""
+    if text.strip().lower() == "all":
+        return 0.0
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = math.nan
+    if not (hz >= 0.0 and math.isfinite(hz)):
+        raise argparse.ArgumentTypeError(f"must be a rate in Hz >= 0 or 'all', not {text!r}")
+    return hz

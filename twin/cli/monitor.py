@@ -13,7 +13,15 @@ from pathlib import Path
 
 from monitors.alarms.fusion import SETUPS, USES_TRUTH
 from robots.errors import InputError
-from twin.cli.args import add_command, add_json, add_speed, add_threads, check_speed, write_json
+from twin.cli.args import (
+    add_command,
+    add_json,
+    add_speed,
+    add_threads,
+    check_speed,
+    pose_rate,
+    write_json,
+)
 from twin.ros.bag import RAVEN_ARMS, RAVEN_ROBOTS, parse_arms
 from twin.ros.dds import parse_domain, participant
 from twin.ros.ros1_wire import master_uri
@@ -72,6 +80,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         "else 1000)",
     )
     p.add_argument("--out", metavar="LOG.mcap", help="write the stream + monitor topics here")
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=8765,
+        metavar="PORT",
+        help="serve the monitored stream to Foxglove over WebSocket on 127.0.0.1:PORT "
+        "(default 8765; 0: any free port)",
+    )
+    p.add_argument(
+        "--pose-rate",
+        type=pose_rate,
+        default=100.0,
+        metavar="HZ",
+        help="rate of the tool poses and links on /tf in --out and --foxglove ('all': every "
+        "sample)",
+    )
     p.add_argument("--view", action="store_true", help="open the browser view (dashboard)")
     p.add_argument("--port", type=int, default=8765, help="dashboard port on 127.0.0.1 (0: any)")
     add_speed(p, "replay: publish the log (stamps keep its timeline)")
@@ -260,10 +285,17 @@ def monitor_live(args, domain: int | None = None, ros1: str | None = None) -> in
     source = LiveSource(Path(where), robots_by_arm, arms, rate, meta)
     stop = _stop_on_signals()
     sub, alarm_pub, status_pub = _connect(namespaces, robots_by_arm, domain, ros1)
-    view = _view(robots_by_arm, arms, args, monitor) if args.view else None
+    fox = _foxglove(args, source)
+    try:
+        view = _view(robots_by_arm, arms, args, monitor) if args.view else None
+    except BaseException:
+        if fox is not None:
+            fox.close()
+        raise
     loop = LiveMonitor(
         monitor, sub, alarm_pub, status_pub, source, out=args.out, view=view,
         stall_periods=args.stall_periods, stall_floor_s=args.stall_floor * 1e-3,
+        pose_rate_hz=args.pose_rate, foxglove=fox,
     )  # fmt: skip
     topics = ", ".join(sorted({sub.topics[(a, "js")] for a in arms}))
     bus = f"ROS 1 ({ros1})" if ros1 else f"ROS 2 domain {domain}"
@@ -277,6 +309,8 @@ def monitor_live(args, domain: int | None = None, ros1: str | None = None) -> in
     finally:
         if view is not None:
             view.close()
+        if fox is not None:
+            fox.close()
         sub.close()
     s = live_summary(loop, time.perf_counter() - t0)
     print("\n".join(summary_lines(s)), flush=True)
@@ -299,6 +333,23 @@ def _connect(namespaces, robots_by_arm, domain: int | None, ros1: str | None):
     dp = participant(domain)
     sub = CrtkSubscriber(dp, namespaces, robots_by_arm)
     return sub, JsonPublisher(dp, "/twin/alarm"), JsonPublisher(dp, "/twin/status")
+
+
+def _foxglove(args, source):
+    """The Foxglove WebSocket server of --foxglove (None without it), serving from now on."""
+    if args.foxglove is None:
+        return None
+    from viz.loops.foxglove_server import live_sink
+
+    fox = args.foxglove
+    if not 0 <= fox <= 65535:
+        raise InputError(f"--foxglove must be a port in 0..65535, got {fox}")
+    if args.view and fox == args.port and fox:
+        raise InputError(f"--foxglove {fox}: the view's --port uses it; pick another")
+    sink = live_sink(fox, source)
+    print(f"foxglove: ws://127.0.0.1:{sink.port}  (open it in Foxglove: Open connection)",
+          flush=True)  # fmt: skip
+    return sink
 
 
 def _view(robots_by_arm, arms, args, monitor):

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from twin.cli.args import (
     add_speed,
     add_threads,
     check_speed,
+    pose_rate,
     write_json,
 )
 from twin.cli.bagged import as_log, jaw_skipped
@@ -91,19 +91,6 @@ def _add_playback_args(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="keep the view up S seconds after the end (default: until Ctrl-C)",
     )
-
-
-def pose_rate(text: str) -> float:
-    """--pose-rate: Hz >= 0, or 'all' (= 0: a tool pose for every sample)."""
-    if text.strip().lower() == "all":
-        return 0.0
-    try:
-        hz = float(text)
-    except ValueError:
-        hz = math.nan
-    if not (hz >= 0.0 and math.isfinite(hz)):
-        raise argparse.ArgumentTypeError(f"must be a rate in Hz >= 0 or 'all', not {text!r}")
-    return hz
 
 
 def _check_playback_args(args: argparse.Namespace) -> None:

@@ -1,12 +1,13 @@
-"""`twin replay --foxglove`: the live replay over Foxglove's WebSocket protocol (foxglove-sdk).
+"""`twin replay --foxglove` and `twin monitor --foxglove`: the live replay or the monitored
+stream over Foxglove's WebSocket protocol (foxglove-sdk).
 
 The messages are the ones the replay writes to MCAP (`viz.loops.outputs.ReplayWriter`): a
 `FoxgloveSink` is a `twin.logs.LogWriter` whose messages go to a foxglove-sdk WebSocket server
 on 127.0.0.1 instead of a file, with the same topics and JSON schemas (foxglove.FrameTransforms
 on /tf, foxglove.PoseInFrame tool poses, twin.JointStates, twin.Context with p_unsafe,
 twin.Alarm, foxglove.Log alarm lines), so viz/foxglove_layout.json works for both. Channels
-are advertised when the server starts. `Writers` fans one replay out to several writers
-(--out and --foxglove together).
+are advertised when the server starts. `Writers` fans one replay (or live stream) out to
+several writers (--out and --foxglove together).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from twin.logs.topics import (
     tool_pose_topic,
 )
 from twin.logs.writer import LogWriter
+from viz.loops.live_loop import LiveWriter
 from viz.loops.outputs import ReplayWriter
 from viz.loops.ws_proxy import SubprotocolRelay
 
@@ -119,17 +121,22 @@ def live_topics(source: Any) -> list[tuple[str, str]]:
             for a in source.arms
         ]
     )
-    poses = [(tool_pose_topic(a), "foxglove_msgs/msg/PoseInFrame") for a in source.arms]
+    return frames + output_topics(source.arms)
+
+
+def output_topics(arms: Iterable[str]) -> list[tuple[str, str]]:
+    """The monitor's output channels: tool poses, /tf, URDFs, markers, context, alarms."""
+    poses = [(tool_pose_topic(a), "foxglove_msgs/msg/PoseInFrame") for a in arms]
     fixed = [
         (TF, "foxglove_msgs/msg/FrameTransforms"),
-        *[(robot_description_topic(a), "std_msgs/msg/String") for a in source.arms],
-        *[(scene_topic(a), "foxglove.SceneUpdate") for a in source.arms],
+        *[(robot_description_topic(a), "std_msgs/msg/String") for a in arms],
+        *[(scene_topic(a), "foxglove.SceneUpdate") for a in arms],
         (CONTEXT, "twin.Context"),
         (ENVELOPE, "twin.EnvelopeMargin"),
         (ALARM, "twin.Alarm"),
         (LOG, "foxglove.Log"),
     ]
-    return frames + poses + fixed
+    return poses + fixed
 
 
 class FoxgloveReplayWriter(ReplayWriter):
@@ -146,6 +153,26 @@ class FoxgloveReplayWriter(ReplayWriter):
     @property
     def url(self) -> str:
         return f"ws://{HOST}:{self.w.port}"
+
+
+def live_sink(port: int, source: Any) -> FoxgloveSink:
+    """`twin monitor --foxglove`: the server, serving from before the first sample (the
+    stream's epoch is set when it arrives, `FoxgloveLiveWriter`)."""
+    topics = [(JOINT_STATES, "twin_msgs/msg/JointStates"), *output_topics(source.arms)]
+    return FoxgloveSink(port, dict(source.meta), topics)
+
+
+class FoxgloveLiveWriter(LiveWriter):
+    """The live monitor's output on a `live_sink` server (the file writer's messages)."""
+
+    def __init__(self, sink: FoxgloveSink, source: Any, monitor: Any, pose_rate_hz=100.0):
+        self._sink = sink
+        super().__init__(sink.path, source, monitor, pose_rate_hz)
+        self.path = None  # no file holds this output
+
+    def _log_writer(self, path, meta: dict, labels: list[str], info: dict) -> FoxgloveSink:
+        self._sink.epoch_ns = int(meta.get("epoch_ns", self._sink.epoch_ns))  # the stream's
+        return self._sink
 
 
 class Writers:

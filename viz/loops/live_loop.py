@@ -127,8 +127,12 @@ class LiveMonitor:
         view=None,
         stall_periods: float = STALL_PERIODS,
         stall_floor_s: float = STALL_FLOOR_S,
+        foxglove=None,
     ) -> None:
+        """`foxglove`: a `viz.loops.foxglove_server.live_sink` server the outputs also go to
+        (its owner closes it)."""
         self.monitor, self.sub, self.source = monitor, subscriber, source
+        self.foxglove = foxglove
         self.alarm_pub, self.status_pub = alarm_pub, status_pub
         self.out, self.pose_rate_hz, self.view = out, pose_rate_hz, view
         self.stall_periods, self.stall_floor_s = stall_periods, stall_floor_s
@@ -136,7 +140,7 @@ class LiveMonitor:
         self.stream = monitor.stream()
         self.ready = False
         self.stats = LiveStats()
-        self.writer: LiveWriter | None = None
+        self.writer: LiveWriter | None = None  # or a foxglove_server.Writers of several
         self._open: list[Alarm] = []
         self._stall: Alarm | None = None
         self._stall_since = 0.0  # perf s when the open stall was raised
@@ -298,8 +302,18 @@ class LiveMonitor:
             epoch_ns=int(p.stamp),
             jaw_known={a: bool(k) for a, k in p.jaw_known.items()},
         )
+        writers = []
         if self.out:
-            self.writer = LiveWriter(self.out, self.source, self.monitor, self.pose_rate_hz)
+            writers.append(LiveWriter(self.out, self.source, self.monitor, self.pose_rate_hz))
+        if self.foxglove is not None:
+            from viz.loops.foxglove_server import FoxgloveLiveWriter
+
+            fox = FoxgloveLiveWriter(self.foxglove, self.source, self.monitor, self.pose_rate_hz)
+            writers.append(fox)
+        if writers:
+            from viz.loops.foxglove_server import Writers
+
+            self.writer = writers[0] if len(writers) == 1 else Writers(*writers)
             self.writer.watch(self.stream)
 
     def _publish_view(self, s: Sample, out) -> None:
@@ -400,7 +414,7 @@ def live_summary(loop: LiveMonitor, wall_s: float) -> dict:
         "gaps": st.gaps,
         "stalls": st.stalls,
         "alarms": st.alarms,
-        "out": str(loop.out) if loop.writer is not None else None,
+        "out": str(loop.out) if loop.out and loop.writer is not None else None,
     }
 
 
