@@ -284,3 +284,36 @@ def test_alarm_markers_follow_the_alarms_per_arm() -> None:
     m.end(jaw)
     assert m.states("G6")["left"] == ("ok", "ok  G6")
     assert m.due(0.0) and not m.due(0.1) and m.due(0.1, changed=True) and m.due(0.31)
+
+
+def _counts(path: Path) -> dict[str, int]:
+    """Messages per topic, from the file's summary."""
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    return {
+        summary.channels[cid].topic: n
+        for cid, n in summary.statistics.channel_message_counts.items()
+    }
+
+
+def test_pose_rate_flags_set_how_often_the_arms_are_drawn(tmp_path: Path) -> None:
+    """`--pose-rate` of simulate and import-rosbag: the tool poses and /tf at that rate
+    (100 Hz by default), 'all': one per joint sample."""
+    from test_rosbag import dvrk_bag
+
+    from twin.cli import main
+
+    for flag, expect in (([], 1001), (["--pose-rate", "50"], 501), (["--pose-rate", "all"], 2001)):
+        out = tmp_path / f"sim{len(flag)}{expect}"
+        argv = ["simulate", "--subjects", "1", "--demos", "1", "--duration", "10", "--rate", "200"]
+        assert main([*argv, "--out", str(out), "--quiet", *flag]) == 0
+        (log,) = out.glob("*.mcap")
+        n = _counts(log)
+        assert n[TF] == n["/robot/left/tool_pose"] == expect and n["/robot/joint_states"] == 2001
+    bag = dvrk_bag(tmp_path / "psm2", "ros1", seconds=1.0)[0]
+    for flag in ([], ["--pose-rate", "all"]):
+        out = tmp_path / f"imported{len(flag)}.mcap"
+        assert main(["import-rosbag", str(bag), "--out", str(out), *flag]) == 0
+        n = _counts(out)  # the bag's ~100 Hz: about one pose per sample by default too
+        assert n[TF] == n["/robot/right/tool_pose"] and n["/robot/joint_states"] >= 90
+        assert n[TF] == n["/robot/joint_states"] if flag else n[TF] <= n["/robot/joint_states"]

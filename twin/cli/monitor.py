@@ -14,6 +14,7 @@ from pathlib import Path
 from monitors.alarms.fusion import SETUPS, USES_TRUTH
 from robots.errors import InputError
 from twin.cli.args import (
+    add_advanced,
     add_command,
     add_json,
     add_speed,
@@ -89,7 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="serve the monitored stream to Foxglove over WebSocket on 127.0.0.1:PORT "
         "(default 8765; 0: any free port)",
     )
-    p.add_argument(
+    add_advanced(
+        p,
         "--pose-rate",
         type=pose_rate,
         default=100.0,

@@ -9,6 +9,7 @@ fly. Exit code 2 on a bad bag or flag (BagError, an InputError).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -24,7 +25,7 @@ from monitors.envelope.robot_checks import (
     pose_check,
     tracking_summary,
 )
-from twin.cli.args import COMMANDS, HelpFormatter, add_json
+from twin.cli.args import COMMANDS, HelpFormatter, add_json, pose_rate
 from twin.fk import batch_poses
 from twin.jsonio import write_json
 from twin.logs import POSE_HZ, LogWriter
@@ -121,10 +122,17 @@ def with_robot_data(rec: BagRecording, checks: dict[str, Any]) -> Trajectory:
     return replace(traj, arms=arms)
 
 
-def write_log(path: Path, rec: BagRecording, result: dict[str, Any], traj: Trajectory) -> Path:
+def write_log(
+    path: Path,
+    rec: BagRecording,
+    result: dict[str, Any],
+    traj: Trajectory,
+    pose_hz: float = POSE_HZ,
+) -> Path:
     """The project log: /robot/joint_states, the robot's own poses and setpoints
     (/robot/<arm>/measured_pose, /robot/setpoint_joint_states), the bag's state/error texts
-    and rule firings on /monitor/log."""
+    and rule firings on /monitor/log; the arms drawn (tool poses, every link on /tf) at
+    `pose_hz` (0: every sample)."""
     meta = dict(traj.meta)
     meta["robot_checks"] = {a: result["arms"][a] for a in rec.arms}
     if rec.start_ns > 0:  # absolute time: Foxglove shows the recording's own date
@@ -142,7 +150,7 @@ def write_log(path: Path, rec: BagRecording, result: dict[str, Any], traj: Traje
                 text = f"tracking_error fired on {arm} {joint}"
                 logs.append((r["first_fired_t"], "warning", "twin", text))
     info = {"robot": meta["robot"]}
-    with LogWriter(path, meta, labels=[], info=info, pose_hz=POSE_HZ) as w:  # arms drawn
+    with LogWriter(path, meta, labels=[], info=info, pose_hz=pose_hz or math.inf) as w:
         for t, level, name, text in sorted(logs):
             w.log(t, level, text, name=name)
         for i, t in enumerate(traj.t.tolist()):
@@ -162,12 +170,14 @@ def import_rosbag(
     robot: str | None = None,
     arms: str | None = None,
     fit_seconds: float | None = 2.0,
+    pose_hz: float = POSE_HZ,
 ) -> dict[str, Any]:
-    """Read, check and write one bag; returns the summary."""
+    """Read, check and write one bag (the arms drawn at `pose_hz`, 0: every sample); returns
+    the summary."""
     rec = read_bag(bag, robot=robot, arms=arms)
     checks = check_robot(rec, fit_seconds)
     result = summary(rec, checks)
-    write_log(Path(out), rec, result, with_robot_data(rec, checks))
+    write_log(Path(out), rec, result, with_robot_data(rec, checks), pose_hz)
     result["out"] = str(out)
     return result
 
@@ -222,7 +232,9 @@ def print_summary(result: dict[str, Any], file: Any = None) -> None:
 
 def cmd_import_rosbag(args: argparse.Namespace) -> int:
     """Import a ROS bag (dVRK CRTK topics or Raven II ravenstate) into a project log."""
-    result = import_rosbag(args.bag, args.out, args.robot, args.arms, args.fit_seconds)
+    result = import_rosbag(
+        args.bag, args.out, args.robot, args.arms, args.fit_seconds, args.pose_rate
+    )
     if args.json:
         write_json(args.json, result)
     print_summary(result)
@@ -256,6 +268,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=2.0,
         metavar="S",
         help="fit the base transform over the first S seconds (default 2; 'all': all of it)",
+    )
+    p.add_argument(
+        "--pose-rate",
+        type=pose_rate,
+        default=POSE_HZ,
+        metavar="HZ",
+        help="rate of the tool poses and every link on /tf, for Foxglove (default 100; 'all': "
+        "every sample)",
     )
     add_json(p)
     p.set_defaults(func=cmd_import_rosbag)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from twin.cli.args import (
     add_json,
     add_overwrite,
     add_quiet,
+    pose_rate,
     positive_int,
     prepare_out,
     setup_name,
@@ -28,7 +30,7 @@ from twin.cli.args import (
 )
 from twin.cli.cluster import add_cluster_arg, cluster_from_args
 from twin.cluster import Cluster
-from twin.logs import read_log, write_trajectory
+from twin.logs import POSE_HZ, read_log, write_trajectory
 from twin.progress import progress
 
 TASKS = ("block_transfer",)  # the simulator's tasks (suturing is not implemented)
@@ -58,6 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--duration", type=float, help="fixed demonstration length in s (10..600), for tests"
+    )
+    p.add_argument(
+        "--pose-rate",
+        type=pose_rate,
+        default=POSE_HZ,
+        metavar="HZ",
+        help="rate of the tool poses and every link on /tf, for Foxglove ('all': every sample)",
     )
     add_overwrite(p)
     add_quiet(p)
@@ -103,7 +112,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         rng = bt.demo_rng(args.seed, subject, trial)
         traj = bt.simulate_demo(setup, subject, trial, rng, args.rate, seed=args.seed, **kw)
         name = f"{args.task}_{setup}_{traj.meta['subject']}_T{trial:02d}.mcap"
-        write_trajectory(out / name, traj)
+        write_trajectory(out / name, traj, pose_hz=args.pose_rate or math.inf)  # 0: all
         metas.append(traj.meta)
         files.append(name)
         samples += len(traj)

@@ -40,7 +40,8 @@ def write_trajectory(
     target and arm (from meta["scenario"], as `inject` records them). Frames are written in
     time order, labels before the frame they apply to. Without `tool_poses`, the tool poses
     and every link on /tf (each arm's URDF on /robot/<arm>/robot_description and as an
-    attachment) are computed from the joints at about `pose_hz` (None: none). `encoding`:
+    attachment) are computed from the joints at about `pose_hz` (None: none; inf: every
+    frame). `encoding`:
     "cdr" (default) or "json" for the high-rate topics (docs/logs.md).
     """
     if not traj.arms and kinematics is None:
@@ -67,9 +68,11 @@ def write_trajectory(
 
 
 def pose_ticks(t: np.ndarray, pose_hz: float) -> np.ndarray:
-    """The frames nearest a `pose_hz` grid (the frames that get a pose)."""
+    """The frames nearest a `pose_hz` grid (the frames that get a pose; inf: every frame)."""
     if len(t) == 0:
         return np.zeros(0, int)
+    if pose_hz == np.inf:
+        return np.arange(len(t))
     idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 0.5 / pose_hz, 1.0 / pose_hz)))
     return idx[idx < len(t)]
 

@@ -303,7 +303,10 @@ class LogWriter(PoseTopics):
             )
 
     def _pose_due(self, t: float) -> bool:
-        """The pose clock: a pose where floor((t - t0) * pose_hz) advances (`tick_mask`)."""
+        """The pose clock: a pose where floor((t - t0) * pose_hz) advances (`tick_mask`);
+        every sample at pose_hz inf."""
+        if self.pose_hz == math.inf:
+            return True
         if self._pose_t0 is None:
             self._pose_t0 = t
         k = math.floor((t - self._pose_t0) * self.pose_hz)
