@@ -74,6 +74,10 @@ def run_node(script: str, *args: str, timeout: float = 120) -> subprocess.Comple
 def test_foxglove_reads_every_log_the_twin_writes(node_modules, sim_logs, tmp_path: Path) -> None:
     from test_rosbag import dvrk_bag
 
+    sim = tmp_path / "sim"
+    argv = ["simulate", "--robot", "dvrk_psm", "--subjects", "1", "--demos", "1", "--rate", "100"]
+    assert main([*argv, "--duration", "10", "--out", str(sim), "--quiet"]) == 0
+    (simulated,) = sim.glob("*.mcap")  # `twin simulate` itself (sim_logs: its writer, Raven II)
     replayed = tmp_path / "replayed.mcap"
     assert (
         main(["replay", str(sim_logs["faulty"]), "--fast", "--quiet", "--out", str(replayed)]) == 0
@@ -87,7 +91,7 @@ def test_foxglove_reads_every_log_the_twin_writes(node_modules, sim_logs, tmp_pa
             w.joint_states(i * 1e-3, {"left": np.zeros(6)}, {"left": 0.1}, {"left": "raven2_left"})
         w.log(0.01, "warning", "alarm start: envelope in G5: jaw_angle")
         w.scene(0.01, "left", "alarm", "envelope: jaw_angle (G5)")
-    logs = [sim_logs["faulty"], replayed, imported, lines]
+    logs = [simulated, sim_logs["faulty"], replayed, imported, lines]
     r = run_node("check_logs.mjs", *map(str, logs))
     assert r.returncode == 0, r.stdout + r.stderr
     result = json.loads(r.stdout)
@@ -99,6 +103,9 @@ def test_foxglove_reads_every_log_the_twin_writes(node_modules, sim_logs, tmp_pa
     assert result[str(lines)]["validated"]["Log"] == 1
     assert result[str(lines)]["validated"]["SceneUpdate"] == 1
     assert len(result[str(imported)]["urdfs"]) == 1  # the one PSM arm of the bag
+    for path in (simulated, sim_logs["faulty"], replayed):  # both arms, prefixed apart
+        assert sorted(result[str(path)]["urdfs"]) == ["left.urdf", "right.urdf"]
+    assert result[str(replayed)]["validated"]["SceneUpdate"] > 0  # the markers and paths
 
 
 def test_the_check_fails_on_an_invalid_foxglove_message(node_modules, tmp_path: Path) -> None:
@@ -108,9 +115,16 @@ def test_the_check_fails_on_an_invalid_foxglove_message(node_modules, tmp_path: 
     cid = f.channel("/monitor/log", "json", schema)
     f.message(cid, 1, b'{"timestamp": {"sec": 0, "nsec": 0}, "message": "no level"}')
     f.finish()
-    r = run_node("check_logs.mjs", str(path))
+    twins = tmp_path / "twins.mcap"  # two URDFs with the same link names: caught
+    f = McapFile(twins, library="test")
+    for arm in ("left", "right"):
+        f.attachment(f"{arm}.urdf", "application/xml", b'<robot><link name="base"/></robot>', 0)
+    f.finish()
+    r = run_node("check_logs.mjs", str(path), str(twins))
     assert r.returncode == 1
-    assert "/monitor/log: not a valid Log" in json.loads(r.stdout)[str(path)]["problems"][0]
+    got = json.loads(r.stdout)
+    assert "/monitor/log: not a valid Log" in got[str(path)]["problems"][0]
+    assert "right.urdf: link base is in left.urdf too" in got[str(twins)]["problems"]
 
 
 def test_foxglove_client_connects_under_each_subprotocol(node_modules, sim_logs) -> None:

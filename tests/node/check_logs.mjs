@@ -2,7 +2,8 @@
 // reader (CRCs validated, zstd/lz4 through @mcap/support), decodes every message (JSON, or ROS 2
 // CDR with @foxglove/rosmsg + @foxglove/rosmsg2-serialization), validates every foxglove.*
 // message (JSON or its foxglove_msgs ROS 2 form) against @foxglove/schemas' JSON Schemas, and
-// checks that every link of each attached URDF is a child frame on /tf.
+// checks that every link of each attached URDF is a child frame on /tf, and no link name is in
+// two URDFs (the per-arm prefix).
 // Usage: node check_logs.mjs LOG.mcap... ; prints one JSON summary, exit 1 on any problem.
 import { readFile } from "node:fs/promises";
 import { McapIndexedReader } from "@mcap/core";
@@ -80,6 +81,7 @@ async function check(path) {
     if (channel.topic === "/tf") for (const t of value.transforms) children.add(t.child_frame_id);
     if (channel.topic.endsWith("/robot_description")) described.set(channel.topic, value.data);
   }
+  const owner = new Map(); // link -> the URDF that has it: two arms never share a frame
   for await (const a of reader.readAttachments({ validateCrcs: true })) {
     const urdf = text.decode(a.data);
     out.urdfs.push(a.name);
@@ -90,6 +92,8 @@ async function check(path) {
     for (const m of urdf.matchAll(/<link name="([^"]+)"/g)) {
       out.links += 1;
       if (!children.has(m[1])) out.problems.push(`${a.name}: link ${m[1]} is no child frame on /tf`);
+      if (owner.has(m[1])) out.problems.push(`${a.name}: link ${m[1]} is in ${owner.get(m[1])} too`);
+      owner.set(m[1], a.name);
     }
   }
   return out;
