@@ -236,6 +236,10 @@ def test_pairer_pairs_like_the_bag_importer():
         (["--source", "replay:/nonexistent.mcap"], "no such file"),
         (["--source", "ros2", "--robot", "raven2", "--arms", "PSM1=top"], "left and right"),
         (["--source", "ros2", "--arms", "PSM1=left,PSM2=left"], "named twice"),
+        (["--source", "replay:x.mcap", "--foxglove"], "twin replay x.mcap --foxglove"),
+        (["--source", "ros2", "--foxglove", "70000"], "--foxglove must be a port"),
+        (["--source", "ros2", "--foxglove", "9000", "--view", "--port", "9000"], "pick another"),
+        (["--source", "ros2", "--pose-rate", "-1"], "--pose-rate"),
     ],
 )
 def test_bad_flags_are_one_line_errors(argv, message, capsys):

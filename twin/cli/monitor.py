@@ -156,6 +156,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     if kind == "replay":
         if not rest:
             raise InputError("--source replay:LOG.mcap needs a log")
+        if args.foxglove is not None:
+            raise InputError(
+                "--foxglove serves a monitored stream (--source ros2|ros1); "
+                f"to see the log in Foxglove: twin replay {rest} --foxglove"
+            )
         if args.ros1:
             return publish_log_ros1(Path(rest), master_uri(args.ros1), args)
         domain = parse_domain(f"ros2:{'' if args.domain is None else args.domain}")
@@ -286,13 +291,16 @@ def monitor_live(args, domain: int | None = None, ros1: str | None = None) -> in
     meta = {"robot": args.robot, "task": "", "rate_hz": rate, "source": where}
     source = LiveSource(Path(where), robots_by_arm, arms, rate, meta)
     stop = _stop_on_signals()
-    sub, alarm_pub, status_pub = _connect(namespaces, robots_by_arm, domain, ros1)
-    fox = _foxglove(args, source)
+    fox = _foxglove(args, source)  # a bad --foxglove before anything connects
+    sub = None
     try:
+        sub, alarm_pub, status_pub = _connect(namespaces, robots_by_arm, domain, ros1)
         view = _view(robots_by_arm, arms, args, monitor) if args.view else None
     except BaseException:
         if fox is not None:
             fox.close()
+        if sub is not None:
+            sub.close()
         raise
     loop = LiveMonitor(
         monitor, sub, alarm_pub, status_pub, source, out=args.out, view=view,
