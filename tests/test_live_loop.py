@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from monitors.monitor import Sample
+from twin.logs.topics import ENVELOPE
 from twin.ros import messages as M
 from twin.ros.bag import raven_arm
 from twin.ros.bag_io import pose_matrix
@@ -165,10 +166,12 @@ class _Sink:
         self.items.append(obj)
 
 
-def _loop(floor_s: float = 0.020, rate: float = 1000.0):
+def _loop(floor_s: float = 0.020, rate: float = 1000.0, out: Path | None = None):
     src = LiveSource(Path("x"), {"left": "dvrk_psm"}, ("left",), rate)
     sub, alarms, status = _Quiet(), _Sink(), _Sink()
-    loop = LiveMonitor(envelope_monitor(src), sub, alarms, status, src, stall_floor_s=floor_s)
+    loop = LiveMonitor(
+        envelope_monitor(src), sub, alarms, status, src, stall_floor_s=floor_s, out=out
+    )
     loop.warm()
     q = np.full(len(loop.monitor.envelope.robots["left"].joint_names), 0.1)
     for i in range(20):  # 20 samples at 1 kHz
@@ -191,6 +194,31 @@ def test_stall_needs_the_floor_and_three_periods():
     assert loop.stats.stalls == 0
     loop._watch(100.0 + 0.0031)
     assert loop.stats.stalls == 1
+
+
+def test_a_stall_turns_the_foxglove_marker_amber(tmp_path):
+    """The live --out log: the arm's marker says `stalled` while the stream is silent, and
+    the envelope margin is plotted; both in Foxglove's schemas (test_node checks those)."""
+    import orjson
+    from mcap.reader import make_reader
+
+    out = tmp_path / "live.mcap"
+    loop, sub, _ = _loop(out=out)
+    sub.t = 100.0
+    loop._watch(100.0 + 0.021)  # stalled
+    assert loop.stats.stalls == 1
+    loop._finish()
+    states, margins = [], []
+    with out.open("rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=["/monitor/left/scene", ENVELOPE]):
+            msg = orjson.loads(m.data)
+            if ch.topic == ENVELOPE:
+                margins.append(msg["margin"])
+            else:
+                marker = next(e for e in msg["entities"] if e["id"] == "left/state")
+                states.append(marker["metadata"][0]["value"])
+    assert states[0] == "ok" and states[-1] == "stalled"
+    assert margins and all(np.isfinite(margins))
 
 
 def test_warm_up_compiles_everything_before_ready():
