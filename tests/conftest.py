@@ -5,6 +5,7 @@ clean demos."""
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,12 @@ from scenarios.faults import inject
 from scenarios.schema import load_scenario, parse_scenario
 from twin.logs import write_trajectory
 from twin.types import Trajectory
+
+# pytest started as a background job (`cmd &` in a script) inherits SIGINT ignored, and so
+# would every command a test starts, which then never sees the Ctrl-C the test sends: catch
+# it here (a caught signal is reset to its default in a child), so they get it as from a tty
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_RATE = 100.0
