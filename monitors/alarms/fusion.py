@@ -16,11 +16,12 @@ true gestures instead of the estimated ones); the last two differ upstream, not 
 per-stream `FusionStream` (debouncers, open alarms, events) and `Fusion.run` the batch form.
 
 With an `AlarmPolicy` (monitors/alarms/policy.py, what `monitors.learn.train` fits now: per-gesture
-levels for a false-alarm budget, hysteresis, a minimum alarm duration, one event per episode)
+levels for a false-alarm budget, hysteresis, a minimum alarm duration)
 the policy replaces the thresholds and the debouncers, and each source keeps its own evidence:
 the envelope source raises while a rule has been violated for the minimum duration, the
-learned source while p_unsafe holds the gesture's level, each with its own one event per
-episode, so an open learned alarm never swallows a later envelope violation (the hybrid
+learned source while p_unsafe holds the gesture's level, each with its own events (the
+learned one one per episode, the envelope one per violation), so an open learned alarm never
+swallows a later envelope violation (the hybrid
 detects every run the envelope alone detects, at least as early). The fused flag is their
 OR; each `Alarm` names its source. Models without a policy (older folders) keep the debounced
 thresholds.
