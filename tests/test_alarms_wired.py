@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -219,3 +220,25 @@ def test_a_subset_of_setups_trains_them_as_all_setups_do(campaign):
             assert alone.thresholds["hybrid"] == every.thresholds["hybrid"] != {}
         else:
             assert alone.policies["hybrid"].to_dict() == every.policies["hybrid"].to_dict()
+
+
+def test_the_hybrid_spends_its_budget_on_the_envelopes_validation_events_first(campaign):
+    """Through train(): the hybrid's levels count, per gesture, exactly the envelope events
+    the deployed hybrid raises on the fault-free validation recordings; where those alone
+    spend the gesture's budget the learned part gets no level there."""
+    root, _ = campaign
+    demos = [from_log(p) for p in sorted((root / "demos").glob("*.mcap"))]
+    runs = [from_log(p) for p in sorted((root / "runs").glob("*.mcap"))]
+    cfg = TrainConfig(size="tiny", context_epochs=2, detector_epochs=1, progress=False,
+                      refit_context=False, fa_per_min=5.0)  # fmt: skip
+    bundle = train(demos[:2] + runs[:2], demos[2:], cfg, setups=("hybrid", "envelope"))
+    report = bundle.policies["hybrid"].report_
+    alarms = [a for r in demos[2:] for a in bundle.monitor("hybrid").run(r).alarms]
+    envelope = Counter(a.gesture for a in alarms if a.source == "envelope")
+    assert sum(envelope.values()) > 0  # the learned bounds fire on new demonstrations
+    for g, row in report.items():
+        if g != "*":
+            assert row["envelope_events"] == envelope.get(g, 0)
+            if row["envelope_events"] >= row["allowed_events"]:
+                assert row["threshold"] == math.inf
+    assert all(a.source == "envelope" for a in alarms if report[a.gesture]["threshold"] == math.inf)
