@@ -43,7 +43,7 @@ from twin.ros.ros1_decode import (
     stamps,
 )
 from twin.ros.ros1_wire import Node, Publication, Subscription
-from twin.ros.ros2_client import Msg, Paired
+from twin.ros.ros2_client import Msg, Paired, log_to_publish
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
@@ -415,15 +415,7 @@ class Ros1LogPublisher:
     """A project log's joints as CRTK JointStates or as Raven II ravenstate (robot stand-in)."""
 
     def __init__(self, node: Node, path: str | Path, namespaces: dict[str, str], rate_scale=1.0):
-        from twin.logs import read_log
-
-        log = read_log(path)
-        if log.trajectory is None:
-            raise InputError(f"{path}: has no /robot/joint_states to publish")
-        self.traj = log.trajectory
-        missing = sorted(set(namespaces.values()) - set(self.traj.arms))
-        if missing:
-            raise InputError(f"--arms names arms {missing}; {path} has {sorted(self.traj.arms)}")
+        self.traj = log_to_publish(path, namespaces)
         self.rate_scale = float(rate_scale)
         self.published = 0
         self.node = node

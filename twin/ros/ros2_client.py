@@ -61,6 +61,7 @@ from twin.ros.dds import (
     ros_qos,
     stamp_ns,
 )
+from twin.types import Trajectory
 
 KINDS = {  # kind -> (CRTK topic under /<ARM>/, message type)
     "js": ("measured_js", JointState),
@@ -454,6 +455,20 @@ def wait_matched(writers: list[DataWriter], timeout_s: float, stop: threading.Ev
     return False
 
 
+def log_to_publish(path: str | Path, namespaces: dict[str, str]) -> Trajectory:
+    """The joints of a project log that a replay publisher sends, checked against the
+    `--arms` namespaces (InputError: no joint states, or an arm the log lacks)."""
+    from twin.logs import read_log
+
+    traj = read_log(path).trajectory
+    if traj is None:
+        raise InputError(f"{path}: has no /robot/joint_states to publish")
+    missing = sorted(set(namespaces.values()) - set(traj.arms))
+    if missing:
+        raise InputError(f"--arms names arms {missing}; {path} has {sorted(traj.arms)}")
+    return traj
+
+
 class LogPublisher:
     """A project log's joints published as CRTK topics at the recorded rate (a robot stand-in)."""
 
@@ -464,15 +479,7 @@ class LogPublisher:
         namespaces: dict[str, str],
         rate_scale: float = 1.0,
     ) -> None:
-        from twin.logs import read_log
-
-        log = read_log(path)
-        if log.trajectory is None:
-            raise InputError(f"{path}: has no /robot/joint_states to publish")
-        self.traj = log.trajectory
-        missing = sorted(set(namespaces.values()) - set(self.traj.arms))
-        if missing:
-            raise InputError(f"--arms names arms {missing}; {path} has {sorted(self.traj.arms)}")
+        self.traj = log_to_publish(path, namespaces)
         self.rate_scale = float(rate_scale)
         self.published = 0
         self._arms = []
