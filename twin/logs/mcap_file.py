@@ -225,22 +225,8 @@ class McapFile:
         parts: list = [None] * (2 * m)
         parts[::2] = head.view(np.dtype("V31")).tolist()
         parts[1::2] = datas
-        entries = np.empty(2 * m, np.uint64)
-        entries[0::2] = lt
-        entries[1::2] = self._size + np.cumsum(sizes) - sizes
-        first, last = int(lt.min()), int(lt.max())
-        if self._n_chunk:
-            self._start, self._end = min(self._start, first), max(self._end, last)
-        else:
-            self._start, self._end = first, last
-        index = self._index.get(cid)
-        if index is None:
-            index = self._index[cid] = []
         self._parts += parts
-        index += entries.tolist()
-        self._size += int(sizes.sum())
-        self._n_chunk += m
-        self._counts[cid] += m
+        self._account(cid, lt, self._size + np.cumsum(sizes) - sizes, int(sizes.sum()))
 
     def rows(
         self, channel_id: int, log_times: np.ndarray, rows: np.ndarray, sequence: int = 0
@@ -267,20 +253,24 @@ class McapFile:
         head["seq"] = np.arange(seq, seq + m) & 0xFFFFFFFF
         head["log"] = head["pub"] = lt
         out["p"] = rows
+        self._parts.append(out.tobytes())
+        offsets = self._size + np.arange(m, dtype=np.uint64) * (31 + size)
+        self._account(cid, lt, offsets, m * (31 + size))
+
+    def _account(self, cid: int, lt: np.ndarray, offsets: np.ndarray, nbytes: int) -> None:
+        """The chunk's bookkeeping for m messages just added at `offsets` (in the chunk's
+        records): their Message Index entries, its time range, size and counts."""
+        m = len(lt)
         entries = np.empty(2 * m, np.uint64)
         entries[0::2] = lt
-        entries[1::2] = self._size + np.arange(m, dtype=np.uint64) * (31 + size)
+        entries[1::2] = offsets
         first, last = int(lt.min()), int(lt.max())
         if self._n_chunk:
             self._start, self._end = min(self._start, first), max(self._end, last)
         else:
             self._start, self._end = first, last
-        index = self._index.get(cid)
-        if index is None:
-            index = self._index[cid] = []
-        self._parts.append(out.tobytes())
-        index += entries.tolist()
-        self._size += m * (31 + size)
+        self._index.setdefault(cid, []).extend(entries.tolist())
+        self._size += nbytes
         self._n_chunk += m
         self._counts[cid] += m
 
